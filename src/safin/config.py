@@ -1,0 +1,169 @@
+"""Typed, frozen configuration for safin.
+
+Every physical constant of SPEC section 1 lives in :class:`Physics` under the symbol
+name the SPEC uses, so that a scenario file's ``params`` block (SPEC 11.1) and
+``safin check --params`` can override any of them by name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = [
+    "IDMConfig",
+    "Physics",
+    "SimConfig",
+    "physics_from_overrides",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class Physics:
+    """Physical constants of the lane-change scenario (SPEC section 1).
+
+    Attributes:
+        w_l: Lane width, also the centre of the target lane [m].
+        w_v: Vehicle width [m].
+        l_v: Vehicle length [m].
+        p_m: Minimum longitudinal centre distance the safety analysis keeps [m].
+        a_x_a: Maximum longitudinal acceleration of E, L and F [m/s^2].
+        a_x_d: Maximum braking deceleration (magnitude) of E, L and F [m/s^2].
+        a_x_f_a: Worst-case acceleration of an aggressive F [m/s^2].
+        a_x_f_d: Deceleration a cautious F is assumed to reach at least [m/s^2].
+        a_y_plan: Lateral acceleration limit of planned motion (MPC, hesitate) [m/s^2].
+        a_y_evasion: Lateral acceleration limit of the evasion manoeuvre, the
+            a_{y,m} of the safe-evasion equations (SPEC 5) [m/s^2].
+        a_th: Threshold of the aggressiveness rule (paper Eq. 'behavior') [m/s^2].
+        tol: Safety tolerance: gaps must be at least p_m + tol (SPEC 5.2) [m].
+    """
+
+    w_l: float = 3.5  # [m]
+    w_v: float = 2.0  # [m]
+    l_v: float = 5.0  # [m]
+    p_m: float = 5.0  # [m]
+    a_x_a: float = 4.0  # [m/s^2]
+    a_x_d: float = 6.0  # [m/s^2]
+    a_x_f_a: float = 4.0  # [m/s^2]
+    a_x_f_d: float = 6.0  # [m/s^2]
+    a_y_plan: float = 1.0  # [m/s^2]
+    a_y_evasion: float = 2.0  # [m/s^2]
+    a_th: float = 0.5  # [m/s^2]
+    tol: float = 1e-6  # [m]
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise ValueError(f"params.{f.name}: expected a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"params.{f.name}: must be finite, got {value!r}")
+        positive = ("w_l", "w_v", "l_v", "a_x_a", "a_x_d", "a_x_f_a", "a_x_f_d")
+        for name in (*positive, "a_y_plan", "a_y_evasion"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"params.{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("p_m", "a_th", "tol"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"params.{name}: must be >= 0, got {getattr(self, name)}")
+        if self.w_v >= self.w_l:
+            raise ValueError(
+                f"params.w_v: vehicle width {self.w_v} must be below lane width {self.w_l}"
+            )
+
+    @property
+    def y_s(self) -> float:
+        """Lateral position below which E is completely in the original lane [m].
+
+        y_s = (w_l − w_v) / 2 (paper, section 3.3).
+        """
+        return (self.w_l - self.w_v) / 2.0
+
+    @property
+    def y_border(self) -> float:
+        """The lane border, w_l / 2 [m]; success means ending at or above it (SPEC 7)."""
+        return self.w_l / 2.0
+
+    def to_dict(self) -> dict[str, float]:
+        """All constants as a plain dict (for JSON beside outputs)."""
+        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+def physics_from_overrides(
+    overrides: dict[str, Any] | None, base: Physics | None = None
+) -> Physics:
+    """Return ``base`` with the constants named in ``overrides`` replaced.
+
+    Args:
+        overrides: Mapping from constant name (a :class:`Physics` field) to value.
+        base: Starting constants; the SPEC defaults when None.
+
+    Raises:
+        ValueError: On an unknown name or an invalid value; the message names it.
+    """
+    base = base or Physics()
+    if not overrides:
+        return base
+    names = {f.name for f in dataclasses.fields(Physics)}
+    for key in overrides:
+        if key not in names:
+            raise ValueError(
+                f"params.{key}: unknown constant (known: {', '.join(sorted(names))})"
+            )
+    return dataclasses.replace(base, **overrides)
+
+
+@dataclass(frozen=True, slots=True)
+class IDMConfig:
+    """Fixed parts of the Intelligent Driver Model of SPEC 2.3.
+
+    The per-vehicle parameters h_s and t_g are data (arrays), not configuration.
+
+    Attributes:
+        a: Maximum acceleration a of IDM [m/s^2] (paper: a_{x,a}).
+        b: Comfortable deceleration b of IDM [m/s^2] (paper: a_{x,d}).
+        delta: Free-road exponent δ [-].
+        min_gap: Floor on the bumper gap s [m].
+        min_v_m: Floor on the desired speed v_m [m/s].
+        a_min: Lower clip of the IDM output [m/s^2].
+        a_max: Upper clip of the IDM output [m/s^2].
+    """
+
+    a: float = 4.0  # [m/s^2]
+    b: float = 6.0  # [m/s^2]
+    delta: float = 4.0  # [-]
+    min_gap: float = 0.1  # [m]
+    min_v_m: float = 0.1  # [m/s]
+    a_min: float = -6.0  # [m/s^2]
+    a_max: float = 4.0  # [m/s^2]
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """Simulation settings.
+
+    Attributes:
+        dt: Step of planner and simulator [s] (paper: δt).
+        horizon: Simulated time per scenario [s] (paper: 10 s).
+        physics: Physical constants.
+        idm: IDM settings for L and F.
+    """
+
+    dt: float = 0.1  # [s]
+    horizon: float = 10.0  # [s]
+    physics: Physics = field(default_factory=Physics)
+    idm: IDMConfig = field(default_factory=IDMConfig)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt: must be a positive finite number, got {self.dt!r}")
+        if not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"horizon: must be positive and finite, got {self.horizon!r}")
+        if self.horizon / self.dt > 1_000_000:
+            raise ValueError(f"horizon: {self.horizon} s is too many steps of {self.dt} s")
+
+    @property
+    def n_steps(self) -> int:
+        """Number of simulation steps, round(horizon / dt)."""
+        return round(self.horizon / self.dt)

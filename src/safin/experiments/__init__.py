@@ -1,0 +1,1 @@
+"""safin.experiments."""
