@@ -1,0 +1,63 @@
+"""Planner names of the command line (SPEC 11.2) and how to build them."""
+
+from __future__ import annotations
+
+from safin.config import Physics
+from safin.types import Planner
+
+__all__ = ["ASSESS_CHOICES", "PLANNER_CHOICES", "make_planner"]
+
+PLANNER_CHOICES = ("mpc", "nn", "safin", "lane-keep", "feedback")
+"""Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
+ASSESS_CHOICES = ("learned", "aggressive", "oracle")
+"""Assessment of F used by the SafIn supervisor."""
+
+
+def make_planner(
+    name: str,
+    phys: Physics,
+    *,
+    assess: str = "learned",
+    dt: float = 0.1,
+) -> Planner:
+    """Build the planner called ``name`` for the given physical constants.
+
+    Args:
+        name: One of :data:`PLANNER_CHOICES`, or ``onnx:PATH``.
+        phys: Physical constants of the scenarios it will drive.
+        assess: For ``safin``: how F is assessed (:data:`ASSESS_CHOICES`).
+        dt: Planner step [s].
+
+    Raises:
+        ValueError: Unknown name or assessment.
+    """
+    if assess not in ASSESS_CHOICES:
+        raise ValueError(f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {assess!r}")
+    if name == "lane-keep":
+        from safin.planners.basic import LaneKeep
+
+        return LaneKeep(a_y_max=phys.a_y_plan)
+    if name == "feedback":
+        from safin.planners.basic import FeedbackLaneChange
+
+        return FeedbackLaneChange(phys)
+    if name == "mpc":
+        from safin.planners.mpc import MPCConfig, MPCPlanner
+
+        return MPCPlanner(phys, MPCConfig(), dt=dt)  # type: ignore[no-any-return]
+    if name == "nn":
+        from safin.planners.neural import load_shipped_planner
+
+        return load_shipped_planner()  # type: ignore[no-any-return]
+    if name == "safin":
+        from safin.planners.neural import load_shipped_planner
+        from safin.safety.supervisor import make_assessment, Supervisor
+
+        return Supervisor(load_shipped_planner(), phys, make_assessment(assess, phys), dt=dt)  # type: ignore[no-any-return]
+    if name.startswith("onnx:"):
+        from safin.planners.onnx import OnnxPlanner
+
+        return OnnxPlanner(name[len("onnx:") :])  # type: ignore[no-any-return]
+    raise ValueError(
+        f"--planner: expected one of {', '.join(PLANNER_CHOICES)} or onnx:PATH, got {name!r}"
+    )

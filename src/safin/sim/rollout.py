@@ -1,0 +1,372 @@
+"""Batched closed-loop simulation of the lane-change scenario (SPEC 2, 7).
+
+At every step k (t_k = k·dt) the accelerations of L and F are computed from the state
+at t_k, the planner sees an :class:`Observation` of that state and returns the ego's
+accelerations, and all three vehicles integrate synchronously over dt (exact
+zero-order hold, longitudinal speeds clipped at 0 inside the step). A scenario whose
+ego collides is frozen from then on (brax-style masked update), not dropped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from safin.config import SimConfig
+from safin.sim.behavior import Behavior, Kind
+from safin.sim.dynamics import integrate, integrate_clipped, integrate_command
+from safin.sim.idm import NOT_IDM, follower_idm_accel, idm_accel
+from safin.sim.scenario import ScenarioBatch
+from safin.sim.state import STATE_FIELDS, Observation, TrafficState
+from safin.types import BoolB, FloatB, Planner, PlanStep
+
+__all__ = [
+    "COLLIDED_FOLLOWER",
+    "COLLIDED_LEADER",
+    "Outcome",
+    "RolloutResult",
+    "Trajectory",
+    "rollout",
+    "traffic_accels",
+]
+
+COLLIDED_LEADER = 1
+"""``Outcome.collided_with`` code: the ego hit L."""
+COLLIDED_FOLLOWER = 2
+"""``Outcome.collided_with`` code: the ego hit F."""
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """Per-scenario metrics of a rollout (SPEC 7); every field is ``(B,)``.
+
+    Attributes:
+        collided: The ego's rectangle overlapped L's or F's at some step.
+        collision_time: Time of the first overlap [s], nan if none.
+        collided_with: 0 none, 1 L, 2 F (L when both at once).
+        success: No collision and p_y(T) >= w_l / 2.
+        lane_change_time: Last grid time at which p_y crossed w_l / 2 upward [s];
+            nan unless successful.
+        final_y: p_y at the end (frozen at the collision for collided runs) [m].
+        min_gap_leader: Smallest p_{x,l} − p_x while E laterally overlapped the target
+            lane [m], +inf if it never did.
+        min_gap_follower: Smallest p_x − p_{x,f} while E laterally overlapped the
+            target lane [m], +inf if it never did.
+        occupancy_violation: At some step p_y > y_s with a centre distance to L or F
+            below p_m: the stricter criterion the safety analysis guarantees (SPEC 7).
+    """
+
+    collided: BoolB
+    collision_time: FloatB
+    collided_with: np.ndarray
+    success: BoolB
+    lane_change_time: FloatB
+    final_y: FloatB
+    min_gap_leader: FloatB
+    min_gap_follower: FloatB
+    occupancy_violation: BoolB
+
+    @staticmethod
+    def concat(parts: list[Outcome]) -> Outcome:
+        """Stack outcomes of consecutive chunks."""
+        names = Outcome.__dataclass_fields__
+        return Outcome(**{n: np.concatenate([getattr(p, n) for p in parts]) for n in names})
+
+    def take(self, idx: np.ndarray | slice) -> Outcome:
+        """The sub-batch at ``idx``."""
+        names = Outcome.__dataclass_fields__
+        return Outcome(**{n: getattr(self, n)[idx] for n in names})
+
+
+@dataclass(frozen=True, slots=True)
+class Trajectory:
+    """Recorded time series of a rollout.
+
+    Attributes:
+        t: (T+1,) times [s].
+        states: Mapping from each state field to a (T+1, B) array.
+        ax: (T, B) applied ego longitudinal acceleration (step mean) [m/s^2].
+        ay: (T, B) applied ego lateral acceleration (step mean) [m/s^2].
+        al: (T, B) L's acceleration [m/s^2].
+        af: (T, B) F's acceleration [m/s^2].
+        alive: (T+1, B) whether the scenario was still running at each time.
+        info: Planner diagnostics, each (T, B) (e.g. ``decision``, ``mode``).
+    """
+
+    t: FloatB
+    states: dict[str, FloatB]
+    ax: FloatB
+    ay: FloatB
+    al: FloatB
+    af: FloatB
+    alive: BoolB
+    info: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class RolloutResult:
+    """Outcome and (optionally) the recorded trajectory of a rollout."""
+
+    outcome: Outcome
+    traj: Trajectory | None
+
+
+def traffic_accels(
+    s: TrafficState, t: float, leader: Behavior, follower: Behavior, cfg: SimConfig,
+    v_m_leader: FloatB,
+) -> tuple[FloatB, FloatB]:
+    """Accelerations of L and F at state ``s`` and time ``t`` (SPEC 2.2, 2.3).
+
+    Returns:
+        (a_l, a_f), each (B,) [m/s^2]; for replayed rows it is the log's slope.
+    """
+    phys, idm = cfg.physics, cfg.idm
+    al = _role_accel(s, t, leader, cfg, is_leader=True, v_m=v_m_leader)
+    af = _role_accel(s, t, follower, cfg, is_leader=False, v_m=None)
+    del phys, idm
+    return al, af
+
+
+def _role_accel(
+    s: TrafficState, t: float, b: Behavior, cfg: SimConfig, *, is_leader: bool,
+    v_m: FloatB | None,
+) -> FloatB:
+    kinds = b.kind
+    # Fast paths for homogeneous batches (the common case).
+    k0 = int(kinds[0]) if kinds.size else 0
+    homogeneous = bool(np.all(kinds == k0)) if kinds.size else True
+    if homogeneous and k0 in (Kind.CONSTANT, Kind.SCHEDULE):
+        return b.schedule_accel(t)
+    if homogeneous and k0 == Kind.IDM:
+        return _idm_role(s, b, cfg, is_leader, v_m)
+    if homogeneous and k0 == Kind.TRAJECTORY:
+        return b.replay(t)[2]
+    a = np.zeros(s.batch)
+    sched = (kinds == Kind.CONSTANT) | (kinds == Kind.SCHEDULE)
+    if np.any(sched):
+        a = np.where(sched, b.schedule_accel(t), a)
+    if np.any(kinds == Kind.IDM):
+        a = np.where(kinds == Kind.IDM, _idm_role(s, b, cfg, is_leader, v_m), a)
+    if np.any(kinds == Kind.TRAJECTORY):
+        a = np.where(kinds == Kind.TRAJECTORY, b.replay(t)[2], a)
+    return a
+
+
+def _idm_role(
+    s: TrafficState, b: Behavior, cfg: SimConfig, is_leader: bool, v_m: FloatB | None
+) -> FloatB:
+    with np.errstate(invalid="ignore"):
+        if is_leader:
+            assert v_m is not None
+            return idm_accel(
+                np.full(s.batch, np.inf), s.vxl, s.vxl, v_m, b.h_s, b.t_g, cfg.idm
+            )
+        return follower_idm_accel(
+            s.x, s.vx, s.xl, s.vxl, s.xf, s.vxf, b.mode, b.h_s, b.t_g,
+            cfg.physics.l_v, cfg.idm,
+        )
+
+
+def _overlap(s: TrafficState, w_l: float, w_v: float, l_v: float) -> tuple[BoolB, BoolB]:
+    """Rectangle overlap of E with L and with F (SPEC 7): |Δx| < l_v and |y − w_l| < w_v."""
+    lat = np.abs(s.y - w_l) < w_v
+    return lat & (np.abs(s.xl - s.x) < l_v), lat & (np.abs(s.x - s.xf) < l_v)
+
+
+def rollout(
+    planner: Planner | Callable[[Observation], object],
+    scenarios: ScenarioBatch,
+    *,
+    record: bool = True,
+    chunk_size: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> RolloutResult:
+    """Simulate every scenario of the batch for the config's horizon (SPEC 2, 7).
+
+    Args:
+        planner: A :class:`~safin.types.Planner`; called once per step on the whole
+            (chunk of the) batch. ``planner.reset(B)`` is called first if it exists.
+        scenarios: Initial states, driver models and config.
+        record: Keep the full time series (memory ~ 100 bytes x T x B).
+        chunk_size: Simulate the batch in chunks of this many scenarios (bounded
+            memory, cache-friendly); the planner is reset for every chunk. None: one
+            chunk.
+        progress: Called with the number of scenarios finished after each chunk.
+
+    Returns:
+        The per-scenario :class:`Outcome`, and the :class:`Trajectory` if recorded.
+    """
+    b = scenarios.batch
+    if chunk_size is None or chunk_size >= b:
+        res = _rollout_chunk(planner, scenarios, record)
+        if progress is not None:
+            progress(b)
+        return res
+    if chunk_size <= 0:
+        raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+    outcomes, trajs = [], []
+    for start in range(0, b, chunk_size):
+        part = _rollout_chunk(planner, scenarios.take(slice(start, start + chunk_size)), record)
+        outcomes.append(part.outcome)
+        if part.traj is not None:
+            trajs.append(part.traj)
+        if progress is not None:
+            progress(min(chunk_size, b - start))
+    traj = _concat_traj(trajs) if record else None
+    return RolloutResult(Outcome.concat(outcomes), traj)
+
+
+def _concat_traj(parts: list[Trajectory]) -> Trajectory:
+    keys = parts[0].info.keys()
+    return Trajectory(
+        t=parts[0].t,
+        states={f: np.concatenate([p.states[f] for p in parts], axis=1) for f in STATE_FIELDS},
+        ax=np.concatenate([p.ax for p in parts], axis=1),
+        ay=np.concatenate([p.ay for p in parts], axis=1),
+        al=np.concatenate([p.al for p in parts], axis=1),
+        af=np.concatenate([p.af for p in parts], axis=1),
+        alive=np.concatenate([p.alive for p in parts], axis=1),
+        info={k: np.concatenate([p.info[k] for p in parts], axis=1) for k in keys},
+    )
+
+
+def _rollout_chunk(
+    planner: Planner | Callable[[Observation], object], sc: ScenarioBatch, record: bool
+) -> RolloutResult:
+    cfg, phys = sc.cfg, sc.cfg.physics
+    dt, n_steps = cfg.dt, cfg.n_steps
+    w_l, w_v, l_v, y_s, p_m = phys.w_l, phys.w_v, phys.l_v, phys.y_s, phys.p_m
+    border = phys.y_border
+    b = sc.batch
+    s = sc.state0
+    leader, follower = sc.leader, sc.follower
+    v_m_leader = np.where(np.isnan(leader.v_m), s.vxl, leader.v_m)
+    f_mode = np.where(follower.kind == Kind.IDM, follower.mode, NOT_IDM).astype(np.int8)
+    replay_l = leader.kind == Kind.TRAJECTORY
+    replay_f = follower.kind == Kind.TRAJECTORY
+    any_replay_l, any_replay_f = bool(replay_l.any()), bool(replay_f.any())
+
+    reset = getattr(planner, "reset", None)
+    if callable(reset):
+        reset(b)
+
+    # Metrics accumulators, (B,).
+    hit_l, hit_f = _overlap(s, w_l, w_v, l_v)
+    collided = hit_l | hit_f
+    collision_time = np.where(collided, 0.0, np.nan)
+    collided_with = np.where(hit_l, 1, np.where(hit_f, 2, 0)).astype(np.int8)
+    alive = ~collided
+    in_target = s.y > w_l - w_v
+    min_gl = np.where(in_target, s.xl - s.x, np.inf)
+    min_gf = np.where(in_target, s.x - s.xf, np.inf)
+    occ = (s.y > y_s) & ((np.abs(s.xl - s.x) < p_m) | (np.abs(s.x - s.xf) < p_m))
+    lct = np.full(b, np.nan)
+
+    if record:
+        rec_states = {f: np.empty((n_steps + 1, b)) for f in STATE_FIELDS}
+        for f in STATE_FIELDS:
+            rec_states[f][0] = getattr(s, f)
+        rec_ax = np.zeros((n_steps, b))
+        rec_ay = np.zeros((n_steps, b))
+        rec_al = np.zeros((n_steps, b))
+        rec_af = np.zeros((n_steps, b))
+        rec_alive = np.empty((n_steps + 1, b), dtype=bool)
+        rec_alive[0] = alive
+        rec_info: dict[str, np.ndarray] = {}
+
+    for k in range(n_steps):
+        t = k * dt
+        al, af = traffic_accels(s, t, leader, follower, cfg, v_m_leader)
+        obs = Observation(state=s, t=t, af=af, al=al, f_mode=f_mode)
+        out = planner(obs)
+        if isinstance(out, PlanStep):
+            ax, ay = np.asarray(out.ax, dtype=np.float64), np.asarray(out.ay, dtype=np.float64)
+            if out.command is not None:
+                x, vx, y, vy = integrate_command(s.x, s.vx, s.y, s.vy, out.command)
+            else:
+                x, vx = integrate_clipped(s.x, s.vx, ax, dt)
+                y, vy = integrate(s.y, s.vy, ay, dt)
+            info = out.info
+        else:
+            ax_, ay_ = out  # type: ignore[misc]
+            ax = np.broadcast_to(np.asarray(ax_, dtype=np.float64), (b,))
+            ay = np.broadcast_to(np.asarray(ay_, dtype=np.float64), (b,))
+            x, vx = integrate_clipped(s.x, s.vx, ax, dt)
+            y, vy = integrate(s.y, s.vy, ay, dt)
+            info = {}
+        if not (np.all(np.isfinite(ax)) and np.all(np.isfinite(ay))):
+            bad = int(np.argmax(~(np.isfinite(ax) & np.isfinite(ay))))
+            raise ValueError(f"planner returned a non-finite action at t={t:g} s (row {bad})")
+        xl, vxl = integrate_clipped(s.xl, s.vxl, al, dt)
+        xf, vxf = integrate_clipped(s.xf, s.vxf, af, dt)
+        t_next = (k + 1) * dt
+        if any_replay_l:
+            rx, rv, _ = leader.replay(t_next)
+            xl, vxl = np.where(replay_l, rx, xl), np.where(replay_l, rv, vxl)
+        if any_replay_f:
+            rx, rv, _ = follower.replay(t_next)
+            xf, vxf = np.where(replay_f, rx, xf), np.where(replay_f, rv, vxf)
+        new = TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+        y_prev = s.y
+        s = new.where(alive, s)
+
+        # Metrics at t_{k+1} for the scenarios that were alive during the step.
+        hit_l, hit_f = _overlap(s, w_l, w_v, l_v)
+        hit = (hit_l | hit_f) & alive
+        if np.any(hit):
+            collision_time = np.where(hit, t_next, collision_time)
+            collided_with = np.where(
+                hit, np.where(hit_l, 1, 2), collided_with
+            ).astype(np.int8)
+            collided |= hit
+        crossed = alive & (y_prev < border) & (s.y >= border)
+        lct = np.where(crossed, t_next, lct)
+        in_target = alive & (s.y > w_l - w_v)
+        min_gl = np.where(in_target, np.minimum(min_gl, s.xl - s.x), min_gl)
+        min_gf = np.where(in_target, np.minimum(min_gf, s.x - s.xf), min_gf)
+        occ |= alive & (s.y > y_s) & (
+            (np.abs(s.xl - s.x) < p_m) | (np.abs(s.x - s.xf) < p_m)
+        )
+        if record:
+            for f in STATE_FIELDS:
+                rec_states[f][k + 1] = getattr(s, f)
+            rec_ax[k] = np.where(alive, ax, np.nan)
+            rec_ay[k] = np.where(alive, ay, np.nan)
+            rec_al[k] = al
+            rec_af[k] = af
+            for key, val in info.items():
+                if key not in rec_info:
+                    arr = np.asarray(val)
+                    rec_info[key] = np.zeros((n_steps, b), dtype=arr.dtype)
+                rec_info[key][k] = val
+        alive = alive & ~hit
+        if record:
+            rec_alive[k + 1] = alive
+
+    success = ~collided & (s.y >= border)
+    outcome = Outcome(
+        collided=collided,
+        collision_time=collision_time,
+        collided_with=collided_with,
+        success=success,
+        lane_change_time=np.where(success, lct, np.nan),
+        final_y=s.y.copy(),
+        min_gap_leader=min_gl,
+        min_gap_follower=min_gf,
+        occupancy_violation=occ,
+    )
+    traj = None
+    if record:
+        traj = Trajectory(
+            t=np.arange(n_steps + 1) * dt,
+            states=rec_states,
+            ax=rec_ax,
+            ay=rec_ay,
+            al=rec_al,
+            af=rec_af,
+            alive=rec_alive,
+            info=rec_info,
+        )
+    return RolloutResult(outcome, traj)
