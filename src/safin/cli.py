@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import NoReturn
 
 __all__ = ["UsageError", "main"]
@@ -56,12 +55,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help()
             return 2
         return handler(args)
-    except (UsageError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as e:
+    except (
+        UsageError,
+        ValueError,
+        FileNotFoundError,
+        IsADirectoryError,
+        PermissionError,
+    ) as e:
         msg = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
         print(f"safin: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("safin: interrupted (completed work is kept; rerun to resume)", file=sys.stderr)
+        print(
+            "safin: interrupted (completed work is kept; rerun to resume)",
+            file=sys.stderr,
+        )
         return 130
 
 

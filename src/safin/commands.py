@@ -64,10 +64,18 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 def _add_simulate(sub: Any) -> None:
     p = sub.add_parser("simulate", help="run one scenario file (or a JSON-lines batch)")
     p.add_argument("scenario", nargs="?", help="scenario JSON file (SPEC 11.1)")
-    p.add_argument("--batch", metavar="SCENARIOS.jsonl", help="one scenario object a line")
+    p.add_argument(
+        "--batch", metavar="SCENARIOS.jsonl", help="one scenario object a line"
+    )
     _planner_arg(p)
-    p.add_argument("--out", metavar="RESULT.json", help="write the result (JSON; JSON lines with --batch)")
-    p.add_argument("--plot", metavar="FIG.png", help="draw the run (first scenario with --batch)")
+    p.add_argument(
+        "--out",
+        metavar="RESULT.json",
+        help="write the result (JSON; JSON lines with --batch)",
+    )
+    p.add_argument(
+        "--plot", metavar="FIG.png", help="draw the run (first scenario with --batch)"
+    )
     p.set_defaults(handler=_cmd_simulate)
 
 

@@ -63,10 +63,14 @@ class Physics:
         positive = ("w_l", "w_v", "l_v", "a_x_a", "a_x_d", "a_x_f_a", "a_x_f_d")
         for name in (*positive, "a_y_plan", "a_y_evasion"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"params.{name}: must be > 0, got {getattr(self, name)}")
+                raise ValueError(
+                    f"params.{name}: must be > 0, got {getattr(self, name)}"
+                )
         for name in ("p_m", "a_th", "tol"):
             if getattr(self, name) < 0:
-                raise ValueError(f"params.{name}: must be >= 0, got {getattr(self, name)}")
+                raise ValueError(
+                    f"params.{name}: must be >= 0, got {getattr(self, name)}"
+                )
         if self.w_v >= self.w_l:
             raise ValueError(
                 f"params.w_v: vehicle width {self.w_v} must be below lane width {self.w_l}"
@@ -125,7 +129,12 @@ class IDMConfig:
         b: Comfortable deceleration b of IDM [m/s^2] (paper: a_{x,d}).
         delta: Free-road exponent δ [-].
         min_gap: Floor on the bumper gap s [m].
-        min_v_m: Floor on the desired speed v_m [m/s].
+        min_v_m: Floor on the desired speed v_m [m/s]. SPEC 2.3 floors it at 0.1 m/s;
+            with the paper's v_m = v_lead that makes an F behind a stopped vehicle
+            chatter between −6 and +3.8 m/s² and creep to a stop 27 m short of it
+            (SPEC 10.6). A floor of 1 m/s removes the chatter and stops F at h_s
+            (tests/sim/test_idm.py); it changes nothing while the leader moves
+            faster than 1 m/s.
         a_min: Lower clip of the IDM output [m/s^2].
         a_max: Upper clip of the IDM output [m/s^2].
     """
@@ -134,7 +143,7 @@ class IDMConfig:
     b: float = 6.0  # [m/s^2]
     delta: float = 4.0  # [-]
     min_gap: float = 0.1  # [m]
-    min_v_m: float = 0.1  # [m/s]
+    min_v_m: float = 1.0  # [m/s]
     a_min: float = -6.0  # [m/s^2]
     a_max: float = 4.0  # [m/s^2]
 
@@ -159,9 +168,13 @@ class SimConfig:
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt: must be a positive finite number, got {self.dt!r}")
         if not (math.isfinite(self.horizon) and self.horizon > 0):
-            raise ValueError(f"horizon: must be positive and finite, got {self.horizon!r}")
+            raise ValueError(
+                f"horizon: must be positive and finite, got {self.horizon!r}"
+            )
         if self.horizon / self.dt > 1_000_000:
-            raise ValueError(f"horizon: {self.horizon} s is too many steps of {self.dt} s")
+            raise ValueError(
+                f"horizon: {self.horizon} s is too many steps of {self.dt} s"
+            )
 
     @property
     def n_steps(self) -> int:

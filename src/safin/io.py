@@ -83,7 +83,9 @@ def _fnum(v: float) -> float | None:
     return f if math.isfinite(f) else None
 
 
-def result_to_dict(res: RolloutResult, i: int, planner: str, name: str) -> dict[str, Any]:
+def result_to_dict(
+    res: RolloutResult, i: int, planner: str, name: str
+) -> dict[str, Any]:
     """Scenario ``i`` of a recorded rollout as a SPEC 11.2 RESULT object.
 
     Time series are aligned with ``t`` (T+1 values). Actions (``ax``, ``ay``,
@@ -101,7 +103,8 @@ def result_to_dict(res: RolloutResult, i: int, planner: str, name: str) -> dict[
 
     def action(a: np.ndarray) -> list[float | None]:
         vals: list[float | None] = [
-            _fnum(v) if alive else None for v, alive in zip(a[:, i], tr.alive[:-1, i], strict=True)
+            _fnum(v) if alive else None
+            for v, alive in zip(a[:, i], tr.alive[:-1, i], strict=True)
         ]
         return [*vals, None]
 
@@ -139,7 +142,9 @@ def result_to_dict(res: RolloutResult, i: int, planner: str, name: str) -> dict[
         ] + [None]
     if "mode" in tr.info:
         m = tr.info["mode"][:, i]
-        out["mode"] = [MODE_NAMES.get(int(v)) if a else None for v, a in zip(m, alive, strict=True)] + [None]
+        out["mode"] = [
+            MODE_NAMES.get(int(v)) if a else None for v, a in zip(m, alive, strict=True)
+        ] + [None]
     extra = [k for k in tr.info if k not in ("decision", "mode")]
     for k in extra:
         out.setdefault("info", {})[k] = [_clean(v) for v in tr.info[k][:, i]] + [None]
@@ -152,7 +157,10 @@ def git_commit() -> str | None:
     try:
         r = subprocess.run(
             ["git", "-C", str(here), "rev-parse", "HEAD"],
-            capture_output=True, text=True, timeout=5, check=False,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
         )
     except (OSError, subprocess.SubprocessError):
         return None

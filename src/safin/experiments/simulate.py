@@ -45,10 +45,15 @@ def simulate_files(
 
     All inputs are validated and all scenarios simulated before anything is written.
     """
-    batches = [load_scenario_file(scenario)] if scenario is not None else load_scenario_lines(batch)  # type: ignore[arg-type]
+    if scenario is not None:
+        batches = [load_scenario_file(scenario)]
+    elif batch is not None:
+        batches = load_scenario_lines(batch)
+    else:
+        raise ValueError("give a scenario file or a batch file")
     runs = run_scenarios(batches, planner, assess)
     results = []
-    for (res, row, group) in runs:
+    for res, row, group in runs:
         name = group.names[row] if group.names else f"scenario-{row}"
         results.append(result_to_dict(res, row, planner, name))
     if plot is not None:
@@ -57,9 +62,16 @@ def simulate_files(
         res, row, group = runs[0]
         assert res.traj is not None
         r0 = results[0]
-        status = "collision" if r0["collided"] else ("success" if r0["success"] else "no lane change")
+        status = (
+            "collision"
+            if r0["collided"]
+            else ("success" if r0["success"] else "no lane change")
+        )
         plot_scenario(
-            res.traj, row, group.cfg.physics, plot,
+            res.traj,
+            row,
+            group.cfg.physics,
+            plot,
             title=f"{r0['name']} - planner {planner} - {status}",
             collision_time=r0["collision_time"],
         )
@@ -76,7 +88,11 @@ def simulate_files(
         lct = r["lane_change_time"]
         return (
             f"{r['name']}: planner={planner} collided={r['collided']}"
-            + (f" at t={r['collision_time']:.1f}s with {r['collided_with']}" if r["collided"] else "")
+            + (
+                f" at t={r['collision_time']:.1f}s with {r['collided_with']}"
+                if r["collided"]
+                else ""
+            )
             + f" success={r['success']}"
             + (f" lane_change_time={lct:.1f}s" if lct is not None else "")
             + f" final_y={r['final_y']:.2f}m"

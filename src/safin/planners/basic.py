@@ -1,8 +1,8 @@
-"""Simple reference planners: lane keeping (the simplest baseline) and a feedback lane change."""
+"""Simple reference planners: lane keeping and a traffic-blind feedback lane change."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -47,7 +47,7 @@ class FeedbackLaneChange:
         k_v: Speed-matching gain [1/s].
     """
 
-    phys: Physics = Physics()
+    phys: Physics = field(default_factory=Physics)
     k_v: float = 0.5  # [1/s]
 
     def __call__(self, obs: Observation) -> tuple[FloatB, FloatB]:
@@ -56,7 +56,9 @@ class FeedbackLaneChange:
         a = p.a_y_plan
         rem = p.w_l - s.y  # (B,) remaining lateral distance [m]
         stop = s.vy * np.abs(s.vy) / (2 * a)  # (B,) signed stopping distance [m]
-        ay = np.where(rem - stop > 1e-3, a, np.where(rem - stop < -1e-3, -a, -s.vy / 0.1))
+        ay = np.where(
+            rem - stop > 1e-3, a, np.where(rem - stop < -1e-3, -a, -s.vy / 0.1)
+        )
         ay = np.clip(ay, -a, a)
         ax = np.clip(self.k_v * (s.vxl - s.vx), -p.a_x_d, p.a_x_a)
         return ax, ay

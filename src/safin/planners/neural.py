@@ -73,7 +73,7 @@ ASSESSOR_FILE = "assessor.safetensors"
 PLANNER_X_FILE = "planner_x.safetensors"
 PLANNER_Y_FILE = "planner_y.safetensors"
 
-_CHUNK = 4096  # rows per matmul: 4096 x 64 float32 = 1 MiB, stays in L2
+_CHUNK = 2048  # rows per matmul: 2048 x 64 float32 = 512 KiB, stays in L2 (measured best)
 _LAYER_KEY = re.compile(r"^layers\.(\d+)\.(weight|bias)$")
 _NORM_KEYS = ("input_mean", "input_std", "output_mean", "output_std")
 

@@ -32,7 +32,9 @@ def make_planner(
         ValueError: Unknown name or assessment.
     """
     if assess not in ASSESS_CHOICES:
-        raise ValueError(f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {assess!r}")
+        raise ValueError(
+            f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {assess!r}"
+        )
     if name == "lane-keep":
         from safin.planners.basic import LaneKeep
 
@@ -51,9 +53,11 @@ def make_planner(
         return load_shipped_planner()  # type: ignore[no-any-return]
     if name == "safin":
         from safin.planners.neural import load_shipped_planner
-        from safin.safety.supervisor import make_assessment, Supervisor
+        from safin.safety.supervisor import Supervisor, make_assessment
 
-        return Supervisor(load_shipped_planner(), phys, make_assessment(assess, phys), dt=dt)  # type: ignore[no-any-return]
+        return Supervisor(
+            load_shipped_planner(), phys, make_assessment(assess, phys), dt=dt
+        )  # type: ignore[no-any-return]
     if name.startswith("onnx:"):
         from safin.planners.onnx import OnnxPlanner
 

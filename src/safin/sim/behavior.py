@@ -148,7 +148,9 @@ class Behavior:
 
     @classmethod
     def schedule(
-        cls, times: Sequence[np.ndarray] | np.ndarray, accels: Sequence[np.ndarray] | np.ndarray
+        cls,
+        times: Sequence[np.ndarray] | np.ndarray,
+        accels: Sequence[np.ndarray] | np.ndarray,
     ) -> Behavior:
         """Piecewise-constant accelerations: ``accels[i][k]`` from ``times[i][k]`` on.
 
@@ -252,9 +254,16 @@ class Behavior:
         tt, xx, vv = self.traj_t, self.traj_x, self.traj_vx
         m = tt.shape[1]
         b = tt.shape[0]
-        rows = np.arange(b)
         if m == 1:
             return xx[:, 0].copy(), vv[:, 0].copy(), np.zeros(b)
+        with np.errstate(invalid="ignore"):  # rows that do not replay are all +inf
+            return self._replay(t, tt, xx, vv)
+
+    @staticmethod
+    def _replay(
+        t: float, tt: FloatB, xx: FloatB, vv: FloatB
+    ) -> tuple[FloatB, FloatB, FloatB]:
+        rows = np.arange(tt.shape[0])
         n_valid = np.sum(np.isfinite(tt), axis=1)  # (B,)
         i = np.sum(tt <= t + 1e-9, axis=1) - 1  # (B,) last sample at or before t
         i0 = np.clip(i, 0, np.maximum(n_valid - 2, 0))

@@ -11,10 +11,12 @@ import numpy as np
 
 from safin.types import EgoCommand, FloatB
 
-__all__ = ["integrate", "integrate_clipped", "integrate_command", "hold_command"]
+__all__ = ["hold_command", "integrate", "integrate_clipped", "integrate_command"]
 
 
-def integrate(p: FloatB, v: FloatB, a: FloatB, dt: float | FloatB) -> tuple[FloatB, FloatB]:
+def integrate(
+    p: FloatB, v: FloatB, a: FloatB, dt: float | FloatB
+) -> tuple[FloatB, FloatB]:
     """Exact double-integrator step with constant a (no speed clipping).
 
     Args:
@@ -72,7 +74,10 @@ def integrate_command(
     (:func:`integrate_clipped`), lateral ones without clipping.
 
     Args:
-        x, vx, y, vy: (B,) ego state.
+        x: (B,) ego longitudinal position [m].
+        vx: (B,) ego longitudinal speed [m/s].
+        y: (B,) ego lateral position [m].
+        vy: (B,) ego lateral speed [m/s].
         cmd: The in-step profile; phase end times are non-decreasing and end at dt.
 
     Returns:

@@ -82,9 +82,7 @@ def idm_accel(
     return np.clip(a, cfg.a_min, cfg.a_max)
 
 
-def follower_leader(
-    mode: np.ndarray, x: FloatB, xf: FloatB
-) -> BoolB:
+def follower_leader(mode: np.ndarray, x: FloatB, xf: FloatB) -> BoolB:
     """Whether F's IDM leader is the ego E (else L), per SPEC 2.3.
 
     A cautious F (mode 0) follows E while E is ahead of it (x > x_f); otherwise, and
@@ -117,11 +115,15 @@ def follower_idm_accel(
     """F's IDM acceleration with the paper's leader rule and v_m = v_lead (SPEC 2.3).
 
     Args:
-        x, vx: (B,) ego position [m] and speed [m/s].
-        xl, vxl: (B,) leader position [m] and speed [m/s].
-        xf, vxf: (B,) follower position [m] and speed [m/s].
+        x: (B,) ego position [m].
+        vx: (B,) ego speed [m/s].
+        xl: (B,) leader position [m].
+        vxl: (B,) leader speed [m/s].
+        xf: (B,) follower position [m].
+        vxf: (B,) follower speed [m/s].
         mode: (B,) F's mode (:data:`CAUTIOUS` or :data:`AGGRESSIVE`).
-        h_s, t_g: F's IDM parameters, (B,) or scalar.
+        h_s: F's IDM standstill gap, (B,) or scalar [m].
+        t_g: F's IDM time gap, (B,) or scalar [s].
         l_v: Vehicle length [m].
         cfg: IDM constants.
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -72,7 +73,9 @@ class Outcome:
     def concat(parts: list[Outcome]) -> Outcome:
         """Stack outcomes of consecutive chunks."""
         names = Outcome.__dataclass_fields__
-        return Outcome(**{n: np.concatenate([getattr(p, n) for p in parts]) for n in names})
+        return Outcome(
+            **{n: np.concatenate([getattr(p, n) for p in parts]) for n in names}
+        )
 
     def take(self, idx: np.ndarray | slice) -> Outcome:
         """The sub-batch at ``idx``."""
@@ -114,7 +117,11 @@ class RolloutResult:
 
 
 def traffic_accels(
-    s: TrafficState, t: float, leader: Behavior, follower: Behavior, cfg: SimConfig,
+    s: TrafficState,
+    t: float,
+    leader: Behavior,
+    follower: Behavior,
+    cfg: SimConfig,
     v_m_leader: FloatB,
 ) -> tuple[FloatB, FloatB]:
     """Accelerations of L and F at state ``s`` and time ``t`` (SPEC 2.2, 2.3).
@@ -130,7 +137,12 @@ def traffic_accels(
 
 
 def _role_accel(
-    s: TrafficState, t: float, b: Behavior, cfg: SimConfig, *, is_leader: bool,
+    s: TrafficState,
+    t: float,
+    b: Behavior,
+    cfg: SimConfig,
+    *,
+    is_leader: bool,
     v_m: FloatB | None,
 ) -> FloatB:
     kinds = b.kind
@@ -164,12 +176,23 @@ def _idm_role(
                 np.full(s.batch, np.inf), s.vxl, s.vxl, v_m, b.h_s, b.t_g, cfg.idm
             )
         return follower_idm_accel(
-            s.x, s.vx, s.xl, s.vxl, s.xf, s.vxf, b.mode, b.h_s, b.t_g,
-            cfg.physics.l_v, cfg.idm,
+            s.x,
+            s.vx,
+            s.xl,
+            s.vxl,
+            s.xf,
+            s.vxf,
+            b.mode,
+            b.h_s,
+            b.t_g,
+            cfg.physics.l_v,
+            cfg.idm,
         )
 
 
-def _overlap(s: TrafficState, w_l: float, w_v: float, l_v: float) -> tuple[BoolB, BoolB]:
+def _overlap(
+    s: TrafficState, w_l: float, w_v: float, l_v: float
+) -> tuple[BoolB, BoolB]:
     """Rectangle overlap of E with L and with F (SPEC 7): |Δx| < l_v and |y − w_l| < w_v."""
     lat = np.abs(s.y - w_l) < w_v
     return lat & (np.abs(s.xl - s.x) < l_v), lat & (np.abs(s.x - s.xf) < l_v)
@@ -208,7 +231,9 @@ def rollout(
         raise ValueError(f"chunk_size must be positive, got {chunk_size}")
     outcomes, trajs = [], []
     for start in range(0, b, chunk_size):
-        part = _rollout_chunk(planner, scenarios.take(slice(start, start + chunk_size)), record)
+        part = _rollout_chunk(
+            planner, scenarios.take(slice(start, start + chunk_size)), record
+        )
         outcomes.append(part.outcome)
         if part.traj is not None:
             trajs.append(part.traj)
@@ -222,7 +247,10 @@ def _concat_traj(parts: list[Trajectory]) -> Trajectory:
     keys = parts[0].info.keys()
     return Trajectory(
         t=parts[0].t,
-        states={f: np.concatenate([p.states[f] for p in parts], axis=1) for f in STATE_FIELDS},
+        states={
+            f: np.concatenate([p.states[f] for p in parts], axis=1)
+            for f in STATE_FIELDS
+        },
         ax=np.concatenate([p.ax for p in parts], axis=1),
         ay=np.concatenate([p.ay for p in parts], axis=1),
         al=np.concatenate([p.al for p in parts], axis=1),
@@ -282,7 +310,10 @@ def _rollout_chunk(
         obs = Observation(state=s, t=t, af=af, al=al, f_mode=f_mode)
         out = planner(obs)
         if isinstance(out, PlanStep):
-            ax, ay = np.asarray(out.ax, dtype=np.float64), np.asarray(out.ay, dtype=np.float64)
+            ax, ay = (
+                np.asarray(out.ax, dtype=np.float64),
+                np.asarray(out.ay, dtype=np.float64),
+            )
             if out.command is not None:
                 x, vx, y, vy = integrate_command(s.x, s.vx, s.y, s.vy, out.command)
             else:
@@ -290,7 +321,8 @@ def _rollout_chunk(
                 y, vy = integrate(s.y, s.vy, ay, dt)
             info = out.info
         else:
-            ax_, ay_ = out  # type: ignore[misc]
+            pair = cast("tuple[np.typing.ArrayLike, np.typing.ArrayLike]", out)
+            ax_, ay_ = pair
             ax = np.broadcast_to(np.asarray(ax_, dtype=np.float64), (b,))
             ay = np.broadcast_to(np.asarray(ay_, dtype=np.float64), (b,))
             x, vx = integrate_clipped(s.x, s.vx, ax, dt)
@@ -298,7 +330,9 @@ def _rollout_chunk(
             info = {}
         if not (np.all(np.isfinite(ax)) and np.all(np.isfinite(ay))):
             bad = int(np.argmax(~(np.isfinite(ax) & np.isfinite(ay))))
-            raise ValueError(f"planner returned a non-finite action at t={t:g} s (row {bad})")
+            raise ValueError(
+                f"planner returned a non-finite action at t={t:g} s (row {bad})"
+            )
         xl, vxl = integrate_clipped(s.xl, s.vxl, al, dt)
         xf, vxf = integrate_clipped(s.xf, s.vxf, af, dt)
         t_next = (k + 1) * dt
@@ -317,17 +351,19 @@ def _rollout_chunk(
         hit = (hit_l | hit_f) & alive
         if np.any(hit):
             collision_time = np.where(hit, t_next, collision_time)
-            collided_with = np.where(
-                hit, np.where(hit_l, 1, 2), collided_with
-            ).astype(np.int8)
+            collided_with = np.where(hit, np.where(hit_l, 1, 2), collided_with).astype(
+                np.int8
+            )
             collided |= hit
         crossed = alive & (y_prev < border) & (s.y >= border)
         lct = np.where(crossed, t_next, lct)
         in_target = alive & (s.y > w_l - w_v)
         min_gl = np.where(in_target, np.minimum(min_gl, s.xl - s.x), min_gl)
         min_gf = np.where(in_target, np.minimum(min_gf, s.x - s.xf), min_gf)
-        occ |= alive & (s.y > y_s) & (
-            (np.abs(s.xl - s.x) < p_m) | (np.abs(s.x - s.xf) < p_m)
+        occ |= (
+            alive
+            & (s.y > y_s)
+            & ((np.abs(s.xl - s.x) < p_m) | (np.abs(s.x - s.xf) < p_m))
         )
         if record:
             for f in STATE_FIELDS:
@@ -360,7 +396,7 @@ def _rollout_chunk(
     traj = None
     if record:
         traj = Trajectory(
-            t=np.arange(n_steps + 1) * dt,
+            t=np.arange(n_steps + 1, dtype=np.float64) * dt,
             states=rec_states,
             ax=rec_ax,
             ay=rec_ay,

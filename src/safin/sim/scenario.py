@@ -122,9 +122,14 @@ class ScenarioBatch:
             raise ValueError("concat of no scenario batches")
         cfg = parts[0].cfg
         if any(p.cfg != cfg for p in parts):
-            raise ValueError("cannot concatenate scenario batches with different configs")
+            raise ValueError(
+                "cannot concatenate scenario batches with different configs"
+            )
         state = TrafficState(
-            *(np.concatenate([getattr(p.state0, f) for p in parts]) for f in STATE_FIELDS)
+            *(
+                np.concatenate([getattr(p.state0, f) for p in parts])
+                for f in STATE_FIELDS
+            )
         )
         names = None
         if all(p.names is not None for p in parts):
@@ -139,7 +144,9 @@ class ScenarioBatch:
         )
 
 
-def _sample_block(cls: int, spec: ClassSpec, seed: int, block: int) -> dict[str, np.ndarray]:
+def _sample_block(
+    cls: int, spec: ClassSpec, seed: int, block: int
+) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(np.random.SeedSequence([seed, cls, block]))
     n = SAMPLE_BLOCK
     # The draw order is part of the reproducibility contract: do not reorder.
@@ -188,10 +195,14 @@ def sample_class(
         raise ValueError(f"n and start must be >= 0, got n={n}, start={start}")
     cfg = cfg or SimConfig()
     first, last = start // SAMPLE_BLOCK, (start + n - 1) // SAMPLE_BLOCK
-    blocks = [_sample_block(cls, spec, seed, b) for b in range(first, last + 1)] if n else []
+    blocks = (
+        [_sample_block(cls, spec, seed, b) for b in range(first, last + 1)] if n else []
+    )
     off = start - first * SAMPLE_BLOCK
     cols = {
-        k: np.concatenate([b[k] for b in blocks])[off : off + n] if blocks else np.zeros(0)
+        k: np.concatenate([b[k] for b in blocks])[off : off + n]
+        if blocks
+        else np.zeros(0)
         for k in ("a_l", "dp", "dp_f", "vx", "vxl", "vxf", "aggr", "h_s", "t_g")
     }
     zeros = np.zeros(n)
@@ -229,20 +240,35 @@ _BEHAVIOR_KEYS = {
 }
 
 
-def _keys(obj: Any, where: str, required: set[str], optional: set[str] = frozenset()) -> None:  # type: ignore[assignment]
+def _keys(
+    obj: Any, where: str, required: set[str], optional: set[str] | None = None
+) -> None:
     if not isinstance(obj, Mapping):
-        raise ScenarioError(f"{where or 'scenario'}: expected an object, got {type(obj).__name__}")
+        raise ScenarioError(
+            f"{where or 'scenario'}: expected an object, got {type(obj).__name__}"
+        )
     for k in obj:
-        if k not in required and k not in optional:
-            allowed = ", ".join(sorted(required | optional))
-            raise ScenarioError(f"{where + '.' if where else ''}{k}: unknown key (allowed: {allowed})")
+        if k not in required and k not in (optional or set()):
+            allowed = ", ".join(sorted(required | (optional or set())))
+            raise ScenarioError(
+                f"{where + '.' if where else ''}{k}: unknown key (allowed: {allowed})"
+            )
     for k in sorted(required):
         if k not in obj:
-            raise ScenarioError(f"{where + '.' if where else ''}{k}: missing required field")
+            raise ScenarioError(
+                f"{where + '.' if where else ''}{k}: missing required field"
+            )
 
 
-def _num(obj: Mapping[str, Any], key: str, where: str, *, lo: float | None = None,
-         hi: float | None = None, strict_lo: bool = False) -> float:
+def _num(
+    obj: Mapping[str, Any],
+    key: str,
+    where: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    strict_lo: bool = False,
+) -> float:
     name = f"{where}.{key}" if where else key
     v = obj[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -251,18 +277,29 @@ def _num(obj: Mapping[str, Any], key: str, where: str, *, lo: float | None = Non
     if not math.isfinite(v):
         raise ScenarioError(f"{name}: must be finite, got {v}")
     if lo is not None and (v <= lo if strict_lo else v < lo):
-        raise ScenarioError(f"{name}: must be {'>' if strict_lo else '>='} {lo:g}, got {v:g}")
+        raise ScenarioError(
+            f"{name}: must be {'>' if strict_lo else '>='} {lo:g}, got {v:g}"
+        )
     if hi is not None and v > hi:
         raise ScenarioError(f"{name}: must be <= {hi:g}, got {v:g}")
     return v
 
 
-def _num_list(obj: Mapping[str, Any], key: str, where: str, *, lo: float | None = None,
-              hi: float | None = None, min_len: int = 1) -> np.ndarray:
+def _num_list(
+    obj: Mapping[str, Any],
+    key: str,
+    where: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    min_len: int = 1,
+) -> np.ndarray:
     name = f"{where}.{key}"
     v = obj[key]
     if not isinstance(v, list):
-        raise ScenarioError(f"{name}: expected a list of numbers, got {type(v).__name__}")
+        raise ScenarioError(
+            f"{name}: expected a list of numbers, got {type(v).__name__}"
+        )
     if len(v) < min_len:
         raise ScenarioError(f"{name}: needs at least {min_len} value(s), got {len(v)}")
     out = np.empty(len(v))
@@ -285,7 +322,9 @@ def _increasing(a: np.ndarray, name: str) -> None:
         raise ScenarioError(f"{name}[{i}]: times must be strictly increasing")
 
 
-def _parse_behavior(obj: Any, where: str, x0: float, v0: float, phys: Physics) -> Behavior:
+def _parse_behavior(
+    obj: Any, where: str, x0: float, v0: float, phys: Physics
+) -> Behavior:
     if not isinstance(obj, Mapping):
         raise ScenarioError(f"{where}: expected an object, got {type(obj).__name__}")
     if "type" not in obj:
@@ -305,11 +344,13 @@ def _parse_behavior(obj: Any, where: str, x0: float, v0: float, phys: Physics) -
         mode = obj["mode"]
         if mode not in ("cautious", "aggressive"):
             raise ScenarioError(
-                f"{where}.mode: expected \"cautious\" or \"aggressive\", got {json.dumps(mode)}"
+                f'{where}.mode: expected "cautious" or "aggressive", got {json.dumps(mode)}'
             )
         h_s = _num(obj, "h_s", where, lo=0.0, strict_lo=True)
         t_g = _num(obj, "t_g", where, lo=0.0, strict_lo=True)
-        v_m = _num(obj, "v_m", where, lo=0.0, strict_lo=True) if "v_m" in obj else np.nan
+        v_m = (
+            _num(obj, "v_m", where, lo=0.0, strict_lo=True) if "v_m" in obj else np.nan
+        )
         code = AGGRESSIVE if mode == "aggressive" else CAUTIOUS
         return Behavior.idm([code], [h_s], [t_g], [v_m])
     if kind == "schedule":
@@ -329,7 +370,9 @@ def _parse_behavior(obj: Any, where: str, x0: float, v0: float, phys: Physics) -
         raise ScenarioError(f"{where}: t, x and vx must have the same length")
     _increasing(t, f"{where}.t")
     if abs(t[0]) > 1e-9:
-        raise ScenarioError(f"{where}.t[0]: a trajectory must start at t = 0, got {t[0]:g}")
+        raise ScenarioError(
+            f"{where}.t[0]: a trajectory must start at t = 0, got {t[0]:g}"
+        )
     if abs(x[0] - x0) > 1e-6 or abs(vx[0] - v0) > 1e-6:
         raise ScenarioError(
             f"{where}.x[0]: the trajectory must start at the vehicle's x and vx "
@@ -345,7 +388,12 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
         ScenarioError: On unknown keys, missing fields, wrong types, non-finite or
             impossible values; the one-line message names the field.
     """
-    _keys(obj, "", {"ego", "leader", "follower"}, _TOP_KEYS - {"ego", "leader", "follower"})
+    _keys(
+        obj,
+        "",
+        {"ego", "leader", "follower"},
+        _TOP_KEYS - {"ego", "leader", "follower"},
+    )
     name = obj.get("name", "scenario")
     if not isinstance(name, str):
         raise ScenarioError(f"name: expected a string, got {json.dumps(name)}")
@@ -357,9 +405,15 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
     except (ValueError, TypeError) as e:
         raise ScenarioError(str(e).splitlines()[0]) from None
     dt = _num(obj, "dt", "", lo=0.0, strict_lo=True, hi=10.0) if "dt" in obj else 0.1
-    horizon = _num(obj, "horizon", "", lo=0.0, strict_lo=True, hi=3600.0) if "horizon" in obj else 10.0
+    horizon = (
+        _num(obj, "horizon", "", lo=0.0, strict_lo=True, hi=3600.0)
+        if "horizon" in obj
+        else 10.0
+    )
     if abs(horizon / dt - round(horizon / dt)) > 1e-6:
-        raise ScenarioError(f"horizon: must be a whole number of steps of dt={dt:g}, got {horizon:g}")
+        raise ScenarioError(
+            f"horizon: must be a whole number of steps of dt={dt:g}, got {horizon:g}"
+        )
     cfg = SimConfig(dt=dt, horizon=horizon, physics=phys)
 
     ego = obj["ego"]
@@ -374,7 +428,11 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
         _keys(v, role, _VEH_KEYS)
         x = _num(v, "x", role)
         vx = _num(v, "vx", role, lo=0.0)
-        vehicles[role] = (x, vx, _parse_behavior(v["behavior"], f"{role}.behavior", x, vx, phys))
+        vehicles[role] = (
+            x,
+            vx,
+            _parse_behavior(v["behavior"], f"{role}.behavior", x, vx, phys),
+        )
     (xl, vxl, bl), (xf, vxf, bf) = vehicles["leader"], vehicles["follower"]
     if xl - xf < phys.l_v:
         raise ScenarioError(
@@ -383,9 +441,11 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
         )
     if bl.kind[0] == Kind.IDM and bl.mode[0] == CAUTIOUS:
         raise ScenarioError(
-            "leader.behavior.mode: an IDM leader drives on a free road; use \"aggressive\""
+            'leader.behavior.mode: an IDM leader drives on a free road; use "aggressive"'
         )
-    state = TrafficState.from_arrays(x=ex, y=ey, vx=evx, vy=evy, xl=xl, vxl=vxl, xf=xf, vxf=vxf)
+    state = TrafficState.from_arrays(
+        x=ex, y=ey, vx=evx, vy=evy, xl=xl, vxl=vxl, xf=xf, vxf=vxf
+    )
     return ScenarioBatch(state, bl, bf, cfg, np.zeros(1, dtype=np.int8), (name,))
 
 
@@ -393,7 +453,9 @@ def _read_json(text: str, where: str) -> Any:
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
-        raise ScenarioError(f"{where}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+        raise ScenarioError(
+            f"{where}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})"
+        ) from None
 
 
 def load_scenario_file(path: str | Path) -> ScenarioBatch:
@@ -426,18 +488,25 @@ def load_scenario_lines(path: str | Path) -> list[ScenarioBatch]:
             out.append(parse_scenario(_read_json(line, where)))
         except ScenarioError as e:
             msg = str(e)
-            raise ScenarioError(msg if msg.startswith(where) else f"{where}: {msg}") from None
+            raise ScenarioError(
+                msg if msg.startswith(where) else f"{where}: {msg}"
+            ) from None
     if not out:
         raise ScenarioError(f"{p}: no scenarios in file")
     return out
 
 
-def group_by_config(batches: Iterable[ScenarioBatch]) -> list[tuple[list[int], ScenarioBatch]]:
+def group_by_config(
+    batches: Iterable[ScenarioBatch],
+) -> list[tuple[list[int], ScenarioBatch]]:
     """Group one-row batches by config; returns (original indices, stacked batch) pairs."""
     groups: dict[SimConfig, list[tuple[int, ScenarioBatch]]] = {}
     for i, b in enumerate(batches):
         groups.setdefault(b.cfg, []).append((i, b))
-    return [([i for i, _ in g], ScenarioBatch.concat([b for _, b in g])) for g in groups.values()]
+    return [
+        ([i for i, _ in g], ScenarioBatch.concat([b for _, b in g]))
+        for g in groups.values()
+    ]
 
 
 def _behavior_to_dict(b: Behavior, i: int) -> dict[str, Any]:
@@ -470,7 +539,9 @@ def _behavior_to_dict(b: Behavior, i: int) -> dict[str, Any]:
     }
 
 
-def scenario_to_dict(batch: ScenarioBatch, i: int, name: str | None = None) -> dict[str, Any]:
+def scenario_to_dict(
+    batch: ScenarioBatch, i: int, name: str | None = None
+) -> dict[str, Any]:
     """Row ``i`` of a batch as a SPEC 11.1 scenario object (inverse of parse_scenario)."""
     s = batch.state0
     defaults = Physics().to_dict()
@@ -480,9 +551,22 @@ def scenario_to_dict(batch: ScenarioBatch, i: int, name: str | None = None) -> d
         "name": nm,
         "dt": batch.cfg.dt,
         "horizon": batch.cfg.horizon,
-        "ego": {"x": float(s.x[i]), "y": float(s.y[i]), "vx": float(s.vx[i]), "vy": float(s.vy[i])},
-        "leader": {"x": float(s.xl[i]), "vx": float(s.vxl[i]), "behavior": _behavior_to_dict(batch.leader, i)},
-        "follower": {"x": float(s.xf[i]), "vx": float(s.vxf[i]), "behavior": _behavior_to_dict(batch.follower, i)},
+        "ego": {
+            "x": float(s.x[i]),
+            "y": float(s.y[i]),
+            "vx": float(s.vx[i]),
+            "vy": float(s.vy[i]),
+        },
+        "leader": {
+            "x": float(s.xl[i]),
+            "vx": float(s.vxl[i]),
+            "behavior": _behavior_to_dict(batch.leader, i),
+        },
+        "follower": {
+            "x": float(s.xf[i]),
+            "vx": float(s.vxf[i]),
+            "behavior": _behavior_to_dict(batch.follower, i),
+        },
     }
     if params:
         out["params"] = params

@@ -71,7 +71,10 @@ class TrafficState:
         if extra:
             raise ValueError(f"unknown state fields: {', '.join(extra)}")
         parts = np.broadcast_arrays(
-            *(np.atleast_1d(np.asarray(arrays[f], dtype=np.float64)) for f in STATE_FIELDS)
+            *(
+                np.atleast_1d(np.asarray(arrays[f], dtype=np.float64))
+                for f in STATE_FIELDS
+            )
         )
         return cls(*(np.ascontiguousarray(p) for p in parts))
 
@@ -144,6 +147,4 @@ class Observation:
         v_{x,f}).
         """
         s = self.state
-        return np.stack(
-            [s.y, s.vx, s.vy, s.xl - s.x, s.vxl, s.x - s.xf, s.vxf], axis=1
-        )
+        return np.stack([s.y, s.vx, s.vy, s.xl - s.x, s.vxl, s.x - s.xf, s.vxf], axis=1)

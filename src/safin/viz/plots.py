@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -15,7 +16,7 @@ __all__ = ["plot_scenario", "plot_snapshots"]
 DECISION_COLORS = ("tab:green", "tab:orange", "tab:red")
 
 
-def _mpl():  # type: ignore[no-untyped-def]
+def _mpl() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,15 +39,24 @@ def _car(ax, x: float, y: float, phys: Physics, color: str, label: str) -> None:
 
     ax.add_patch(
         Rectangle(
-            (x - phys.l_v / 2, y - phys.w_v / 2), phys.l_v, phys.w_v,
-            facecolor=color, edgecolor="k", lw=0.8, zorder=3,
+            (x - phys.l_v / 2, y - phys.w_v / 2),
+            phys.l_v,
+            phys.w_v,
+            facecolor=color,
+            edgecolor="k",
+            lw=0.8,
+            zorder=3,
         )
     )
     ax.text(x, y, label, ha="center", va="center", fontsize=7, color="w", zorder=4)
 
 
 def plot_snapshots(
-    axes: Sequence[object], traj: Trajectory, i: int, phys: Physics, times: Sequence[float]
+    axes: Sequence[object],
+    traj: Trajectory,
+    i: int,
+    phys: Physics,
+    times: Sequence[float],
 ) -> None:
     """Top-down snapshots of scenario ``i`` at ``times`` into ``axes`` (paper Fig. 3)."""
     st = traj.states
@@ -79,8 +89,12 @@ def plot_scenario(
     plt = _mpl()
     fig = plt.figure(figsize=(11, 6.2), constrained_layout=True)
     gs = fig.add_gridspec(2, 4, height_ratios=[1, 1.4])
-    t_end = float(collision_time) if collision_time is not None and np.isfinite(collision_time) else float(traj.t[-1])
-    times = np.linspace(0.0, t_end, 4)
+    t_end = (
+        float(collision_time)
+        if collision_time is not None and np.isfinite(collision_time)
+        else float(traj.t[-1])
+    )
+    times = [float(v) for v in np.linspace(0.0, t_end, 4)]
     snap_axes = [fig.add_subplot(gs[0, j]) for j in range(4)]
     plot_snapshots(snap_axes, traj, i, phys, times)
     ax_y = fig.add_subplot(gs[1, :2])
@@ -95,7 +109,9 @@ def plot_scenario(
         d = traj.info["decision"][:, i]
         for k in range(d.shape[0]):
             if alive[k]:
-                ax_y.axvspan(t[k], t[k + 1], color=DECISION_COLORS[int(d[k])], alpha=0.18, lw=0)
+                ax_y.axvspan(
+                    t[k], t[k + 1], color=DECISION_COLORS[int(d[k])], alpha=0.18, lw=0
+                )
     ax_y.set_xlabel("t [s]")
     ax_y.set_ylabel("lateral position y [m]")
     ax_y.legend(fontsize=7, loc="lower right")

@@ -1,0 +1,611 @@
+"""Training of the planners NN_x, NN_y (SPEC 3.1) and the assessor (SPEC 3.2) in torch.
+
+The training loop reads top to bottom (CleanRL style): load columns as float32 numpy,
+standardise inputs and targets with training-split statistics, shuffle indices per
+epoch with a generator seeded by (seed, epoch), take mini-batches by
+``torch.from_numpy(X[idx])`` (no DataLoader), Adam on the MSE, evaluate the validation
+RMSE after every epoch, stop early after ``patience`` epochs without improvement, and
+write a checkpoint every epoch.
+
+A checkpoint (``checkpoint.pt``) holds tensors-only state dicts and plain numbers:
+models, optimizers, best models so far, epoch, torch RNG state and early-stopping
+counters; it is written with ``torch.save`` and read with ``weights_only=True``. An
+interrupted run started again with the same arguments resumes from it and ends with the
+same weights as an uninterrupted run (shuffling depends only on (seed, epoch)).
+
+At the end the best weights go to ``<name>.safetensors`` (read by
+:mod:`safin.planners.neural` with numpy only) with ``<name>.json`` beside it: config,
+input/output normalisation, data fingerprint, validation metrics, safin version.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safin.learning.assessor_data import FEATURE_COLUMNS, TARGET_COLUMNS
+from safin.planners.neural import (
+    ASSESSOR_FEATURES,
+    ASSESSOR_FILE,
+    MLP,
+    PLANNER_FEATURES,
+    PLANNER_X_FILE,
+    PLANNER_Y_FILE,
+    save_mlp,
+)
+
+__all__ = [
+    "ASSESSOR_TRAIN",
+    "PLANNER_COLUMNS",
+    "PLANNER_TRAIN",
+    "TrainConfig",
+    "load_planner_data",
+    "planner_features",
+    "train_assessor",
+    "train_planners",
+]
+
+PLANNER_COLUMNS = ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf", "ax", "ay")
+"""Columns a planner-data shard must have (state of SPEC 11.1 order + MPC action)."""
+
+CHECKPOINT = "checkpoint.pt"
+
+
+@dataclass(frozen=True, slots=True)
+class TrainConfig:
+    """Hyper-parameters of one training run (SPEC 3.1 / 3.2)."""
+
+    hidden: tuple[int, ...] = (64, 64, 64)
+    """Hidden layer widths (ReLU); SPEC 3.1: 64×64×64 planners, 64×64 assessor."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    batch_size: int = 1024
+    """Mini-batch rows."""
+    epochs: int = 20
+    """Maximum number of epochs."""
+    val_fraction: float = 0.1
+    """Fraction of rows held out for validation (a seeded random split)."""
+    patience: int = 4
+    """Stop after this many epochs without a validation improvement."""
+    min_delta: float = 1e-4
+    """Relative validation-loss decrease that counts as an improvement."""
+    seed: int = 0
+    """Seed of torch (initialisation) and numpy (split, shuffling)."""
+    threads: int = 2
+    """torch intra-op threads (the dev machine has 2 cores)."""
+    max_rows: int | None = None
+    """Use only the first this many rows (None: all)."""
+    eval_batch: int = 65536
+    """Rows per forward pass when evaluating the validation split."""
+    progress: bool = True
+    """Show a tqdm progress bar per epoch."""
+
+    def __post_init__(self) -> None:
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden: need >= 1 positive widths, got {self.hidden}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"lr: must be positive, got {self.lr}")
+        for name in ("batch_size", "epochs", "threads", "eval_batch"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"val_fraction: must be in (0, 1), got {self.val_fraction}")
+        if self.patience < 1:
+            raise ValueError(f"patience: must be >= 1, got {self.patience}")
+        if self.max_rows is not None and self.max_rows < 2:
+            raise ValueError(f"max_rows: must be >= 2, got {self.max_rows}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form."""
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+
+PLANNER_TRAIN = TrainConfig(hidden=(64, 64, 64))
+"""SPEC 3.1 planner settings: 7 → 64 → 64 → 64 → 1, Adam 1e-3, batch 1024, 20 epochs."""
+ASSESSOR_TRAIN = TrainConfig(hidden=(64, 64))
+"""SPEC 3.2 assessor settings: 5 → 64 → 64 → 2."""
+
+
+# ------------------------------------------------------------------------------------
+# data
+
+
+def _shard_paths(data_dir: Path) -> tuple[list[Path], str]:
+    """Parquet shards of a planner-data directory and a fingerprint of the data.
+
+    Shards are those listed under ``shards`` in ``manifest.json`` when present, else
+    every ``*.parquet`` file (sorted). The fingerprint is the SHA-256 of the manifest,
+    or of the shard names, sizes and row counts.
+    """
+    import pyarrow.parquet as pq
+
+    mpath = data_dir / "manifest.json"
+    paths: list[Path] = []
+    if mpath.is_file():
+        raw = mpath.read_bytes()
+        try:
+            manifest = json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{mpath}: invalid JSON ({exc})") from exc
+        for s in manifest.get("shards", []) if isinstance(manifest, dict) else []:
+            name = s["file"] if isinstance(s, dict) else str(s)
+            paths.append(data_dir / name)
+        if paths:
+            return paths, hashlib.sha256(raw).hexdigest()
+    paths = sorted(data_dir.glob("*.parquet"))
+    if not paths:
+        raise ValueError(f"{data_dir}: no Parquet shards found")
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(f"{p.name}:{p.stat().st_size}:{pq.ParquetFile(p).metadata.num_rows};".encode())
+    return paths, h.hexdigest()
+
+
+def planner_features(cols: dict[str, np.ndarray]) -> np.ndarray:
+    """The 7 planner inputs of SPEC 3.1 from state columns, as (B, 7) float64.
+
+    Columns (p_y, v_x, v_y, Δp_l = x_l − x, v_{x,l}, Δp_f = x − x_f, v_{x,f}); the same
+    as :meth:`safin.sim.state.Observation.features`.
+    """
+    x = np.asarray(cols["x"], dtype=np.float64)
+    return np.stack(
+        [
+            cols["y"],
+            cols["vx"],
+            cols["vy"],
+            np.asarray(cols["xl"], dtype=np.float64) - x,
+            cols["vxl"],
+            x - np.asarray(cols["xf"], dtype=np.float64),
+            cols["vxf"],
+        ],
+        axis=1,
+    ).astype(np.float64)
+
+
+def load_planner_data(
+    data_dir: str | Path, max_rows: int | None = None
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """Load planner data as float32 features and targets, shard by shard.
+
+    Args:
+        data_dir: Directory of Parquet shards with columns :data:`PLANNER_COLUMNS`.
+        max_rows: Read at most this many rows (None: all).
+
+    Returns:
+        X: (N, 7) float32 features (:data:`PLANNER_FEATURES`); Y: (N, 2) float32
+        targets (a_x, a_y) [m/s^2]; the data fingerprint.
+
+    Raises:
+        ValueError: No shards, a missing column or a non-finite value (names the file).
+    """
+    import pyarrow.parquet as pq
+
+    d = Path(data_dir)
+    if not d.is_dir():
+        raise ValueError(f"{d}: data directory not found")
+    paths, fingerprint = _shard_paths(d)
+    counts = []
+    for p in paths:
+        try:
+            counts.append(pq.ParquetFile(p).metadata.num_rows)
+        except Exception as exc:  # pyarrow raises several error types
+            raise ValueError(f"{p}: cannot read Parquet shard ({exc})") from exc
+    total = sum(counts) if max_rows is None else min(sum(counts), max_rows)
+    X = np.empty((total, len(PLANNER_FEATURES)), dtype=np.float32)
+    Y = np.empty((total, 2), dtype=np.float32)
+    row = 0
+    for p, count in zip(paths, counts, strict=True):
+        if row >= total:
+            break
+        table = pq.read_table(p)
+        missing = [c for c in PLANNER_COLUMNS if c not in table.column_names]
+        if missing:
+            raise ValueError(f"{p}: missing columns {', '.join(missing)}")
+        take = min(count, total - row)
+        cols = {c: table.column(c).to_numpy()[:take].astype(np.float64) for c in PLANNER_COLUMNS}
+        feats = planner_features(cols)
+        targets = np.stack([cols["ax"], cols["ay"]], axis=1)
+        if not (np.all(np.isfinite(feats)) and np.all(np.isfinite(targets))):
+            raise ValueError(f"{p}: contains non-finite values")
+        X[row : row + take] = feats
+        Y[row : row + take] = targets
+        row += take
+    return X, Y, fingerprint
+
+
+# ------------------------------------------------------------------------------------
+# the generic loop
+
+
+def _torch() -> Any:
+    import torch
+
+    return torch
+
+
+def _make_model(n_in: int, hidden: Sequence[int], n_out: int) -> Any:
+    """A torch MLP whose state dict uses the names of :mod:`safin.planners.neural`."""
+    torch = _torch()
+    nn = torch.nn
+
+    class TorchMLP(nn.Module):  # type: ignore[misc]
+        def __init__(self) -> None:
+            super().__init__()
+            sizes = [n_in, *hidden, n_out]
+            self.layers = nn.ModuleList(
+                nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True)
+            )
+
+        def forward(self, x: Any) -> Any:
+            for layer in self.layers[:-1]:
+                x = torch.relu(layer(x))
+            return self.layers[-1](x)
+
+    return TorchMLP()
+
+
+def _split(n: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A seeded random train/validation split of row indices (sorted)."""
+    perm = np.random.default_rng([cfg.seed, 0x5A1F]).permutation(n)
+    n_val = max(1, round(n * cfg.val_fraction))
+    if n - n_val < 1:
+        raise ValueError(f"data: {n} rows are too few for a validation split")
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+def _stats(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (floored) per column, in float64, chunked to save memory."""
+    n = a.shape[0]
+    s = np.zeros(a.shape[1])
+    s2 = np.zeros(a.shape[1])
+    for i in range(0, n, 1 << 20):
+        c = a[i : i + (1 << 20)].astype(np.float64)
+        s += c.sum(axis=0)
+        s2 += (c * c).sum(axis=0)
+    mean = s / n
+    std = np.sqrt(np.maximum(s2 / n - mean**2, 0.0))
+    return mean, np.where(std > 1e-6, std, 1.0)
+
+
+def _predict(model: Any, X: np.ndarray, rows: np.ndarray, batch: int) -> np.ndarray:
+    """Standardised predictions of ``model`` on ``X[rows]`` as float32 numpy."""
+    torch = _torch()
+    outs = []
+    with torch.no_grad():
+        for i in range(0, rows.shape[0], batch):
+            xb = torch.from_numpy(X[rows[i : i + batch]])
+            outs.append(model(xb).numpy())
+    return np.concatenate(outs)
+
+
+def _save_atomic(obj: Any, path: Path) -> None:
+    torch = _torch()
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _train_models(
+    *,
+    X: np.ndarray,
+    Y: np.ndarray,
+    heads: Sequence[tuple[str, Sequence[int]]],
+    out_dir: Path,
+    cfg: TrainConfig,
+    fingerprint: str,
+    input_names: Sequence[str],
+    output_names: Sequence[str],
+    stop_after: int | None,
+    extra_metrics: Any = None,
+) -> dict[str, dict[str, Any]]:
+    """Train one MLP per head on shared mini-batches; export the best of each.
+
+    Args:
+        X: (N, n_in) float32 inputs in physical units.
+        Y: (N, n_y) float32 targets in physical units.
+        heads: (file stem, target column indices into Y) per model.
+        out_dir: Where checkpoint, weights and JSON go.
+        cfg: Hyper-parameters.
+        fingerprint: Data fingerprint (checked on resume).
+        input_names: Names of X's columns (for the JSON).
+        output_names: Names of Y's columns (for the JSON).
+        stop_after: Stop (as if interrupted) after this many epochs in this call.
+        extra_metrics: Optional f(head_index, physical predictions on val rows,
+            val rows) -> dict of extra metrics.
+
+    Returns:
+        The JSON metadata of each head, by stem.
+    """
+    from tqdm import tqdm
+
+    from safin import __version__
+
+    torch = _torch()
+    torch.set_num_threads(cfg.threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+
+    # --- data: split, standardise (training-split statistics) ------------------------
+    train_rows, val_rows = _split(X.shape[0], cfg)
+    x_mean, x_std = _stats(X[train_rows])
+    y_mean, y_std = _stats(Y[train_rows])
+    Xs = X  # standardised in place (X is ours: built by the loader)
+    for i in range(0, Xs.shape[0], 1 << 20):
+        Xs[i : i + (1 << 20)] = (Xs[i : i + (1 << 20)] - x_mean) / x_std
+    Ys = ((Y - y_mean) / y_std).astype(np.float32)
+
+    # --- models and optimisers (seeded) ----------------------------------------------
+    torch.manual_seed(cfg.seed)
+    models = [_make_model(X.shape[1], cfg.hidden, len(cols)) for _, cols in heads]
+    optims = [torch.optim.Adam(m.parameters(), lr=cfg.lr) for m in models]
+    best_states = [{k: v.clone() for k, v in m.state_dict().items()} for m in models]
+    best_val = [math.inf] * len(heads)
+    best_epoch = [-1] * len(heads)
+    bad_epochs = [0] * len(heads)
+    stopped = [False] * len(heads)
+    history: list[list[float]] = [[] for _ in heads]
+    start_epoch = 0
+    elapsed_before = 0.0
+    config_json = json.dumps(cfg.to_dict(), sort_keys=True)
+
+    # --- resume ----------------------------------------------------------------------
+    ckpt_path = out_dir / CHECKPOINT
+    if ckpt_path.is_file():
+        ck = torch.load(ckpt_path, weights_only=True)
+        if ck["config"] != config_json or ck["fingerprint"] != fingerprint:
+            raise ValueError(
+                f"{ckpt_path}: checkpoint is from another config or data; "
+                "delete it or use another out_dir"
+            )
+        for k, (m, o) in enumerate(zip(models, optims, strict=True)):
+            m.load_state_dict(ck["models"][k])
+            o.load_state_dict(ck["optims"][k])
+        best_states = list(ck["best_states"])
+        best_val = [float(v) for v in ck["best_val"]]
+        best_epoch = [int(v) for v in ck["best_epoch"]]
+        bad_epochs = [int(v) for v in ck["bad_epochs"]]
+        stopped = [bool(v) for v in ck["stopped"]]
+        history = [[float(v) for v in h] for h in ck["history"]]
+        start_epoch = int(ck["epoch"]) + 1
+        elapsed_before = float(ck["elapsed_s"])
+        torch.set_rng_state(ck["torch_rng"])
+
+    # --- epochs ----------------------------------------------------------------------
+    loss_fn = torch.nn.functional.mse_loss
+    targets = [np.ascontiguousarray(Ys[:, list(cols)]) for _, cols in heads]
+    epochs_this_call = 0
+    for epoch in range(start_epoch, cfg.epochs):
+        if all(stopped) or (stop_after is not None and epochs_this_call >= stop_after):
+            break
+        order = train_rows[np.random.default_rng([cfg.seed, epoch]).permutation(train_rows.size)]
+        for m, s in zip(models, stopped, strict=True):
+            m.train(not s)
+        bar = tqdm(
+            range(0, order.size, cfg.batch_size),
+            desc=f"epoch {epoch + 1}/{cfg.epochs}",
+            disable=not cfg.progress,
+            leave=False,
+        )
+        for i in bar:
+            idx = order[i : i + cfg.batch_size]
+            xb = torch.from_numpy(Xs[idx])
+            for k, (m, o) in enumerate(zip(models, optims, strict=True)):
+                if stopped[k]:
+                    continue
+                yb = torch.from_numpy(targets[k][idx])
+                o.zero_grad(set_to_none=True)
+                loss = loss_fn(m(xb), yb)
+                loss.backward()
+                o.step()
+        # validation (standardised MSE, averaged over the head's outputs)
+        for k, m in enumerate(models):
+            if stopped[k]:
+                continue
+            m.eval()
+            pred = _predict(m, Xs, val_rows, cfg.eval_batch)
+            val = float(np.mean((pred - targets[k][val_rows]) ** 2))
+            history[k].append(val)
+            if val < best_val[k] * (1.0 - cfg.min_delta):
+                best_val[k], best_epoch[k], bad_epochs[k] = val, epoch, 0
+                best_states[k] = {n: v.clone() for n, v in m.state_dict().items()}
+            else:
+                bad_epochs[k] += 1
+                stopped[k] = bad_epochs[k] >= cfg.patience
+        if cfg.progress:
+            bar.write(
+                f"epoch {epoch + 1}: val MSE (standardised) "
+                + ", ".join(f"{heads[k][0]}={history[k][-1]:.5f}" for k in range(len(heads)))
+            )
+        _save_atomic(
+            {
+                "config": config_json,
+                "fingerprint": fingerprint,
+                "epoch": epoch,
+                "models": [m.state_dict() for m in models],
+                "optims": [o.state_dict() for o in optims],
+                "best_states": best_states,
+                "best_val": best_val,
+                "best_epoch": best_epoch,
+                "bad_epochs": bad_epochs,
+                "stopped": stopped,
+                "history": history,
+                "torch_rng": torch.get_rng_state(),
+                "elapsed_s": elapsed_before + time.perf_counter() - t_start,
+            },
+            ckpt_path,
+        )
+        epochs_this_call += 1
+    else:
+        epoch = cfg.epochs  # loop ran to the end
+    finished = all(stopped) or start_epoch + epochs_this_call >= cfg.epochs
+    if not finished:
+        return {}
+
+    # --- export ----------------------------------------------------------------------
+    elapsed = elapsed_before + time.perf_counter() - t_start
+    meta_all: dict[str, dict[str, Any]] = {}
+    for k, (stem, cols) in enumerate(heads):
+        state = best_states[k]
+        n_layers = len(cfg.hidden) + 1
+        cols_l = list(cols)
+        mlp = MLP(
+            [state[f"layers.{i}.weight"].numpy() for i in range(n_layers)],
+            [state[f"layers.{i}.bias"].numpy() for i in range(n_layers)],
+            x_mean.astype(np.float32),
+            x_std.astype(np.float32),
+            y_mean[cols_l].astype(np.float32),
+            y_std[cols_l].astype(np.float32),
+            name=stem,
+        )
+        # validation metrics in physical units, with the exported numpy network
+        pred = mlp(X_phys_rows(Xs, val_rows, x_mean, x_std)).astype(np.float64)
+        truth = Y[val_rows][:, cols_l].astype(np.float64)
+        rmse = np.sqrt(np.mean((pred - truth) ** 2, axis=0))
+        metrics: dict[str, Any] = {
+            "val_rmse": {output_names[c]: float(r) for c, r in zip(cols_l, rmse, strict=True)},
+            "val_mse_standardised": best_val[k],
+            "best_epoch": best_epoch[k] + 1,
+            "epochs_run": len(history[k]),
+            "history_val_mse_standardised": history[k],
+        }
+        if extra_metrics is not None:
+            metrics.update(extra_metrics(k, pred, val_rows))
+        meta: dict[str, Any] = {
+            "name": stem,
+            "safin_version": __version__,
+            "architecture": {"sizes": list(mlp.sizes), "activation": "relu"},
+            "inputs": list(input_names),
+            "outputs": [output_names[c] for c in cols_l],
+            "config": cfg.to_dict(),
+            "normalization": {
+                "input_mean": x_mean.tolist(),
+                "input_std": x_std.tolist(),
+                "output_mean": y_mean[cols_l].tolist(),
+                "output_std": y_std[cols_l].tolist(),
+            },
+            "data": {
+                "fingerprint_sha256": fingerprint,
+                "rows": int(X.shape[0]),
+                "train_rows": int(train_rows.size),
+                "val_rows": int(val_rows.size),
+            },
+            "metrics": metrics,
+            "training_time_s": round(elapsed, 2),
+            "torch_version": str(torch.__version__),
+        }
+        save_mlp(mlp, out_dir / f"{stem}.safetensors")
+        text = json.dumps(meta, indent=2) + "\n"
+        tmp = out_dir / f"{stem}.json.tmp{os.getpid()}"
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, out_dir / f"{stem}.json")
+        meta_all[stem] = meta
+    return meta_all
+
+
+def X_phys_rows(Xs: np.ndarray, rows: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """Rows of the standardised matrix back in physical units (float32)."""
+    return (Xs[rows].astype(np.float64) * std + mean).astype(np.float32)
+
+
+# ------------------------------------------------------------------------------------
+# public entry points
+
+
+def train_planners(
+    data_dir: str | Path,
+    out_dir: str | Path,
+    cfg: TrainConfig = PLANNER_TRAIN,
+    stop_after: int | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Train NN_x and NN_y (SPEC 3.1) on MPC data; write planner_{x,y}.safetensors/json.
+
+    Both networks see the same mini-batches; each has its own Adam and early stopping.
+
+    Args:
+        data_dir: Parquet shards with columns :data:`PLANNER_COLUMNS` (and optional
+            ``manifest.json`` listing them under ``shards``).
+        out_dir: Output directory (checkpoint, weights, JSON).
+        cfg: Hyper-parameters.
+        stop_after: Stop after this many epochs in this call (an interruption; run
+            again to resume). None: run to the end.
+
+    Returns:
+        The JSON metadata by file stem; empty if stopped before the end.
+    """
+    X, Y, fingerprint = load_planner_data(data_dir, cfg.max_rows)
+    return _train_models(
+        X=X,
+        Y=Y,
+        heads=[(Path(PLANNER_X_FILE).stem, [0]), (Path(PLANNER_Y_FILE).stem, [1])],
+        out_dir=Path(out_dir),
+        cfg=cfg,
+        fingerprint=fingerprint,
+        input_names=PLANNER_FEATURES,
+        output_names=("a_x", "a_y"),
+        stop_after=stop_after,
+    )
+
+
+def train_assessor(
+    data_dir: str | Path,
+    out_dir: str | Path,
+    cfg: TrainConfig = ASSESSOR_TRAIN,
+    stop_after: int | None = None,
+) -> dict[str, Any]:
+    """Train the assessor 5 → 64 → 64 → 2 (SPEC 3.2); write assessor.safetensors/json.
+
+    Targets are ``a1_mean``, ``a0_mean`` (the mean over IDM parameters, see
+    :mod:`safin.learning.assessor_data`). The JSON also reports the validation RMSE
+    against the single-sample a_1, a_0 (which includes the IDM-parameter spread).
+
+    Args:
+        data_dir: Directory written by
+            :func:`safin.learning.assessor_data.synthesize_assessor_data`.
+        out_dir: Output directory.
+        cfg: Hyper-parameters.
+        stop_after: As in :func:`train_planners`.
+
+    Returns:
+        The JSON metadata; empty if stopped before the end.
+    """
+    from safin.learning.assessor_data import load_assessor_data
+
+    d = Path(data_dir)
+    cols, _ = load_assessor_data(d, (*FEATURE_COLUMNS, *TARGET_COLUMNS, "a1", "a0"))
+    fingerprint = hashlib.sha256((d / "manifest.json").read_bytes()).hexdigest()
+    n = cols[FEATURE_COLUMNS[0]].shape[0]
+    if cfg.max_rows is not None:
+        n = min(n, cfg.max_rows)
+    X = np.stack([cols[c][:n] for c in FEATURE_COLUMNS], axis=1).astype(np.float32)
+    Y = np.stack([cols[c][:n] for c in TARGET_COLUMNS], axis=1).astype(np.float32)
+    single = np.stack([cols["a1"][:n], cols["a0"][:n]], axis=1)
+
+    def extra(_k: int, pred: np.ndarray, val_rows: np.ndarray) -> dict[str, Any]:
+        r = np.sqrt(np.mean((pred - single[val_rows]) ** 2, axis=0))
+        return {"val_rmse_vs_single_sample": {"a1": float(r[0]), "a0": float(r[1])}}
+
+    meta = _train_models(
+        X=X,
+        Y=Y,
+        heads=[(Path(ASSESSOR_FILE).stem, [0, 1])],
+        out_dir=Path(out_dir),
+        cfg=cfg,
+        fingerprint=fingerprint,
+        input_names=ASSESSOR_FEATURES,
+        output_names=("a1", "a0"),
+        stop_after=stop_after,
+        extra_metrics=extra,
+    )
+    return meta.get(Path(ASSESSOR_FILE).stem, {})
