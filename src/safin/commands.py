@@ -79,6 +79,103 @@ def _add_simulate(sub: Any) -> None:
     p.set_defaults(handler=_cmd_simulate)
 
 
+# ----------------------------------------------------------------------- reproduce
+
+
+def _int_list(value: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {value!r}"
+        ) from None
+
+
+def _float_list(value: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {value!r}"
+        ) from None
+
+
+def _str_list(value: str) -> tuple[str, ...]:
+    return tuple(v.strip() for v in value.split(",") if v.strip())
+
+
+def _positive_int(value: str) -> int:
+    try:
+        v = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a positive integer, got {value!r}"
+        ) from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value!r}")
+    return v
+
+
+def _cmd_reproduce(a: argparse.Namespace) -> int:
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} exists and is not a directory")
+    if a.what == "table1":
+        from safin.experiments.table1 import DEFAULT_METHODS, Table1Config, run_table1
+
+        cfg = Table1Config(
+            n=a.n if a.n is not None else 200_000,
+            seed=a.seed,
+            classes=a.classes or (1, 2, 3, 4),
+            methods=a.methods or DEFAULT_METHODS,
+            a_y_evasion=a.a_y_evasion or (2.0,),
+            jobs=a.jobs,
+        )
+        run_table1(cfg, out, progress=not a.quiet)
+        print(f"wrote {out / 'table1.csv'} and {out / 'table1.md'}")
+        return 0
+    raise UsageError(f"reproduce {a.what}: not available in this build")
+
+
+def _add_reproduce(sub: Any) -> None:
+    p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
+    p.add_argument("what", choices=("table1", "table2", "figures", "realworld", "all"))
+    p.add_argument(
+        "--n",
+        type=_positive_int,
+        default=None,
+        help="simulations per class (default: the paper's 200,000)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    p.add_argument(
+        "--out", default="results", help="output directory (default: results)"
+    )
+    p.add_argument(
+        "--classes", type=_int_list, default=None, help="e.g. 1,3 (default: all four)"
+    )
+    p.add_argument(
+        "--methods",
+        type=_str_list,
+        default=None,
+        help="e.g. mpc,nn,safin (default: mpc,nn,safin,safin-aggressive,safin-oracle)",
+    )
+    p.add_argument(
+        "--a-y-evasion",
+        type=_float_list,
+        default=None,
+        help="evasion lateral limits to run SafIn under, e.g. 1,2 (default: 2)",
+    )
+    p.add_argument(
+        "--jobs", type=int, default=0, help="worker processes (default: one per core)"
+    )
+    p.add_argument(
+        "--data", default=None, help="realworld: directory of NGSIM/CommonRoad files"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(handler=_cmd_reproduce)
+
+
 def register(sub: Any) -> None:
     """Add every sub-command to the ``safin`` parser."""
     _add_simulate(sub)
+    _add_reproduce(sub)

@@ -72,6 +72,7 @@ __all__ = [
     "extract_events",
     "extract_events_from_recordings",
     "find_events",
+    "map_offset",
     "points_in_polygon",
     "project_onto_polyline",
     "recording_from_commonroad",
@@ -270,15 +271,72 @@ def _join(lines: Sequence[FloatN]) -> FloatN:
     return np.concatenate(parts, axis=0)
 
 
-def recording_from_commonroad(scenario: RoadScenario) -> Recording:
+def _offset_polyline(line: FloatN, delta: float) -> FloatN:
+    """``line`` moved ``delta`` to its left (negative: right), vertex by vertex [m]."""
+    seg = np.diff(line, axis=0)
+    seg = seg / np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12)
+    tangent = np.concatenate([seg[:1], seg[:-1] + seg[1:], seg[-1:]], axis=0)
+    tangent = tangent / np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)  # (P, 2) left normal
+    return np.asarray(line + delta * normal)
+
+
+def _shift_lanelets(lanelets: Sequence[Lanelet], delta: float) -> tuple[Lanelet, ...]:
+    return tuple(
+        Lanelet(
+            id=ll.id,
+            left=_offset_polyline(ll.left, delta),
+            right=_offset_polyline(ll.right, delta),
+            center=_offset_polyline(ll.center, delta),
+            adj_left=ll.adj_left,
+            adj_right=ll.adj_right,
+            successors=ll.successors,
+            predecessors=ll.predecessors,
+        )
+        for ll in lanelets
+    )
+
+
+def map_offset(scenario: RoadScenario) -> float:
+    """Median lateral offset of the recorded vehicles from their lanelets' centres [m].
+
+    Positive when vehicles drive left of the centre lines. On the US-101 files the
+    OpenStreetMap lanelets sit 0.3-0.7 m left of the NGSIM trajectories (vehicles
+    drive right of centre in every file), enough to shift crossing times by about
+    half a second; :func:`recording_from_commonroad` can move the lanelets by it.
+    """
+    d_all = []
+    for tr in scenario.tracks:
+        pts = np.stack([tr.x, tr.y], axis=1)
+        ids = assign_lanelets(scenario.lanelets, pts)
+        for ll in scenario.lanelets:
+            m = ids == ll.id
+            if np.any(m):
+                d_all.append(project_onto_polyline(ll.center, pts[m])[1])
+    return float(np.median(np.concatenate(d_all))) if d_all else 0.0
+
+
+def recording_from_commonroad(scenario: RoadScenario, *, register: bool = True) -> Recording:
     """Give every sample of every track its lane (a chain of lanelets).
 
     Args:
         scenario: A scenario read by :func:`safin.integrations.commonroad.read_commonroad`.
+        register: First move every lanelet sideways by :func:`map_offset`, so that
+            the median vehicle drives on its lane's centre line (corrects a constant
+            misregistration between map and trajectories).
 
     Returns:
         A :class:`Recording` whose lane ids are the first lanelet id of each chain.
     """
+    if register:
+        delta = map_offset(scenario)
+        scenario = RoadScenario(
+            name=scenario.name,
+            source=scenario.source,
+            dt=scenario.dt,
+            lanelets=_shift_lanelets(scenario.lanelets, delta),
+            tracks=scenario.tracks,
+        )
     by_id = {ll.id: ll for ll in scenario.lanelets}
     chains = _lanelet_chains(scenario.lanelets)
     lane_of: dict[int, int] = {}
@@ -510,35 +568,57 @@ def _at(tr: Track, steps: IntN, global_step: int) -> int | None:
     return None
 
 
+@dataclass(frozen=True, eq=False)
+class _TimeIndex:
+    """All samples of a recording sorted by global step, for lookups by time."""
+
+    step: IntN  # (M,) global step of each sample, sorted
+    track: IntN  # (M,) track index
+    sample: IntN  # (M,) sample index within the track
+    lane: IntN  # (M,) lane id
+
+    @staticmethod
+    def build(rec: Recording, steps: Sequence[IntN]) -> _TimeIndex:
+        st = np.concatenate(steps) if steps else np.zeros(0, dtype=np.int64)
+        tk = np.concatenate(
+            [np.full(s.shape[0], j, dtype=np.int64) for j, s in enumerate(steps)]
+        )
+        sm = np.concatenate([np.arange(s.shape[0], dtype=np.int64) for s in steps])
+        ln = np.concatenate([np.asarray(tr.lane, dtype=np.int64) for tr in rec.tracks])
+        order = np.argsort(st, kind="stable")
+        return _TimeIndex(st[order], tk[order], sm[order], ln[order])
+
+    def at(self, gstep: int) -> slice:
+        lo, hi = np.searchsorted(self.step, [gstep, gstep + 1])
+        return slice(int(lo), int(hi))
+
+
 def _neighbours_in_lane(
-    rec: Recording, steps: list[IntN], ego: int, lane: int, gstep: int, s_ref: FloatN
+    rec: Recording, index: _TimeIndex, steps: Sequence[IntN], ego: int, lane: int,
+    gstep: int, ref: FloatN,
 ) -> tuple[int | None, int | None]:
     """Nearest vehicles ahead of and behind E in ``lane`` at global step ``gstep``.
 
-    ``s_ref`` is unused beyond its line: all positions are projected onto it.
+    "Ahead" compares the arc lengths of the projections onto ``ref``.
     """
     tr_e = rec.tracks[ego]
     ie = _at(tr_e, steps[ego], gstep)
     if ie is None:
         return None, None
-    cand: list[int] = []
-    pts: list[tuple[float, float]] = []
-    for j, tr in enumerate(rec.tracks):
-        if j == ego or tr.lane is None:
-            continue
-        i = _at(tr, steps[j], gstep)
-        if i is not None and tr.lane[i] == lane:
-            cand.append(j)
-            pts.append((float(tr.x[i]), float(tr.y[i])))
-    if not cand:
+    sl = index.at(gstep)
+    keep = (index.lane[sl] == lane) & (index.track[sl] != ego)
+    cand = index.track[sl][keep]
+    samp = index.sample[sl][keep]
+    if cand.shape[0] == 0:
         return None, None
-    xy = np.asarray([(tr_e.x[ie], tr_e.y[ie]), *pts])
-    s, _, _ = project_onto_polyline(s_ref, xy)
-    rel = s[1:] - s[0]
-    ahead = [(r, c) for r, c in zip(rel, cand, strict=True) if r > 0]
-    behind = [(r, c) for r, c in zip(rel, cand, strict=True) if r <= 0]
-    lead = min(ahead)[1] if ahead else None
-    foll = max(behind)[1] if behind else None
+    pts = np.asarray(
+        [(tr_e.x[ie], tr_e.y[ie])]
+        + [(rec.tracks[j].x[i], rec.tracks[j].y[i]) for j, i in zip(cand, samp, strict=True)]
+    )
+    s, _, _ = project_onto_polyline(ref, pts)
+    rel = s[1:] - s[0]  # (C,) centre distance ahead of E
+    lead = int(cand[np.argmin(np.where(rel > 0, rel, np.inf))]) if np.any(rel > 0) else None
+    foll = int(cand[np.argmax(np.where(rel <= 0, rel, -np.inf))]) if np.any(rel <= 0) else None
     return lead, foll
 
 
@@ -567,12 +647,14 @@ def scan_crossings(rec: Recording, rules: ExtractionRules) -> list[Crossing]:
     """
     dt = rec.dt
     steps = [_step_index(tr, dt) for tr in rec.tracks]
+    if any(tr.lane is None for tr in rec.tracks):
+        raise ValueError(f"{rec.name}: every track needs lane ids (track.lane)")
+    index = _TimeIndex.build(rec, steps)
     n_before = round(rules.max_before / dt)
     n_window = round(rules.max_window / dt)
     out: list[Crossing] = []
     for e, tr in enumerate(rec.tracks):
-        if tr.lane is None:
-            continue
+        assert tr.lane is not None
         runs = _runs(tr.lane)
         for (la, a0, _a1), (lb, b0, b1) in zip(runs[:-1], runs[1:], strict=True):
             if la == OFF_ROAD or lb == OFF_ROAD or not rec.lanes.adjacent(la, lb):
@@ -580,7 +662,7 @@ def scan_crossings(rec: Recording, rules: ExtractionRules) -> list[Crossing]:
             g_cross = int(steps[e][b0])
             g_start = max(int(steps[e][a0]), g_cross - n_before)
             ref = rec.lanes.centers[la]
-            lead, foll = _neighbours_in_lane(rec, steps, e, lb, g_start, ref)
+            lead, foll = _neighbours_in_lane(rec, index, steps, e, lb, g_start, ref)
             gaps = [math.nan, math.nan]
             ie = _at(tr, steps[e], g_start)
             assert ie is not None
@@ -599,7 +681,10 @@ def scan_crossings(rec: Recording, rules: ExtractionRules) -> list[Crossing]:
                 g_end = min(g_end, _lane_run_end(other, steps[j], lb, g_start, g_end))
             same = False
             if lead is not None and foll is not None:
-                same = _neighbours_in_lane(rec, steps, e, lb, g_cross, ref) == (lead, foll)
+                same = _neighbours_in_lane(rec, index, steps, e, lb, g_cross, ref) == (
+                    lead,
+                    foll,
+                )
             k0 = int(steps[e][0])
             out.append(
                 Crossing(

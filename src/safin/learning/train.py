@@ -424,7 +424,7 @@ def _train_models(
                 bad_epochs[k] += 1
                 stopped[k] = bad_epochs[k] >= cfg.patience
         if cfg.progress:
-            bar.write(
+            tqdm.write(
                 f"epoch {epoch + 1}: val MSE (standardised) "
                 + ", ".join(f"{heads[k][0]}={history[k][-1]:.5f}" for k in range(len(heads)))
             )
@@ -447,8 +447,6 @@ def _train_models(
             ckpt_path,
         )
         epochs_this_call += 1
-    else:
-        epoch = cfg.epochs  # loop ran to the end
     finished = all(stopped) or start_epoch + epochs_this_call >= cfg.epochs
     if not finished:
         return {}
@@ -470,7 +468,7 @@ def _train_models(
             name=stem,
         )
         # validation metrics in physical units, with the exported numpy network
-        pred = mlp(X_phys_rows(Xs, val_rows, x_mean, x_std)).astype(np.float64)
+        pred = mlp(_unstandardise(Xs[val_rows], x_mean, x_std)).astype(np.float64)
         truth = Y[val_rows][:, cols_l].astype(np.float64)
         rmse = np.sqrt(np.mean((pred - truth) ** 2, axis=0))
         metrics: dict[str, Any] = {
@@ -514,9 +512,9 @@ def _train_models(
     return meta_all
 
 
-def X_phys_rows(Xs: np.ndarray, rows: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
-    """Rows of the standardised matrix back in physical units (float32)."""
-    return (Xs[rows].astype(np.float64) * std + mean).astype(np.float32)
+def _unstandardise(xs: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """Standardised rows back in physical units (float32)."""
+    return (xs.astype(np.float64) * std + mean).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------

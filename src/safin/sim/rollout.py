@@ -110,10 +110,19 @@ class Trajectory:
 
 @dataclass(frozen=True, slots=True)
 class RolloutResult:
-    """Outcome and (optionally) the recorded trajectory of a rollout."""
+    """Outcome and (optionally) the recorded trajectory of a rollout.
+
+    Attributes:
+        outcome: Per-scenario metrics.
+        traj: The recorded time series, or None when not recorded.
+        info_counts: For each integer-coded planner diagnostic (e.g. the supervisor's
+            ``decision``), a (B, C) count of the steps at which each code 0..C-1 was
+            reported while the scenario was running (always kept, recorded or not).
+    """
 
     outcome: Outcome
     traj: Trajectory | None
+    info_counts: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def traffic_accels(
@@ -229,18 +238,31 @@ def rollout(
         return res
     if chunk_size <= 0:
         raise ValueError(f"chunk_size must be positive, got {chunk_size}")
-    outcomes, trajs = [], []
+    parts = []
     for start in range(0, b, chunk_size):
-        part = _rollout_chunk(
-            planner, scenarios.take(slice(start, start + chunk_size)), record
+        parts.append(
+            _rollout_chunk(
+                planner, scenarios.take(slice(start, start + chunk_size)), record
+            )
         )
-        outcomes.append(part.outcome)
-        if part.traj is not None:
-            trajs.append(part.traj)
         if progress is not None:
             progress(min(chunk_size, b - start))
-    traj = _concat_traj(trajs) if record else None
-    return RolloutResult(Outcome.concat(outcomes), traj)
+    traj = (
+        _concat_traj([p.traj for p in parts if p.traj is not None]) if record else None
+    )
+    counts = {}
+    for key in parts[0].info_counts:
+        width = max(p.info_counts[key].shape[1] for p in parts)
+        counts[key] = np.concatenate(
+            [
+                np.pad(
+                    p.info_counts[key],
+                    ((0, 0), (0, width - p.info_counts[key].shape[1])),
+                )
+                for p in parts
+            ]
+        )
+    return RolloutResult(Outcome.concat([p.outcome for p in parts]), traj, counts)
 
 
 def _concat_traj(parts: list[Trajectory]) -> Trajectory:
@@ -303,6 +325,7 @@ def _rollout_chunk(
         rec_alive = np.empty((n_steps + 1, b), dtype=bool)
         rec_alive[0] = alive
         rec_info: dict[str, np.ndarray] = {}
+    counts: dict[str, np.ndarray] = {}
 
     for k in range(n_steps):
         t = k * dt
@@ -377,6 +400,21 @@ def _rollout_chunk(
                     arr = np.asarray(val)
                     rec_info[key] = np.zeros((n_steps, b), dtype=arr.dtype)
                 rec_info[key][k] = val
+        for key, val in info.items():
+            arr = np.asarray(val)
+            if arr.dtype.kind in "iub" and arr.shape == (b,):
+                codes = arr.astype(np.int64)
+                width = int(codes.max(initial=0)) + 1
+                c = counts.get(key)
+                if c is None or c.shape[1] < width:
+                    c = (
+                        np.pad(c, ((0, 0), (0, width - c.shape[1])))
+                        if c is not None
+                        else np.zeros((b, width), dtype=np.int32)
+                    )
+                    counts[key] = c
+                ok = alive & (codes >= 0)
+                np.add.at(c, (np.flatnonzero(ok), codes[ok]), 1)
         alive = alive & ~hit
         if record:
             rec_alive[k + 1] = alive
@@ -405,4 +443,4 @@ def _rollout_chunk(
             alive=rec_alive,
             info=rec_info,
         )
-    return RolloutResult(outcome, traj)
+    return RolloutResult(outcome, traj, counts)

@@ -1,0 +1,552 @@
+"""Table 1 of the paper at full scale: four classes x methods on the same scenarios.
+
+The scenarios of a class are drawn in blocks of :data:`~safin.sim.scenario.SAMPLE_BLOCK`
+from ``(seed, class, block)`` (SPEC 8.1), so every method sees the same scenarios and a
+chunk is the unit of work, of parallelism and of resumption: each finished chunk is
+written to ``OUT/parts/<method>/class<c>/chunk<j>.npz`` (atomically), a stopped run
+skips the chunks it finds, and the table is a pure function of the chunk files, so a
+resumed run gives exactly the numbers of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safin.config import SimConfig
+from safin.io import atomic_write_bytes, atomic_write_text, run_metadata, write_json
+from safin.sim.scenario import SAMPLE_BLOCK, sample_class
+
+__all__ = [
+    "METHODS",
+    "PAPER_TABLE1",
+    "MethodSpec",
+    "Table1Config",
+    "aggregate",
+    "run_table1",
+    "wilson",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class MethodSpec:
+    """A row family of Table 1.
+
+    Attributes:
+        label: Name in the paper's table.
+        planner: Planner name for :func:`safin.planners.registry.make_planner`.
+        assess: F assessment of the supervisor (``safin`` only).
+    """
+
+    label: str
+    planner: str
+    assess: str = "learned"
+
+
+METHODS: dict[str, MethodSpec] = {
+    "mpc": MethodSpec("MPC", "mpc"),
+    "nn": MethodSpec("only NN", "nn"),
+    "safin": MethodSpec("SafIn NN", "safin", "learned"),
+    "safin-aggressive": MethodSpec(
+        "SafIn NN (F always aggressive)", "safin", "aggressive"
+    ),
+    "safin-oracle": MethodSpec("SafIn NN (oracle assessment)", "safin", "oracle"),
+    "feedback": MethodSpec("feedback lane change (no supervisor)", "feedback"),
+    "lane-keep": MethodSpec("lane keeping", "lane-keep"),
+}
+"""Method ids of ``safin reproduce table1 --methods``."""
+
+DEFAULT_METHODS = ("mpc", "nn", "safin", "safin-aggressive", "safin-oracle")
+
+PAPER_TABLE1: dict[tuple[int, str], tuple[float, float, float, float]] = {
+    # (class, method): (lane-changing time [s], final y [m], success [%], collision [%])
+    (1, "mpc"): (1.90, 3.44, 92.61, 7.39),
+    (1, "nn"): (1.70, 3.25, 89.59, 10.41),
+    (1, "safin"): (1.90, 2.73, 80.31, 0.0),
+    (2, "mpc"): (1.90, 3.46, 87.46, 12.54),
+    (2, "nn"): (1.68, 3.30, 82.37, 17.63),
+    (2, "safin"): (2.08, 2.44, 67.89, 0.0),
+    (3, "mpc"): (1.90, 3.44, 83.06, 16.94),
+    (3, "nn"): (1.73, 3.24, 84.53, 15.47),
+    (3, "safin"): (1.97, 2.23, 61.51, 0.0),
+    (4, "mpc"): (1.90, 3.46, 71.82, 28.18),
+    (4, "nn"): (1.71, 3.29, 74.32, 25.68),
+    (4, "safin"): (2.34, 1.66, 38.76, 0.0),
+}
+"""The paper's Table 1."""
+
+CLASS_LABELS = {
+    1: "-6 <= a_xl <= 4, 7 <= dp <= 37",
+    2: "-6 <= a_xl <= 0, 7 <= dp <= 37",
+    3: "-6 <= a_xl <= 4, 7 <= dp <= 17",
+    4: "-6 <= a_xl <= 0, 7 <= dp <= 17",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Table1Config:
+    """Settings of a Table 1 run.
+
+    Attributes:
+        n: Simulations per class (the paper: 200,000).
+        seed: Seed of the scenario streams.
+        classes: Classes to run.
+        methods: Method ids (:data:`METHODS`).
+        a_y_evasion: Lateral limits of the evasion to run SafIn under (SPEC 1 asks for
+            both readings, 1 and 2 m/s^2); methods without a supervisor run once.
+        chunk: Scenarios per unit of work (a multiple of the sampling block or less).
+        jobs: Worker processes (0: one per CPU core).
+    """
+
+    n: int = 200_000
+    seed: int = 0
+    classes: tuple[int, ...] = (1, 2, 3, 4)
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    a_y_evasion: tuple[float, ...] = (2.0,)
+    chunk: int = SAMPLE_BLOCK
+    jobs: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n <= 0:
+            raise ValueError(f"--n: must be positive, got {self.n}")
+        for c in self.classes:
+            if c not in (1, 2, 3, 4):
+                raise ValueError(f"--classes: expected values in 1-4, got {c}")
+        for m in self.methods:
+            if m not in METHODS and not m.startswith("onnx:"):
+                raise ValueError(
+                    f"--methods: unknown method {m!r} (known: {', '.join(METHODS)})"
+                )
+        for a in self.a_y_evasion:
+            if not (math.isfinite(a) and a > 0):
+                raise ValueError(f"--a-y-evasion: must be positive, got {a}")
+        if self.chunk <= 0 or SAMPLE_BLOCK % self.chunk and self.chunk % SAMPLE_BLOCK:
+            raise ValueError(
+                f"--chunk: must divide or be a multiple of {SAMPLE_BLOCK}, got {self.chunk}"
+            )
+        if self.jobs < 0:
+            raise ValueError(f"--jobs: must be >= 0, got {self.jobs}")
+
+    def variants(self) -> list[tuple[str, float]]:
+        """(method id, a_y_evasion) pairs to run, in table order."""
+        out = []
+        for m in self.methods:
+            spec = METHODS.get(m)
+            if spec is not None and spec.planner == "safin":
+                out += [(m, a) for a in self.a_y_evasion]
+            else:
+                out.append((m, self.a_y_evasion[0]))
+        return out
+
+
+def row_id(method: str, a_y_evasion: float, cfg: Table1Config) -> str:
+    """The method column of the table: the id, tagged when several evasion limits run."""
+    spec = METHODS.get(method)
+    if spec is not None and spec.planner == "safin" and len(cfg.a_y_evasion) > 1:
+        return f"{method}[a_y_evasion={a_y_evasion:g}]"
+    return method
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score 95 % interval of a binomial proportion k/n."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+# ------------------------------------------------------------------ one chunk (worker)
+
+
+def _limit_threads() -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+def run_chunk(
+    cls: int, method: str, a_y_evasion: float, seed: int, start: int, n: int
+) -> tuple[bytes, float]:
+    """Simulate scenarios ``start .. start+n-1`` of a class under a method.
+
+    Returns:
+        The chunk's per-scenario results as npz bytes, and the compute time [s].
+    """
+    from safin.planners.registry import make_planner
+    from safin.sim.rollout import rollout
+
+    t0 = time.perf_counter()
+    cfg = SimConfig()
+    cfg = dataclasses.replace(
+        cfg, physics=dataclasses.replace(cfg.physics, a_y_evasion=a_y_evasion)
+    )
+    sc = sample_class(cls, n, seed, cfg, start=start)
+    spec = METHODS.get(method, MethodSpec(method, method))
+    planner = make_planner(spec.planner, cfg.physics, assess=spec.assess, dt=cfg.dt)
+    res = rollout(planner, sc, record=False)
+    o = res.outcome
+    arrays: dict[str, np.ndarray] = {
+        "collided": o.collided,
+        "collided_with": o.collided_with,
+        "success": o.success,
+        "lane_change_time": o.lane_change_time.astype(np.float32),
+        "final_y": o.final_y.astype(np.float32),
+        "occupancy_violation": o.occupancy_violation,
+        "f_aggressive": sc.follower.mode == 1,
+    }
+    for key, counts in res.info_counts.items():
+        arrays[f"count_{key}"] = counts.astype(np.int16)
+    stats = getattr(planner, "stats", None)
+    if callable(stats):
+        for key, val in stats().items():
+            arrays[f"stat_{key}"] = np.asarray(val)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return buf.getvalue(), time.perf_counter() - t0
+
+
+# ------------------------------------------------------------------ aggregation
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as e:
+        raise ValueError(
+            f"{path}: unreadable chunk file ({e}); delete it to recompute"
+        ) from None
+
+
+def aggregate(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """Table 1 metrics (SPEC 7) from per-scenario chunk results."""
+    cat = {
+        k: np.concatenate([p[k] for p in parts])
+        for k in parts[0]
+        if not k.startswith("stat_")
+    }
+    n = int(cat["collided"].shape[0])
+    coll = cat["collided"].astype(bool)
+    succ = cat["success"].astype(bool)
+    k_c, k_s = int(coll.sum()), int(succ.sum())
+    lct = cat["lane_change_time"][succ].astype(np.float64)
+    fy = cat["final_y"][~coll].astype(np.float64)
+    row: dict[str, Any] = {
+        "n": n,
+        "lane_change_time": float(lct.mean()) if lct.size else math.nan,
+        "final_y": float(fy.mean()) if fy.size else math.nan,
+        "success_rate": k_s / n,
+        "collision_rate": k_c / n,
+    }
+    row["success_ci_low"], row["success_ci_high"] = wilson(k_s, n)
+    row["collision_ci_low"], row["collision_ci_high"] = wilson(k_c, n)
+    row["collision_leader_rate"] = float(np.mean(cat["collided_with"] == 1))
+    row["collision_follower_rate"] = float(np.mean(cat["collided_with"] == 2))
+    row["occupancy_violation_rate"] = float(np.mean(cat["occupancy_violation"]))
+    agg = cat["f_aggressive"].astype(bool)
+    row["collision_rate_f_aggressive"] = (
+        float(coll[agg].mean()) if agg.any() else math.nan
+    )
+    row["collision_rate_f_cautious"] = (
+        float(coll[~agg].mean()) if (~agg).any() else math.nan
+    )
+    if "count_decision" in cat:
+        d = cat["count_decision"].astype(np.int64)
+        d = np.pad(d, ((0, 0), (0, max(0, 3 - d.shape[1]))))
+        tot = max(int(d.sum()), 1)
+        row["proceed_frac"] = float(d[:, 0].sum() / tot)
+        row["hesitate_frac"] = float(d[:, 1].sum() / tot)
+        row["abort_frac"] = float(d[:, 2].sum() / tot)
+        row["runs_with_abort"] = float(np.mean(d[:, 2] > 0))
+        row["runs_with_hesitate"] = float(np.mean(d[:, 1] > 0))
+    stat_keys = {k for p in parts for k in p if k.startswith("stat_")}
+    for k in sorted(stat_keys):
+        row[k[len("stat_") :]] = int(sum(int(np.sum(p[k])) for p in parts if k in p))
+    return row
+
+
+CSV_COLUMNS = [
+    "class",
+    "method",
+    "n",
+    "lane_change_time",
+    "final_y",
+    "success_rate",
+    "collision_rate",
+    "success_ci_low",
+    "success_ci_high",
+    "collision_ci_low",
+    "collision_ci_high",
+    "a_y_evasion",
+    "collision_leader_rate",
+    "collision_follower_rate",
+    "occupancy_violation_rate",
+    "collision_rate_f_aggressive",
+    "collision_rate_f_cautious",
+    "proceed_frac",
+    "hesitate_frac",
+    "abort_frac",
+    "runs_with_abort",
+    "runs_with_hesitate",
+    "wall_s",
+    "compute_s",
+]
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.6g}"
+    return str(v)
+
+
+def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
+    """Write ``table1.csv`` and ``table1.md`` (each number beside the paper's)."""
+    extra = sorted({k for r in rows for k in r} - set(CSV_COLUMNS))
+    cols = CSV_COLUMNS + extra
+    lines = [",".join(cols)]
+    for r in rows:
+        lines.append(",".join(_fmt(r.get(c)) for c in cols))
+    atomic_write_text(out / "table1.csv", "\n".join(lines) + "\n")
+
+    md = [
+        "# Table 1: safin against the paper",
+        "",
+        "Each cell: safin's value, then the paper's in parentheses where it reports one. "
+        "Rates in %, with the 95 % Wilson interval of safin's rate in brackets.",
+        "",
+        "| class | method | n | lane-changing time [s] | final lateral position [m] "
+        "| success rate [%] | collision rate [%] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        base = str(r["method"]).split("[")[0]
+        paper = PAPER_TABLE1.get((int(r["class"]), base))
+        spec = METHODS.get(base)
+        label = spec.label if spec else base
+        if "[" in str(r["method"]):
+            label += " " + str(r["method"])[len(base) :]
+
+        def cell(
+            v: float, p: float | None, fmt: str, ci: tuple[float, float] | None = None
+        ) -> str:
+            s = "-" if math.isnan(v) else format(v, fmt)
+            if ci is not None and not math.isnan(v):
+                s += f" [{ci[0]:.2f}, {ci[1]:.2f}]"
+            if p is not None:
+                s += f" ({format(p, fmt)})"
+            return s
+
+        md.append(
+            f"| {r['class']} | {label} | {r['n']} "
+            f"| {cell(r['lane_change_time'], paper[0] if paper else None, '.2f')} "
+            f"| {cell(r['final_y'], paper[1] if paper else None, '.2f')} "
+            f"| {cell(100 * r['success_rate'], paper[2] if paper else None, '.2f', (100 * r['success_ci_low'], 100 * r['success_ci_high']))} "
+            f"| {cell(100 * r['collision_rate'], paper[3] if paper else None, '.2f', (100 * r['collision_ci_low'], 100 * r['collision_ci_high']))} |"
+        )
+    sup = [r for r in rows if "proceed_frac" in r]
+    if sup:
+        md += [
+            "",
+            "## Supervisor decisions (share of simulated steps, and of runs)",
+            "",
+            "| class | method | proceed | hesitate | abort | runs with an abort | runs with a hesitation "
+            "| collisions, F aggressive | collisions, F cautious | occupancy violations |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in sup:
+            md.append(
+                f"| {r['class']} | {r['method']} | {100 * r['proceed_frac']:.1f} % "
+                f"| {100 * r['hesitate_frac']:.1f} % | {100 * r['abort_frac']:.1f} % "
+                f"| {100 * r['runs_with_abort']:.1f} % | {100 * r['runs_with_hesitate']:.1f} % "
+                f"| {100 * r['collision_rate_f_aggressive']:.3f} % | {100 * r['collision_rate_f_cautious']:.3f} % "
+                f"| {100 * r['occupancy_violation_rate']:.3f} % |"
+            )
+    md += [
+        "",
+        "## Wall time",
+        "",
+        "| class | method | n | wall time [s] | compute time, all workers [s] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        md.append(
+            f"| {r['class']} | {r['method']} | {r['n']} | {_fmt(r.get('wall_s'))} | {_fmt(r.get('compute_s'))} |"
+        )
+    atomic_write_text(out / "table1.md", "\n".join(md) + "\n")
+
+
+# ------------------------------------------------------------------ the run
+
+
+def _config_key(cfg: Table1Config) -> str:
+    from safin import __version__
+
+    blob = json.dumps({"seed": cfg.seed, "chunk": cfg.chunk, "version": __version__})
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+@dataclass
+class _Job:
+    cls: int
+    method: str
+    a_y: float
+    row: str
+    chunks: list[tuple[int, int, Path]] = field(default_factory=list)
+    wall_s: float = 0.0
+    compute_s: float = 0.0
+
+
+def run_table1(
+    cfg: Table1Config,
+    out: Path,
+    *,
+    progress: bool = True,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run (or resume) Table 1 into ``out``; returns the table rows.
+
+    Writes ``out/table1.csv``, ``out/table1.md``, ``out/run.json`` (config, version,
+    commit) and the chunk files under ``out/parts``; the tables are rewritten after every
+    finished (class, method) so partial results are never lost.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    key = _config_key(cfg)
+    parts_dir = out / "parts"
+    meta_path = parts_dir / "key.json"
+    if meta_path.exists():
+        old = json.loads(meta_path.read_text())
+        if old.get("key") != key:
+            raise ValueError(
+                f"{out}: holds parts of a run with another seed/chunk/version; use a new --out"
+            )
+    else:
+        parts_dir.mkdir(parents=True, exist_ok=True)
+        write_json(meta_path, {"key": key, "seed": cfg.seed, "chunk": cfg.chunk})
+    write_json(
+        out / "run.json", run_metadata("reproduce table1", dataclasses.asdict(cfg))
+    )
+
+    jobs: list[_Job] = []
+    for c in cfg.classes:
+        for m, a in cfg.variants():
+            r = row_id(m, a, cfg)
+            safe = (
+                r.replace("[", "_")
+                .replace("]", "")
+                .replace("=", "")
+                .replace(":", "_")
+                .replace("/", "_")
+            )
+            d = parts_dir / safe / f"class{c}"
+            job = _Job(c, m, a, r)
+            for j, start in enumerate(range(0, cfg.n, cfg.chunk)):
+                job.chunks.append(
+                    (start, min(cfg.chunk, cfg.n - start), d / f"chunk{j:05d}.npz")
+                )
+            jobs.append(job)
+
+    rows_by_id: dict[tuple[int, str], dict[str, Any]] = {}
+
+    def finish(job: _Job) -> None:
+        parts = [_load_npz(p) for _, _, p in job.chunks]
+        row = {
+            "class": job.cls,
+            "method": job.row,
+            "a_y_evasion": job.a_y,
+            **aggregate(parts),
+        }
+        timing_path = job.chunks[0][2].parent / "timing.json"
+        timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+        row["wall_s"] = round(timing.get("wall_s", 0.0) + job.wall_s, 2)
+        row["compute_s"] = round(timing.get("compute_s", 0.0) + job.compute_s, 2)
+        write_json(
+            timing_path, {"wall_s": row["wall_s"], "compute_s": row["compute_s"]}
+        )
+        rows_by_id[(job.cls, job.row)] = row
+        ordered = [
+            rows_by_id[(j.cls, j.row)] for j in jobs if (j.cls, j.row) in rows_by_id
+        ]
+        write_tables(ordered, out)
+        if on_row is not None:
+            on_row(row)
+
+    n_jobs = cfg.jobs or os.cpu_count() or 1
+    bar_factory = _bars(progress)
+    pool: ProcessPoolExecutor | None = None
+    if n_jobs > 1:
+        _limit_threads()
+        pool = ProcessPoolExecutor(max_workers=n_jobs, mp_context=get_context("spawn"))
+    try:
+        for job in jobs:
+            todo = [(s, n, p) for s, n, p in job.chunks if not p.exists()]
+            done_n = sum(n for _, n, p in job.chunks if p.exists())
+            bar = bar_factory(f"class {job.cls} {job.row}", cfg.n, done_n)
+            t0 = time.perf_counter()
+            if pool is None:
+                for s, n, p in todo:
+                    data, dt = run_chunk(job.cls, job.method, job.a_y, cfg.seed, s, n)
+                    atomic_write_bytes(p, data)
+                    job.compute_s += dt
+                    bar(n)
+            else:
+                futs: dict[Future[tuple[bytes, float]], tuple[int, Path]] = {}
+                queue = list(todo)
+                while queue or futs:
+                    while queue and len(futs) < 2 * n_jobs:
+                        s, n, p = queue.pop(0)
+                        f = pool.submit(
+                            run_chunk, job.cls, job.method, job.a_y, cfg.seed, s, n
+                        )
+                        futs[f] = (n, p)
+                    done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
+                    for f in done:
+                        n, p = futs.pop(f)
+                        data, dt = f.result()
+                        atomic_write_bytes(p, data)
+                        job.compute_s += dt
+                        bar(n)
+            job.wall_s = time.perf_counter() - t0 if todo else 0.0
+            bar(None)
+            finish(job)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    return [rows_by_id[(j.cls, j.row)] for j in jobs]
+
+
+def _bars(enabled: bool) -> Callable[[str, int, int], Callable[[int | None], None]]:
+    def make(desc: str, total: int, initial: int) -> Callable[[int | None], None]:
+        if not enabled:
+            return lambda n: None
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=total, initial=initial, desc=desc, unit="sim", dynamic_ncols=True
+        )
+
+        def update(n: int | None) -> None:
+            if n is None:
+                bar.close()
+            else:
+                bar.update(n)
+
+        return update
+
+    return make

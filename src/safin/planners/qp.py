@@ -1,0 +1,740 @@
+"""A batched operator-splitting QP solver for many QPs that share P and A (SPEC 4).
+
+Every problem b of a batch is
+
+    minimise  ½ xᵀ P x + q_bᵀ x + Σ_i g_i((A x)_i)        x ∈ R^n, A ∈ R^{m×n}
+
+with the same P and A for the whole batch; only the vectors q_b, l_b, u_b and the
+hinge slopes h_b differ. The rows of A come in three contiguous blocks, each with an
+elementwise row function g_i whose proximal map is closed-form:
+
+- ``hinge`` rows (the first ``m_hinge``): g_i(r) = I_[l_i, u_i](r) + h_i·max(r, 0), a
+  hard box plus a one-sided linear cost (the epigraph of the fuel term max(a, 0)·c(v),
+  SPEC 4 trap 1, folded into the proximal step);
+- ``box`` rows (the next ``m_box``): g_i(r) = I_[l_i, u_i](r), hard bounds;
+- ``soft`` rows (the last ``m_soft``): g_i(r) = w1_i·d + ½·w2_i·d², d = dist(r, [l_i, u_i]),
+  the exact (L1) plus quadratic penalty of a slack variable, without the variable.
+
+The solver is ADMM in the form of OSQP (Stellato et al., "OSQP: an operator splitting
+solver for quadratic programs", Math. Prog. Comp. 2020, Algorithm 1), with Ruiz
+equilibration, over-relaxation α and a per-problem convergence test on the primal and
+dual residuals. Because P and A are shared, the linear system of every iteration has the
+same matrix for all problems: it is inverted once (dense, n is small) and applied to the
+whole batch as one matrix product per iteration. Problems that have not converged after
+``max_iter`` iterations are re-solved exactly, one by one, with OSQP on the equivalent
+standard-form QP (epigraph and slack variables made explicit; :class:`OSQPReference`),
+with solution polishing. Non-finite iterates are reported as failures.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import scipy.sparse as sp
+
+__all__ = [
+    "ADMMSettings",
+    "BatchADMM",
+    "OSQPReference",
+    "QPResult",
+    "QPStructure",
+    "STATUS_ADMM",
+    "STATUS_FAILED",
+    "STATUS_OSQP",
+    "blas_threads",
+    "objective",
+    "shift_blocks",
+]
+
+F64 = npt.NDArray[np.float64]
+Arr = npt.NDArray[Any]
+
+STATUS_ADMM = 0
+"""``QPResult.status``: the batched ADMM converged."""
+STATUS_OSQP = 1
+"""``QPResult.status``: the ADMM did not converge; OSQP solved the problem exactly."""
+STATUS_FAILED = 2
+"""``QPResult.status``: neither converged (or an iterate was not finite)."""
+
+
+# ---------------------------------------------------------------------- structure
+
+
+@dataclass(frozen=True, slots=True)
+class QPStructure:
+    """What a batch of QPs shares: P, A, the row blocks and the soft-row weights.
+
+    Attributes:
+        P: (n, n) symmetric positive semi-definite cost matrix.
+        A: (m, n) constraint matrix, rows ordered hinge, box, soft.
+        m_hinge: Number of hinge rows (hard box + h·max(r, 0)).
+        m_box: Number of hard box rows.
+        w1: (m_soft,) linear (exact) penalty per unit of violation of a soft row.
+        w2: (m_soft,) quadratic penalty per unit² of violation of a soft row.
+    """
+
+    P: F64
+    A: F64
+    m_hinge: int
+    m_box: int
+    w1: F64 = field(default_factory=lambda: np.zeros(0))
+    w2: F64 = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        n = self.P.shape[0]
+        if self.P.shape != (n, n) or not np.allclose(self.P, self.P.T):
+            raise ValueError(f"P: expected a symmetric (n, n) matrix, got {self.P.shape}")
+        if self.A.ndim != 2 or self.A.shape[1] != n:
+            raise ValueError(f"A: expected (m, {n}), got {self.A.shape}")
+        if self.m_hinge < 0 or self.m_box < 0 or self.m_hinge + self.m_box > self.m:
+            raise ValueError("m_hinge, m_box: blocks must fit in the rows of A")
+        if self.w1.shape != (self.m_soft,) or self.w2.shape != (self.m_soft,):
+            raise ValueError(f"w1, w2: expected shape ({self.m_soft},)")
+        if np.any(self.w1 < 0) or np.any(self.w2 < 0):
+            raise ValueError("w1, w2: soft-row weights must be >= 0")
+
+    @property
+    def n(self) -> int:
+        """Number of variables."""
+        return int(self.P.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Number of rows of A."""
+        return int(self.A.shape[0])
+
+    @property
+    def m_soft(self) -> int:
+        """Number of soft rows (the last rows of A)."""
+        return self.m - self.m_hinge - self.m_box
+
+
+def objective(
+    s: QPStructure, x: F64, q: F64, l: F64, u: F64, h: F64 | None = None
+) -> F64:
+    """Objective of the compact form at x, with the soft penalties (hard rows ignored).
+
+    Args:
+        s: Shared structure.
+        x: (B, n) points.
+        q: (B, n) linear costs.
+        l: (B, m) lower bounds.
+        u: (B, m) upper bounds.
+        h: (B, m_hinge) or broadcastable hinge slopes; zero when None.
+
+    Returns:
+        (B,) ½xᵀPx + qᵀx + Σ h·max(Ax, 0) + Σ (w1·d + ½w2·d²).
+    """
+    r = x @ s.A.T
+    val = 0.5 * np.einsum("bi,ij,bj->b", x, s.P, x) + np.einsum("bi,bi->b", q, x)
+    mh, ms = s.m_hinge, s.m_soft
+    if mh and h is not None:
+        val += np.sum(np.broadcast_to(h, (x.shape[0], mh)) * np.maximum(r[:, :mh], 0), 1)
+    if ms:
+        rs, lo, hi = r[:, -ms:], l[:, -ms:], u[:, -ms:]
+        d = np.maximum(lo - rs, 0.0) + np.maximum(rs - hi, 0.0)
+        val += np.sum(s.w1 * d + 0.5 * s.w2 * d * d, axis=1)
+    return np.asarray(val, dtype=np.float64)
+
+
+def shift_blocks(a: Arr, block: int) -> Arr:
+    """Shift every block of ``block`` columns one step earlier, repeating the last.
+
+    The warm start of a receding-horizon problem: the plan (a_1, ..., a_{N-1}, a_{N-1})
+    for the next step from the plan (a_0, ..., a_{N-1}) of this one.
+
+    Args:
+        a: (B, k·block) array of k consecutive time-indexed blocks.
+        block: Block length N.
+
+    Returns:
+        (B, k·block) shifted copy.
+    """
+    b, w = a.shape
+    if w % block:
+        raise ValueError(f"shift_blocks: width {w} is not a multiple of {block}")
+    r = a.reshape(b, w // block, block)
+    out = np.empty_like(r)
+    out[:, :, :-1] = r[:, :, 1:]
+    out[:, :, -1] = r[:, :, -1]
+    return out.reshape(b, w)
+
+
+# ------------------------------------------------------------------ BLAS threads
+
+
+def _openblas_funcs() -> tuple[Any, Any] | None:
+    """The set/get-num-threads functions of the OpenBLAS numpy links, if found."""
+    try:
+        with open("/proc/self/maps") as fh:
+            libs = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln}
+    except OSError:
+        return None
+    names = [
+        ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
+        ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
+        ("openblas_set_num_threads64_", "openblas_get_num_threads64_"),
+        ("openblas_set_num_threads", "openblas_get_num_threads"),
+    ]
+    for path in sorted(libs):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for set_name, get_name in names:
+            if hasattr(lib, set_name) and hasattr(lib, get_name):
+                return getattr(lib, set_name), getattr(lib, get_name)
+    return None
+
+
+_BLAS: list[tuple[Any, Any] | None] = []
+
+
+@contextmanager
+def blas_threads(n: int | None) -> Iterator[None]:
+    """Run the block with OpenBLAS limited to ``n`` threads (None: leave as is).
+
+    The matrix products of the solver are small ((B, ~100) × (~100, 30)); on a shared
+    2-core machine OpenBLAS's threading made them up to 20× slower than one thread, so
+    the solver runs single-threaded and the caller parallelises over processes. A no-op
+    where the OpenBLAS functions cannot be found.
+    """
+    if n is None:
+        yield
+        return
+    if not _BLAS:
+        _BLAS.append(_openblas_funcs())
+    funcs = _BLAS[0]
+    if funcs is None:
+        yield
+        return
+    set_n, get_n = funcs
+    old = int(get_n())
+    set_n(int(n))
+    try:
+        yield
+    finally:
+        set_n(old)
+
+
+# ----------------------------------------------------------------------- settings
+
+
+@dataclass(frozen=True, slots=True)
+class ADMMSettings:
+    """Settings of :class:`BatchADMM` (names follow OSQP's where they mean the same).
+
+    Attributes:
+        rho: Step size ρ of the augmented Lagrangian, in the scaled problem.
+        rho_soft: ρ of the soft rows relative to ``rho``.
+        sigma: Proximal regularisation σ of x (0 needs P + ρAᵀA positive definite).
+        alpha: Over-relaxation α in (0, 2).
+        eps_abs: Absolute tolerance of the residuals (OSQP's definition).
+        eps_rel: Relative tolerance of the residuals.
+        max_iter: Iterations before a problem is declared unconverged.
+        check_every: Residuals are checked (and converged problems retired) every this
+            many iterations.
+        scaling_iters: Ruiz equilibration passes (0: no scaling).
+        dtype: ``"float32"`` or ``"float64"`` for the iterations (the result is
+            float64 either way).
+        osqp_fallback: Re-solve the unconverged problems with OSQP.
+        osqp_eps: Tolerance of those OSQP solves (eps_abs = eps_rel).
+        osqp_polish: Polish the OSQP solutions.
+        osqp_max_iter: Iteration limit of the OSQP solves.
+        blas_threads: OpenBLAS threads during a solve (None: leave the setting).
+    """
+
+    rho: float = 0.1
+    rho_soft: float = 1.0
+    sigma: float = 0.0
+    alpha: float = 1.6
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    max_iter: int = 400
+    check_every: int = 10
+    scaling_iters: int = 10
+    dtype: str = "float32"
+    osqp_fallback: bool = True
+    osqp_eps: float = 1e-7
+    osqp_polish: bool = True
+    osqp_max_iter: int = 50_000
+    blas_threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        for name in ("rho", "rho_soft", "eps_abs", "osqp_eps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a positive number, got {v!r}")
+        if not (math.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"sigma: must be >= 0, got {self.sigma!r}")
+        if not (0 < self.alpha < 2):
+            raise ValueError(f"alpha: must be in (0, 2), got {self.alpha!r}")
+        if not (math.isfinite(self.eps_rel) and self.eps_rel >= 0):
+            raise ValueError(f"eps_rel: must be >= 0, got {self.eps_rel!r}")
+        for name in ("max_iter", "check_every", "osqp_max_iter"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)!r}")
+        if self.scaling_iters < 0:
+            raise ValueError(f"scaling_iters: must be >= 0, got {self.scaling_iters!r}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype: expected 'float32' or 'float64', got {self.dtype!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class QPResult:
+    """Solutions of a batch, in the original (unscaled) units.
+
+    Attributes:
+        x: (B, n) primal solutions.
+        z: (B, m) row values (the ADMM's z; A x at the OSQP solutions).
+        y: (B, m) dual variables (OSQP sign convention: y > 0 at an active upper
+            bound).
+        status: (B,) int8, :data:`STATUS_ADMM`, :data:`STATUS_OSQP` or
+            :data:`STATUS_FAILED`.
+        iters: (B,) int32 ADMM iterations spent on each problem.
+        prim_res: (B,) ∞-norm primal residual ‖Ax − z‖ at exit.
+        dual_res: (B,) ∞-norm dual residual ‖Px + q + Aᵀy‖ at exit.
+    """
+
+    x: F64
+    z: F64
+    y: F64
+    status: npt.NDArray[np.int8]
+    iters: npt.NDArray[np.int32]
+    prim_res: F64
+    dual_res: F64
+
+
+# ---------------------------------------------------------------------- scaling
+
+
+def _ruiz(P: F64, A: F64, iters: int) -> tuple[F64, F64, float]:
+    """Ruiz equilibration of the KKT matrix [[P, Aᵀ], [A, 0]] as OSQP does it.
+
+    Returns:
+        (D (n,), E (m,), c): P̄ = c·D P D, Ā = E A D.
+    """
+    n, m = P.shape[0], A.shape[0]
+    D, E = np.ones(n), np.ones(m)
+    Ps, As = P.copy(), A.copy()
+    c = 1.0
+    for _ in range(iters):
+        col = np.maximum(np.abs(Ps).max(axis=0), np.abs(As).max(axis=0) if m else 0.0)
+        col = np.where(col < 1e-4, 1.0, col)
+        dd = 1.0 / np.sqrt(col)
+        row = np.abs(As).max(axis=1) if m else np.ones(0)
+        row = np.where(row < 1e-4, 1.0, row)
+        de = 1.0 / np.sqrt(row)
+        Ps = dd[:, None] * Ps * dd[None, :]
+        As = de[:, None] * As * dd[None, :]
+        D *= dd
+        E *= de
+        mean_col = float(np.mean(np.abs(Ps).max(axis=0)))
+        gamma = 1.0 / max(mean_col, 1e-4)
+        gamma = min(gamma, 1e4)
+        Ps *= gamma
+        c *= gamma
+    return D, E, c
+
+
+# ------------------------------------------------------------------------ solver
+
+
+class BatchADMM:
+    """OSQP-style ADMM over a batch of QPs sharing P and A (see the module docstring).
+
+    Construction scales the shared matrices and inverts the one linear system; every
+    :meth:`solve` then costs two (B, ·) matrix products per iteration.
+
+    Args:
+        structure: The shared P, A, row blocks and soft weights.
+        settings: Solver settings.
+    """
+
+    def __init__(self, structure: QPStructure, settings: ADMMSettings | None = None):
+        self.s = structure
+        self.cfg = settings or ADMMSettings()
+        cfg, s = self.cfg, structure
+        n, m = s.n, s.m
+        if cfg.scaling_iters:
+            D, E, c = _ruiz(s.P, s.A, cfg.scaling_iters)
+        else:
+            D, E, c = np.ones(n), np.ones(m), 1.0
+        self.D, self.E, self.c = D, E, c
+        Pb = c * D[:, None] * s.P * D[None, :]
+        Ab = E[:, None] * s.A * D[None, :]
+        rho = np.full(m, cfg.rho)
+        rho[s.m_hinge + s.m_box :] *= cfg.rho_soft
+        self.rho = rho  # (m,) per-row ρ of the scaled problem
+        kkt = Pb + cfg.sigma * np.eye(n) + Ab.T @ (rho[:, None] * Ab)
+        M = np.linalg.inv(kkt)  # (n, n) the one factorisation of the batch
+        M = 0.5 * (M + M.T)
+        self.M = M
+        self.Pb, self.Ab = Pb, Ab
+        dt = np.dtype(cfg.dtype)
+        self._dt = dt
+        # x̃ = c0 + w Kᵀ with w = z − u, K = M Āᵀ R ; ζ = x̃ Āᵀ.
+        self._KT = np.ascontiguousarray((M @ (Ab.T * rho[None, :])).T, dtype=dt)  # (m, n)
+        self._AT = np.ascontiguousarray(Ab.T, dtype=dt)  # (n, m)
+        self._MT = np.ascontiguousarray(M.T, dtype=dt)  # (n, n)
+        self._sigM = np.ascontiguousarray((cfg.sigma * M).T, dtype=dt)
+        es = E[s.m_hinge + s.m_box :]
+        rs = rho[s.m_hinge + s.m_box :]
+        # Soft rows in scaled units: ḡ(r̄) = c·(w1·d̄/e + ½·w2·d̄²/e²).
+        self._th_soft = (c * s.w1 / es / rs).astype(dt)  # soft-threshold w̄1/ρ
+        self._kap_soft = (rs / (rs + c * s.w2 / es**2)).astype(dt)  # ρ/(ρ + w̄2)
+        self._ref: OSQPReference | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def reference(self) -> OSQPReference:
+        """The (lazily built) exact OSQP solver of the same structure."""
+        if self._ref is None:
+            self._ref = OSQPReference(
+                self.s,
+                eps=self.cfg.osqp_eps,
+                polish=self.cfg.osqp_polish,
+                max_iter=self.cfg.osqp_max_iter,
+            )
+        return self._ref
+
+    def _prox(self, t: Arr, lb: Arr, ub: Arr, th_h: Arr | None, out: Arr) -> None:
+        """z = prox_{g/ρ}(t), row block by row block, into ``out`` (all scaled)."""
+        s = self.s
+        mh, mb = s.m_hinge, s.m_box
+        if mh:
+            th = t[:, :mh]
+            o = out[:, :mh]
+            if th_h is not None:
+                # prox of h·max(r,0): r − clip(r, 0, h/ρ); then the hard box.
+                np.clip(th, 0.0, th_h, out=o)
+                np.subtract(th, o, out=o)
+                np.clip(o, lb[:, :mh], ub[:, :mh], out=o)
+            else:
+                np.clip(th, lb[:, :mh], ub[:, :mh], out=o)
+        if mb:
+            sl = slice(mh, mh + mb)
+            np.clip(t[:, sl], lb[:, sl], ub[:, sl], out=out[:, sl])
+        if s.m_soft:
+            sl = slice(mh + mb, s.m)
+            ts, o = t[:, sl], out[:, sl]
+            np.clip(ts, lb[:, sl], ub[:, sl], out=o)  # projection p
+            e = ts - o  # (B, m_soft) signed distance beyond the interval
+            th = self._th_soft
+            e -= np.clip(e, -th, th)  # soft threshold by w̄1/ρ
+            e *= self._kap_soft  # shrink by ρ/(ρ + w̄2)
+            o += e
+
+    def _scale_in(
+        self, q: F64, l: F64, u: F64, h: F64 | None
+    ) -> tuple[Arr, Arr, Arr, Arr | None]:
+        s, D, E, c, dt = self.s, self.D, self.E, self.c, self._dt
+        qb = (c * D) * q
+        lb = (E * l).astype(dt)
+        ub = (E * u).astype(dt)
+        th_h = None
+        if s.m_hinge and h is not None:
+            eh = E[: s.m_hinge]
+            rh = self.rho[: s.m_hinge]
+            th_h = np.ascontiguousarray(
+                np.broadcast_to(c * np.asarray(h, dtype=np.float64) / eh / rh,
+                                (q.shape[0], s.m_hinge)),
+                dtype=dt,
+            )
+        return qb, lb, ub, th_h
+
+    # -------------------------------------------------------------------- solve
+    def solve(
+        self,
+        q: F64,
+        l: F64,
+        u: F64,
+        h: F64 | None = None,
+        *,
+        x0: F64 | None = None,
+        z0: F64 | None = None,
+        y0: F64 | None = None,
+    ) -> QPResult:
+        """Solve every problem of the batch.
+
+        Args:
+            q: (B, n) linear costs.
+            l: (B, m) lower row bounds (−inf allowed).
+            u: (B, m) upper row bounds (+inf allowed), l <= u on hard rows.
+            h: (B, m_hinge) or (B, 1) hinge slopes >= 0; zero when None.
+            x0: (B, n) warm-start primal; used for z when ``z0`` is None.
+            z0: (B, m) warm-start row values.
+            y0: (B, m) warm-start duals.
+
+        Returns:
+            The :class:`QPResult`.
+        """
+        s, cfg, dt = self.s, self.cfg, self._dt
+        B, n, m = q.shape[0], s.n, s.m
+        if q.shape != (B, n) or l.shape != (B, m) or u.shape != (B, m):
+            raise ValueError(
+                f"q, l, u: expected ({B}, {n}), ({B}, {m}), ({B}, {m}); "
+                f"got {q.shape}, {l.shape}, {u.shape}"
+            )
+        with blas_threads(cfg.blas_threads):
+            return self._solve(q, l, u, h, x0, z0, y0)
+
+    def _solve(
+        self, q: F64, l: F64, u: F64, h: F64 | None,
+        x0: F64 | None, z0: F64 | None, y0: F64 | None,
+    ) -> QPResult:
+        s, cfg, dt = self.s, self.cfg, self._dt
+        B, n, m = q.shape[0], s.n, s.m
+        D, E, c = self.D, self.E, self.c
+        qb, lb, ub, th_h = self._scale_in(q, l, u, h)
+        rho = self.rho.astype(dt)
+        c0 = (-(qb @ self.M.T)).astype(dt)  # (B, n) −M q̄, fixed over the iterations
+        sigma = cfg.sigma > 0
+        # Warm start in scaled units: z̄ = E z, ū = ȳ/ρ with ȳ = c·y/E.
+        if z0 is not None:
+            z = (E * z0).astype(dt)
+        elif x0 is not None:
+            z = ((x0 / D) @ self.Ab.T).astype(dt)
+        else:
+            z = np.zeros((B, m), dt)
+        if y0 is not None:
+            uu = ((c / E / self.rho) * y0).astype(dt)
+        else:
+            uu = np.zeros((B, m), dt)
+        xs = (x0 / D).astype(dt) if (x0 is not None and sigma) else np.zeros((B, n), dt)
+
+        out_x = np.zeros((B, n))
+        out_z = np.zeros((B, m))
+        out_y = np.zeros((B, m))
+        out_pr = np.full(B, np.inf)
+        out_dr = np.full(B, np.inf)
+        iters = np.zeros(B, np.int32)
+        status = np.full(B, STATUS_FAILED, np.int8)
+
+        idx = np.arange(B)
+        alpha = dt.type(cfg.alpha)
+        beta = dt.type(1.0 - cfg.alpha)
+        w = np.empty((B, m), dt)
+        t = np.empty((B, m), dt)
+        xt = np.empty((B, n), dt)
+        zeta = np.empty((B, m), dt)
+        tmp = np.empty((B, m), dt)
+        it = 0
+        while idx.size and it < cfg.max_iter:
+            nb = idx.size
+            w_, t_, xt_, ze_, tm_ = w[:nb], t[:nb], xt[:nb], zeta[:nb], tmp[:nb]
+            for _ in range(min(cfg.check_every, cfg.max_iter - it)):
+                np.subtract(z, uu, out=w_)
+                np.matmul(w_, self._KT, out=xt_)
+                xt_ += c0
+                if sigma:
+                    xt_ += xs @ self._sigM
+                np.matmul(xt_, self._AT, out=ze_)
+                # relaxation v = αζ + (1−α)z, then t = v + u
+                np.multiply(ze_, alpha, out=t_)
+                np.multiply(z, beta, out=tm_)
+                t_ += tm_
+                t_ += uu
+                self._prox(t_, lb, ub, th_h, z)
+                np.subtract(t_, z, out=uu)
+                if sigma:
+                    xs = alpha * xt_ + beta * xs
+                it += 1
+            # ---- residuals (unscaled, OSQP's definitions) on the active problems
+            x64 = xt_.astype(np.float64)
+            ax = ze_.astype(np.float64) / E  # A x
+            zz = z.astype(np.float64) / E
+            yb = uu.astype(np.float64) * self.rho  # ȳ
+            pr = np.abs(ax - zz).max(axis=1)
+            px = x64 @ self.Pb.T
+            aty = yb @ self.Ab
+            dr = np.abs((px + qb[idx] + aty) / D).max(axis=1) / c
+            eps_p = cfg.eps_abs + cfg.eps_rel * np.maximum(
+                np.abs(ax).max(axis=1), np.abs(zz).max(axis=1)
+            )
+            eps_d = cfg.eps_abs + cfg.eps_rel * np.maximum.reduce(
+                [
+                    np.abs(px / D).max(axis=1),
+                    np.abs(aty / D).max(axis=1),
+                    np.abs(qb[idx] / D).max(axis=1),
+                ]
+            ) / c
+            finite = np.isfinite(pr) & np.isfinite(dr)
+            done = ((pr <= eps_p) & (dr <= eps_d)) | ~finite | (it >= cfg.max_iter)
+            if np.any(done):
+                g = idx[done]
+                out_x[g] = x64[done] * D
+                out_z[g] = zz[done]
+                out_y[g] = (yb[done] * E) / c
+                out_pr[g] = pr[done]
+                out_dr[g] = dr[done]
+                iters[g] = it
+                ok = done & finite & (pr <= eps_p) & (dr <= eps_d)
+                status[idx[ok]] = STATUS_ADMM
+                keep = ~done
+                idx = idx[keep]
+                z, uu, c0 = z[keep], uu[keep], c0[keep]
+                lb, ub = lb[keep], ub[keep]
+                if th_h is not None:
+                    th_h = th_h[keep]
+                if sigma:
+                    xs = xs[keep]
+        # ---- exact re-solve of the unconverged few
+        bad = np.flatnonzero(status != STATUS_ADMM)
+        if bad.size and cfg.osqp_fallback:
+            ref = self.reference()
+            hh = None if h is None else np.broadcast_to(h, (B, max(s.m_hinge, 1)))
+            for b in bad:
+                hb = None if hh is None else hh[b]
+                xb, ok = ref.solve_one(q[b], l[b], u[b], hb, x0=out_x[b])
+                if ok:
+                    out_x[b] = xb
+                    out_z[b] = s.A @ xb
+                    out_y[b] = ref.last_y
+                    status[b] = STATUS_OSQP
+        return QPResult(out_x, out_z, out_y, status, iters, out_pr, out_dr)
+
+
+# ------------------------------------------------------------ exact OSQP reference
+
+
+class OSQPReference:
+    """Exact per-problem solver: the compact QP in standard OSQP form.
+
+    Variables (x, e, s⁺, s⁻): e_i ≥ max(r_i, 0) is the epigraph of each hinge row
+    (cost h_i·e_i), and s⁺_i, s⁻_i ≥ 0 are the slacks of each soft row (cost
+    w1·(s⁺ + s⁻) + ½·w2·(s⁺² + s⁻²)), so that
+
+        min ½xᵀPx + qᵀx + hᵀe + w1ᵀ(s⁺+s⁻) + ½(s⁺ᵀW2s⁺ + s⁻ᵀW2s⁻)
+        s.t. l_h ≤ A_h x ≤ u_h,  A_h x − e ≤ 0,  e ≥ 0,  l_b ≤ A_b x ≤ u_b,
+             A_s x + s⁺ ≥ l_s,  A_s x − s⁻ ≤ u_s,  s⁺, s⁻ ≥ 0.
+
+    One OSQP object is set up once for the structure; every problem only updates the
+    vectors (q, l, u), so its factorisation is reused.
+
+    Args:
+        structure: The shared data.
+        eps: eps_abs = eps_rel of OSQP.
+        polish: Solution polishing.
+        max_iter: OSQP iteration limit.
+        warm_starting: Let OSQP start from the previous solution.
+    """
+
+    def __init__(
+        self,
+        structure: QPStructure,
+        *,
+        eps: float = 1e-7,
+        polish: bool = True,
+        max_iter: int = 50_000,
+        warm_starting: bool = True,
+    ):
+        import osqp
+
+        s = structure
+        self.s = s
+        n, mh, mb, ms = s.n, s.m_hinge, s.m_box, s.m_soft
+        Ah, Ab_, As = s.A[:mh], s.A[mh : mh + mb], s.A[mh + mb :]
+        self.ne = n + mh + 2 * ms
+        Z = sp.csc_matrix
+        P = sp.block_diag(
+            [sp.csc_matrix(s.P), Z((mh, mh)), sp.diags(s.w2), sp.diags(s.w2)], format="csc"
+        )
+        I_h, I_s = sp.identity(mh), sp.identity(ms)
+        rows = [
+            sp.hstack([Z(Ah), Z((mh, mh)), Z((mh, ms)), Z((mh, ms))]),
+            sp.hstack([Z(-Ah), I_h, Z((mh, ms)), Z((mh, ms))]),
+            sp.hstack([Z((mh, n)), I_h, Z((mh, ms)), Z((mh, ms))]),
+            sp.hstack([Z(Ab_), Z((mb, mh)), Z((mb, ms)), Z((mb, ms))]),
+            sp.hstack([Z(As), Z((ms, mh)), I_s, Z((ms, ms))]),
+            sp.hstack([Z(As), Z((ms, mh)), Z((ms, ms)), -I_s]),
+            sp.hstack([Z((2 * ms, n + mh)), sp.identity(2 * ms)]),
+        ]
+        A = sp.vstack(rows, format="csc")
+        A.eliminate_zeros()
+        self.me = A.shape[0]
+        self._inf = float(osqp.constant("OSQP_INFTY"))
+        self._solver = osqp.OSQP()
+        q0 = np.zeros(self.ne)
+        l0, u0 = self._bounds(np.zeros(s.m), np.zeros(s.m))
+        self._solver.setup(
+            sp.triu(P, format="csc"), q0, A, l0, u0,
+            eps_abs=eps, eps_rel=eps, polishing=polish, max_iter=max_iter,
+            verbose=False, warm_starting=warm_starting, polish_refine_iter=10,
+        )
+        self.last_y = np.zeros(s.m)  # compact duals of the last solve_one
+        self._ok = {int(osqp.SolverStatus.OSQP_SOLVED),
+                    int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)}
+
+    def _bounds(self, l: F64, u: F64) -> tuple[F64, F64]:
+        s, inf = self.s, self._inf
+        mh, mb, ms = s.m_hinge, s.m_box, s.m_soft
+        l = np.clip(l, -inf, inf)
+        u = np.clip(u, -inf, inf)
+        lo = np.concatenate([
+            l[:mh], np.zeros(mh), np.zeros(mh), l[mh : mh + mb],
+            l[mh + mb :], np.full(ms, -inf), np.zeros(2 * ms),
+        ])
+        hi = np.concatenate([
+            u[:mh], np.full(mh, inf), np.full(mh, inf), u[mh : mh + mb],
+            np.full(ms, inf), u[mh + mb :], np.full(2 * ms, inf),
+        ])
+        return lo, hi
+
+    def _q(self, q: F64, h: F64 | None) -> F64:
+        s = self.s
+        mh = s.m_hinge
+        hh = np.zeros(mh) if h is None else np.broadcast_to(np.asarray(h, float), (mh,))
+        return np.concatenate([q, hh, s.w1, s.w1])
+
+    def solve_one(
+        self, q: F64, l: F64, u: F64, h: F64 | None = None, *, x0: F64 | None = None
+    ) -> tuple[F64, bool]:
+        """Solve one problem exactly.
+
+        Args:
+            q: (n,) linear cost; l, u: (m,) row bounds; h: (m_hinge,) or (1,) slopes.
+            x0: Optional (n,) warm start of x.
+
+        Returns:
+            (x (n,), solved) where ``solved`` is OSQP's status solved or solved-inaccurate.
+        """
+        lo, hi = self._bounds(l, u)
+        self._solver.update(q=self._q(q, h), l=lo, u=hi)
+        res = self._solver.solve(raise_error=False)
+        ok = int(res.info.status_val) in self._ok and np.all(np.isfinite(res.x))
+        self.last_y = self._compact_dual(np.asarray(res.y, dtype=np.float64))
+        return np.asarray(res.x[: self.s.n], dtype=np.float64), bool(ok)
+
+    def _compact_dual(self, ye: F64) -> F64:
+        """Duals of the compact rows from those of the standard form."""
+        s = self.s
+        mh, mb, ms = s.m_hinge, s.m_box, s.m_soft
+        o = np.cumsum([0, mh, mh, mh, mb, ms, ms])
+        return np.concatenate([
+            ye[o[0] : o[1]] - ye[o[1] : o[2]],
+            ye[o[3] : o[4]],
+            ye[o[4] : o[5]] + ye[o[5] : o[6]],
+        ])
+
+    def solve_batch(
+        self, q: F64, l: F64, u: F64, h: F64 | None = None
+    ) -> tuple[F64, npt.NDArray[np.bool_]]:
+        """Solve the problems one by one (the per-problem loop baseline).
+
+        Returns:
+            (x (B, n), solved (B,)).
+        """
+        B = q.shape[0]
+        x = np.zeros((B, self.s.n))
+        ok = np.zeros(B, bool)
+        hh = None if h is None else np.broadcast_to(h, (B, np.shape(h)[1]))
+        for b in range(B):
+            x[b], ok[b] = self.solve_one(q[b], l[b], u[b], None if hh is None else hh[b])
+        return x, ok
