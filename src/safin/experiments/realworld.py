@@ -466,6 +466,9 @@ class ExtractionRules:
         min_gap: L's and F's bumper gaps to E at the window start must exceed this [m].
         same_gap: Require L and F to be E's nearest neighbours in the target lane at
             the crossing too (no other vehicle cut into or is inside the gap).
+        max_start_offset: E's lateral position at the window start, toward the
+            target lane, must not exceed this [m], so that the window starts before
+            E is well into its manoeuvre.
         dedup_speed_tol: Two events with E of equal size are the same lane change
             when E's speeds, aligned at the crossings, differ by less than this on
             average [m/s].
@@ -477,6 +480,7 @@ class ExtractionRules:
     max_window: float = 10.0  # [s]
     min_gap: float = 0.0  # [m]
     same_gap: bool = True
+    max_start_offset: float = 1.0  # [m]
     dedup_speed_tol: float = 0.1  # [m/s]
 
     def __post_init__(self) -> None:
@@ -484,8 +488,10 @@ class ExtractionRules:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"rules.{name}: must be finite and >= 0, got {v!r}")
-        if not math.isfinite(self.min_gap):
-            raise ValueError(f"rules.min_gap: must be finite, got {self.min_gap!r}")
+        for name in ("min_gap", "max_start_offset"):
+            v = getattr(self, name)
+            if math.isnan(v) or (name == "min_gap" and not math.isfinite(v)):
+                raise ValueError(f"rules.{name}: must be a number, got {v!r}")
         if self.max_before < self.min_before:
             raise ValueError(
                 f"rules.max_before: must be >= min_before ({self.min_before}), "
@@ -520,6 +526,8 @@ class Crossing:
         k_end: Last step of the window: E in the target lane, L and F observed and in
             it, at most ``max_window`` after the start.
         same_gap: L and F are still E's neighbours in the target lane at the crossing.
+        y_start: E's lateral position at the window start in the paper frame
+            (from its lane's centre, positive toward the target lane) [m].
     """
 
     ego: int
@@ -535,6 +543,7 @@ class Crossing:
     gap_follower: float
     k_end: int
     same_gap: bool
+    y_start: float
 
     def before(self, dt: float) -> float:
         """Observed time in the original lane within the window, before the crossing [s]."""
@@ -686,6 +695,7 @@ def scan_crossings(rec: Recording, rules: ExtractionRules) -> list[Crossing]:
                     foll,
                 )
             k0 = int(steps[e][0])
+            y_start = _toward_target(rec, la, lb, tr.x[ie : ie + 1], tr.y[ie : ie + 1])[0]
             out.append(
                 Crossing(
                     ego=e,
@@ -701,9 +711,31 @@ def scan_crossings(rec: Recording, rules: ExtractionRules) -> list[Crossing]:
                     gap_follower=gaps[1],
                     k_end=g_end - k0,
                     same_gap=same,
+                    y_start=y_start,
                 )
             )
     return out
+
+
+def _target_offset(rec: Recording, original: int, target: int, s: FloatN) -> FloatN:
+    """(N,) signed offset of the target lane's centre from the original's at ``s`` [m].
+
+    Both centre lines are taken in the original lane's Frenet frame; positive when
+    the target lane is on the left.
+    """
+    ref = rec.lanes.centers[original]
+    s_t, d_t, _ = project_onto_polyline(ref, rec.lanes.centers[target])
+    order = np.argsort(s_t)
+    return np.asarray(np.interp(s, s_t[order], d_t[order]))
+
+
+def _toward_target(
+    rec: Recording, original: int, target: int, x: FloatN, y: FloatN
+) -> FloatN:
+    """(N,) lateral positions from the original lane's centre, positive toward the target."""
+    s, d, _ = project_onto_polyline(rec.lanes.centers[original], np.stack([x, y], axis=1))
+    side = np.sign(np.mean(_target_offset(rec, original, target, s)))
+    return np.asarray(d * (side if side != 0 else 1.0))
 
 
 def _passes(c: Crossing, rules: ExtractionRules, dt: float) -> bool:
@@ -716,6 +748,7 @@ def _passes(c: Crossing, rules: ExtractionRules, dt: float) -> bool:
         and c.before(dt) >= rules.min_before - eps
         and c.after(dt) >= rules.min_after - eps
         and (c.same_gap or not rules.same_gap)
+        and c.y_start <= rules.max_start_offset
     )
 
 
@@ -825,14 +858,10 @@ def _event(rec: Recording, c: Crossing) -> LaneChangeEvent:
     g = _step_index(ego, dt)[ks]  # global steps of the window
     ref = rec.lanes.centers[c.original]
     # Side of the target lane: the target centre line's offset along E's path.
-    tgt = rec.lanes.centers[c.target]
-    s_t, d_t, _ = project_onto_polyline(ref, tgt)
-    order = np.argsort(s_t)
-    s_e, d_e, _ = project_onto_polyline(ref, np.stack([ego.x[ks], ego.y[ks]], axis=1))
-    offset = np.interp(s_e, s_t[order], d_t[order])
-    sign = 1.0 if float(np.mean(offset)) > 0 else -1.0
+    s_e, _, _ = project_onto_polyline(ref, np.stack([ego.x[ks], ego.y[ks]], axis=1))
+    offset = _target_offset(rec, c.original, c.target, s_e)
+    sign = 1.0 if float(np.mean(offset)) >= 0 else -1.0
     lane_width = float(np.mean(np.abs(offset)))
-    del d_e
 
     def idx_of(j: int) -> IntN:
         st = _step_index(rec.tracks[j], dt)

@@ -390,6 +390,7 @@ def save_mlp(mlp: MLP, path: str | Path, metadata: Mapping[str, str] | None = No
     path = Path(path)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     save_file(mlp.tensors(), str(tmp), metadata=dict(metadata) if metadata else None)
+    os.chmod(tmp, 0o644)  # safetensors creates 0600 files; weights are meant to ship
     os.replace(tmp, path)
 
 

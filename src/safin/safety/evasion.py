@@ -1,0 +1,690 @@
+"""The safe-evasion analysis of SPEC 5 (paper section 3.3), exact and vectorized.
+
+A state is *safe* when the ego has an evasion manoeuvre back to the original lane that
+keeps both centre gaps at least p_m + tol while it overlaps the target lane, against
+the worst case of L and F (SPEC 5.2):
+
+* lateral: a_y = −a on [0, t_1], +a on [t_1, t_yf], reaching p_y = y_s with v_y = 0
+  (SPEC 5.1; a = ``phys.a_y_evasion``);
+* longitudinal: a_x = +A on [0, t_2], then −D until the ego stops (A = ``a_x_a``,
+  D = ``a_x_d``), for the best t_2 ∈ [0, t_yf];
+* L brakes at D from t = 0 until it stops;
+* F accelerates at ``a_x_f_a`` for ever (aggressive) or brakes at ``a_x_f_d`` until it
+  stops (cautious).
+
+The gaps are checked on the window [t_in, t_yf] in which the ego overlaps the target
+lane: t_in = 0 for an ego already in it, t_in > 0 for an ego entering it (the exact
+variant of SPEC 5.1, which the brute force of SPEC 9 agrees with).
+
+Tolerance (SPEC 5.2): every gap must be >= p_m + tol, and the search for the largest
+t_2 aims the leader gap at exactly p_m + tol, so rounding (~1e-12 m) can never bring
+an accepted evasion below p_m.
+
+Everything here is numpy only, vectorized over a batch (B,), pure. Batches of at most
+:data:`SCALAR_BATCH_MAX` rows take a scalar path (the plain-Python reference of
+:mod:`safin.safety.reference`), which gives the same answers much faster than numpy on
+tiny arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntFlag
+
+import numpy as np
+
+from safin.config import Physics
+from safin.sim.state import TrafficState
+from safin.types import BoolB, EgoCommand, FloatB, IntB
+
+__all__ = [
+    "SCALAR_BATCH_MAX",
+    "EvasionResult",
+    "Violation",
+    "aggressive_mask",
+    "ego_evasion_position",
+    "evasion_command",
+    "evasion_state",
+    "follower_min_gap",
+    "follower_worst_position",
+    "lateral_end_time",
+    "lateral_times",
+    "leader_min_gap",
+    "leader_worst_position",
+    "safe_evasion",
+    "safe_evasion_vectorized",
+    "t2_star",
+]
+
+SCALAR_BATCH_MAX = 4
+"""Batches up to this size are analysed by the scalar path (latency, not throughput)."""
+
+_INF = np.inf
+
+
+class Violation(IntFlag):
+    """Why a state is unsafe (bit flags of :attr:`EvasionResult.reason`)."""
+
+    NONE = 0
+    LEADER = 1
+    """No t_2 ∈ [0, t_yf] keeps the gap to L: even braking at once violates it."""
+    FOLLOWER = 2
+    """The gap to F is violated along the best evasion (the largest L-safe t_2)."""
+
+
+@dataclass(frozen=True, slots=True)
+class EvasionResult:
+    """Verdict of :func:`safe_evasion`; every field is ``(B,)``.
+
+    Attributes:
+        safe: A safe evasion exists (always true where ``t_yf == 0``).
+        t1: End of the −a lateral phase [s]. Where ``t_yf == 0`` it is the end of
+            the lateral braking phase: v_y/a if v_y > 0, else 0 (then +a brakes a
+            negative v_y to rest).
+        t_yf: Time at which the evasion leaves the target lane, p_y = y_s [s]; 0
+            where the ego never (again) overlaps it (SPEC 5.1 special cases 1, 2).
+        t_in: Time at which the evasion enters the target lane [s]: 0 unless the
+            ego is entering it (p_y < y_s, v_y > 0).
+        t2: The largest safe t_2 (end of the +A phase) [s] where safe, nan where
+            unsafe, 0 where ``t_yf == 0``.
+        t2_best: The t_2 an abort should use [s]: the largest t_2 that keeps the L
+            gap (the best one for the F gap too) where one exists, else 0 (brake at
+            once); 0 where ``t_yf == 0``.
+        margin: Smallest gap minus p_m along the evasion with ``t2_best`` over
+            [t_in, t_yf] [m]: >= tol where safe (up to ~1e-12 m rounding on the
+            L gap, which t_2 aims at p_m + tol), < tol where unsafe (negative unless
+            the state misses only by the tolerance); +inf where ``t_yf == 0``.
+        reason: :class:`Violation` bit flags (uint8); 0 where safe.
+    """
+
+    safe: BoolB
+    t1: FloatB
+    t_yf: FloatB
+    t_in: FloatB
+    t2: FloatB
+    t2_best: FloatB
+    margin: FloatB
+    reason: np.ndarray
+
+    @property
+    def batch(self) -> int:
+        """Batch size B."""
+        return int(self.safe.shape[0])
+
+    def take(self, idx: np.ndarray | slice) -> EvasionResult:
+        """The sub-batch at ``idx``."""
+        return EvasionResult(
+            self.safe[idx],
+            self.t1[idx],
+            self.t_yf[idx],
+            self.t_in[idx],
+            self.t2[idx],
+            self.t2_best[idx],
+            self.margin[idx],
+            self.reason[idx],
+        )
+
+
+# ----------------------------------------------------------------- lateral (SPEC 5.1)
+
+
+def lateral_times(
+    y: FloatB, vy: FloatB, phys: Physics
+) -> tuple[FloatB, FloatB, FloatB]:
+    """Lateral evasion times t_1, t_yf and the entry time t_in (SPEC 5.1).
+
+    Solves the paper's Eq. 'lateral time' (−a on [0, t_1], +a on [t_1, t_yf], ending
+    at p_y = y_s with v_y = 0):
+
+        R = v_y²/2 + a (p_y − y_s),  t_1 = (v_y + √R)/a,  t_yf = (v_y + 2√R)/a,
+
+    with the special cases of SPEC 5.1: (1) p_y <= y_s and v_y <= 0, and (2) R < 0,
+    give t_yf = 0 (never in the target lane again; t_1 is then the lateral braking
+    time max(v_y, 0)/a); (3) t_1 < 0 gives t_1 = 0 and +a only, t_yf the crossing of
+    y_s: t_yf = 2 (p_y − y_s)/(−v_y + √(v_y² − 2a(p_y − y_s))). For an entering ego
+    (p_y < y_s, v_y > 0, R >= 0) the entry time is
+    t_in = (v_y − √(v_y² − 2a(y_s − p_y)))/a, else 0.
+
+    Args:
+        y: (B,) lateral position p_y [m].
+        vy: (B,) lateral speed v_y [m/s].
+        phys: Constants (a = a_y_evasion, y_s).
+
+    Returns:
+        (t1, t_yf, t_in), each (B,) [s].
+    """
+    a = phys.a_y_evasion
+    d = y - phys.y_s  # (B,) height above y_s [m]
+    r = 0.5 * vy * vy + a * d  # (B,) R of SPEC 5.1 [m^2/s^2]
+    out = ((d <= 0.0) & (vy <= 0.0)) | (r < 0.0)  # (B,) cases 1 and 2
+    sq = np.sqrt(np.maximum(r, 0.0))  # (B,)
+    t1 = (vy + sq) / a
+    t_yf = (vy + 2.0 * sq) / a
+    case3 = (t1 < 0.0) & ~out
+    if np.any(case3):
+        disc = np.sqrt(np.maximum(vy * vy - 2.0 * a * d, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross = 2.0 * d / (disc - vy)  # stable smaller root of a t²/2 + v_y t + d
+        t_yf = np.where(case3, cross, t_yf)
+        t1 = np.where(case3, 0.0, t1)
+    entering = (d < 0.0) & ~out
+    t_in = np.zeros_like(y)
+    if np.any(entering):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_in = np.where(entering, -2.0 * d / (vy + np.sqrt(2.0 * r)), 0.0)
+    t1 = np.where(out, np.maximum(vy, 0.0) / a, t1)
+    t_yf = np.where(out, 0.0, t_yf)
+    return t1, t_yf, t_in
+
+
+def lateral_end_time(vy: FloatB, t1: FloatB, phys: Physics) -> FloatB:
+    """End of the +a lateral phase, when v_y is back to 0 (SPEC 5.1, 6.4) [s].
+
+    t_e = t_1 + max(0, a t_1 − v_y)/a: equal to t_yf in the regular case, −v_y/a in
+    case 3 and for a negative v_y with t_yf = 0, and t_1 for lateral braking of a
+    positive v_y.
+
+    Args:
+        vy: (B,) lateral speed at the start [m/s].
+        t1: (B,) end of the −a phase [s].
+        phys: Constants (a = a_y_evasion).
+    """
+    a = phys.a_y_evasion
+    return np.asarray(t1 + np.maximum(a * t1 - vy, 0.0) / a, dtype=np.float64)
+
+
+# ------------------------------------------------------------ worst cases (SPEC 5.2)
+
+
+def leader_worst_position(
+    xl: FloatB, vxl: FloatB, t: FloatB | float, phys: Physics
+) -> FloatB:
+    """L braking at D from t = 0 until it stops (SPEC 5.2).
+
+    p_L(t) = p_l + v_l τ − D τ²/2 with τ = min(t, v_l/D).
+
+    Args:
+        xl: (B,) L position [m].
+        vxl: (B,) L speed, >= 0 [m/s].
+        t: Time since the start of the evasion, scalar or (B,) [s].
+        phys: Constants (D = a_x_d).
+    """
+    d = phys.a_x_d
+    tau = np.minimum(t, vxl / d)
+    return np.asarray(xl + tau * (vxl - 0.5 * d * tau), dtype=np.float64)
+
+
+def follower_worst_position(
+    xf: FloatB, vxf: FloatB, t: FloatB | float, aggressive: bool, phys: Physics
+) -> FloatB:
+    """F's worst case (SPEC 5.2): +a_{x,f,a} for ever, or −a_{x,f,d} until it stops.
+
+    Aggressive: p_F(t) = p_f + v_f t + a_{x,f,a} t²/2 (paper Eq. 4). Cautious:
+    p_F(t) = p_f + v_f τ − a_{x,f,d} τ²/2 with τ = min(t, v_f/a_{x,f,d}).
+
+    Args:
+        xf: (B,) F position [m].
+        vxf: (B,) F speed, >= 0 [m/s].
+        t: Time since the start of the evasion, scalar or (B,) [s].
+        aggressive: Which worst case.
+        phys: Constants (a_x_f_a, a_x_f_d).
+    """
+    if aggressive:
+        return np.asarray(xf + t * (vxf + 0.5 * phys.a_x_f_a * t), dtype=np.float64)
+    df = phys.a_x_f_d
+    tau = np.minimum(t, vxf / df)
+    return np.asarray(xf + tau * (vxf - 0.5 * df * tau), dtype=np.float64)
+
+
+def ego_evasion_position(
+    x: FloatB, vx: FloatB, t: FloatB | float, t2: FloatB, phys: Physics
+) -> FloatB:
+    """Ego position along the accelerate-then-brake profile (SPEC 5.2).
+
+    p_E(t) = p + v τ_a + A τ_a²/2 + v_2 τ_b − D τ_b²/2 with τ_a = min(t, t_2),
+    v_2 = v + A t_2 and τ_b = clip(t − t_2, 0, v_2/D) (the ego stays stopped).
+
+    Args:
+        x: (B,) ego position [m].
+        vx: (B,) ego speed, >= 0 [m/s].
+        t: Time since the start of the evasion, scalar or (B,) [s].
+        t2: (B,) end of the +A phase [s].
+        phys: Constants (A = a_x_a, D = a_x_d).
+    """
+    a, d = phys.a_x_a, phys.a_x_d
+    ta = np.minimum(t, t2)
+    v2 = vx + a * t2
+    tb = np.clip(t - t2, 0.0, v2 / d)
+    return np.asarray(
+        x + ta * (vx + 0.5 * a * ta) + tb * (v2 - 0.5 * d * tb), dtype=np.float64
+    )
+
+
+# --------------------------------------------------- leader constraint (SPEC 5.3, 5.4)
+
+
+def leader_min_gap(
+    state: TrafficState, t_lo: FloatB, t_yf: FloatB, t2: FloatB, phys: Physics
+) -> FloatB:
+    """Smallest L gap over [t_lo, t_yf] along the evasion with t_2 (SPEC 5.3).
+
+    The exact reduction of SPEC 5.3: g_L = p_L − p_E is concave until the first stop,
+    then non-increasing until the ego stops (L stopped first), then non-decreasing.
+    Hence min g_L = min(g_L(t_lo), g_L(t_c)) with t_c = clip(t_Es, t_lo, t_yf) and
+    t_Es = t_2 + (v + A t_2)/D, L evaluated at t_c moving or stopped.
+
+    Args:
+        state: (B,) states.
+        t_lo: (B,) start of the window (t_in) [s].
+        t_yf: (B,) end of the window [s].
+        t2: (B,) end of the +A phase [s].
+        phys: Constants.
+
+    Returns:
+        (B,) smallest centre gap p_L − p_E over the window [m].
+    """
+    s = state
+    t_es = t2 + (s.vx + phys.a_x_a * t2) / phys.a_x_d
+    t_c = np.clip(t_es, t_lo, t_yf)
+    g_lo = leader_worst_position(s.xl, s.vxl, t_lo, phys) - ego_evasion_position(
+        s.x, s.vx, t_lo, t2, phys
+    )
+    g_c = leader_worst_position(s.xl, s.vxl, t_c, phys) - ego_evasion_position(
+        s.x, s.vx, t_c, t2, phys
+    )
+    return np.asarray(np.minimum(g_lo, g_c), dtype=np.float64)
+
+
+def _exit_root(c0: FloatB, c1: FloatB, c2: float) -> FloatB:
+    """The root (−c1 − √Δ)/(2 c2) of c0 + c1 s + c2 s², in a cancellation-free form.
+
+    For a concave piece (c2 < 0) it is the larger root, for a convex one the smaller:
+    in both cases the one where a function that starts >= 0 first drops below 0.
+    """
+    sq = np.sqrt(np.maximum(c1 * c1 - 4.0 * c2 * c0, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(c1 < 0.0, 2.0 * c0 / (sq - c1), (-c1 - sq) / (2.0 * c2))
+    return np.asarray(r, dtype=np.float64)
+
+
+def t2_star(
+    state: TrafficState, t_lo: FloatB, t_yf: FloatB, phys: Physics
+) -> tuple[FloatB, BoolB]:
+    """The largest t_2 ∈ [0, t_yf] keeping the L gap >= p_m + tol (SPEC 5.4), exact.
+
+    U(t_2) = min over [t_lo, t_yf] of g_L is non-increasing in t_2 (accelerating
+    longer puts the ego further ahead at every time), so the safe t_2 form [0, t_2*]
+    with t_2* = inf{t_2 : U(t_2) < p_m + tol}. With the reduction of SPEC 5.3,
+    U = min(g_L(t_lo), g_L(t_c)) and {U < m} is the union of the exits of five
+    quadratic pieces in t_2 (k = 1 + A/D, τ(t) = (t − v/D)/k the t_2 at which the
+    ego stops at time t, t_Ls = v_l/D, m = p_m + tol):
+
+    * S0, ego stopped before t_lo (t_2 <= τ(t_lo)): p_L(t_lo) − p_stop(t_2);
+    * Mlo, ego moving at t_lo (τ(t_lo) <= t_2 <= t_lo):
+      p_L(t_lo) − p_brake(t_lo) − (A+D) t_2 (t_lo − t_2/2);
+    * (iii) ego stops in the window while L still moves:
+      G0 + k (v_l − 2v) t_2 − (k/2)(D + 2A) t_2², G0 = p_l − p − m + v(v_l − v)/D;
+    * (ii) ego stops in the window after L stopped: p_l + v_l²/(2D) − p_stop(t_2)
+      (the paper's −C_2 regime);
+    * (i) ego still moving at t_yf (t_2 >= τ(t_yf)):
+      p_L(t_yf) − p_brake(t_yf) − (A+D) t_2 (t_yf − t_2/2) (the C_1 regime),
+
+    where p_stop(t_2) = p + v²/(2D) + k (v t_2 + A t_2²/2) and p_brake(t) =
+    p + v t − D t²/2. On its t_2-interval each piece is concave or convex decreasing,
+    so its first drop below m is one root of a quadratic (SPEC 5.4's closed forms,
+    generalised to t_lo > 0). No bisection is needed.
+
+    Args:
+        state: (B,) states.
+        t_lo: (B,) start of the window (t_in) [s].
+        t_yf: (B,) end of the window, > 0 where it matters [s].
+        phys: Constants.
+
+    Returns:
+        (t2, feasible): t2 (B,) the largest L-safe t_2 [s] (meaningless where not
+        feasible); feasible (B,) whether braking at once (t_2 = 0) keeps the L gap.
+    """
+    s = state
+    a, d = phys.a_x_a, phys.a_x_d
+    m = phys.p_m + phys.tol
+    k = 1.0 + a / d
+    ad = a + d
+    p, v, pl, vl = s.x, s.vx, s.xl, s.vxl
+    t_es0 = v / d  # (B,) stop time when braking at once [s]
+    t_ls = vl / d  # (B,) L's stop time [s]
+
+    def tau(t: FloatB) -> FloatB:
+        return np.asarray((t - t_es0) / k, dtype=np.float64)
+
+    p_l_lo = leader_worst_position(pl, vl, t_lo, phys)  # (B,)
+    stop_shift = p + v * v / (2.0 * d)  # (B,) ego stop position when braking at once
+    tau_lo = tau(t_lo)
+
+    r = np.full(p.shape, _INF)  # (B,) exit t_2 so far
+    fail0 = np.zeros(p.shape, dtype=bool)  # (B,) U(0) < m
+
+    def piece(lo: FloatB, hi: FloatB, c0: FloatB, c1: FloatB, c2: float) -> None:
+        nonlocal r, fail0
+        valid = lo <= hi
+        if not np.any(valid):
+            return
+        q_lo = c0 + lo * (c1 + lo * c2)
+        q_hi = c0 + hi * (c1 + hi * c2)
+        drop_lo = valid & (q_lo < 0.0)
+        drop_in = valid & (q_hi < 0.0) & ~drop_lo
+        if np.any(drop_in):
+            root = np.clip(_exit_root(c0, c1, c2), lo, hi)
+            r = np.where(drop_in, np.minimum(r, root), r)
+        if np.any(drop_lo):
+            r = np.where(drop_lo, np.minimum(r, lo), r)
+            fail0 |= drop_lo & (lo <= 0.0)
+
+    zero = np.zeros_like(p)
+    # S0: the ego stops before t_lo.
+    piece(zero, np.minimum(tau_lo, t_yf), p_l_lo - stop_shift - m, -k * v, -0.5 * k * a)
+    # Mlo: the ego is still moving at t_lo (also the current gap when t_lo = 0).
+    lo_m = np.maximum(tau_lo, 0.0)
+    piece(
+        lo_m,
+        t_lo,
+        p_l_lo - (p + t_lo * (v - 0.5 * d * t_lo)) - m,
+        -ad * t_lo,
+        0.5 * ad,
+    )
+    # (iii): the ego stops in the window while L is still moving.
+    piece(
+        lo_m,
+        np.minimum(tau(np.minimum(t_ls, t_yf)), t_yf),
+        pl - p - m + v * (vl - v) / d,
+        k * (vl - 2.0 * v),
+        -0.5 * k * (d + 2.0 * a),
+    )
+    # (ii): the ego stops in the window after L has stopped.
+    tau_yf = tau(t_yf)
+    piece(
+        np.maximum(tau(np.maximum(t_lo, t_ls)), 0.0),
+        np.minimum(tau_yf, t_yf),
+        pl + vl * vl / (2.0 * d) - stop_shift - m,
+        -k * v,
+        -0.5 * k * a,
+    )
+    # (i): the ego is still moving at t_yf.
+    p_l_yf = leader_worst_position(pl, vl, t_yf, phys)
+    piece(
+        np.maximum(tau_yf, 0.0),
+        t_yf,
+        p_l_yf - (p + t_yf * (v - 0.5 * d * t_yf)) - m,
+        -ad * t_yf,
+        0.5 * ad,
+    )
+    return np.minimum(r, t_yf), ~fail0
+
+
+# ------------------------------------------------ follower constraint (SPEC 5.5, 5.6)
+
+
+def follower_min_gap(
+    state: TrafficState,
+    t_lo: FloatB,
+    t_yf: FloatB,
+    t2: FloatB,
+    aggressive: bool,
+    phys: Physics,
+) -> FloatB:
+    """Smallest F gap p_E − p_F over [t_lo, t_yf] along the evasion (SPEC 5.5, 5.6).
+
+    Aggressive F (paper Eq. 4, SPEC 5.5): with a_{x,f,a} >= A the gap is concave
+    (g_F' = v_E − v_F constant on [0, t_2], then decreasing), so its minimum is at
+    t_lo or t_yf; with a_{x,f,a} < A the vertex (v_f − v)/(A − a_{x,f,a}) on
+    [0, t_2] is added.
+
+    Cautious F (SPEC 5.6, exact): with a_{x,f,d} = D the relative speed
+    w = v_E − v_F increases on [0, t_2] and keeps its sign afterwards, so g_F is
+    unimodal with its minimum at t = 0 if v >= v_f, at t* = (v_f − v)/(A + D) if
+    t* <= t_2, and at F's stop t_Fs = v_f/D otherwise; that time is clipped to the
+    window. For a_{x,f,d} != D every breakpoint and vertex of the piecewise-quadratic
+    gap is evaluated (the generic form of SPEC 5.6).
+
+    Args:
+        state: (B,) states.
+        t_lo: (B,) start of the window [s].
+        t_yf: (B,) end of the window [s].
+        t2: (B,) end of the +A phase [s].
+        aggressive: F's worst case.
+        phys: Constants.
+
+    Returns:
+        (B,) smallest centre gap p_E − p_F over the window [m].
+    """
+    s = state
+    a, d = phys.a_x_a, phys.a_x_d
+
+    def gap(t: FloatB) -> FloatB:
+        return ego_evasion_position(s.x, s.vx, t, t2, phys) - follower_worst_position(
+            s.xf, s.vxf, t, aggressive, phys
+        )
+
+    def in_window(t: FloatB) -> FloatB:
+        return np.asarray(np.minimum(np.maximum(t, t_lo), t_yf), dtype=np.float64)
+
+    if aggressive:
+        af = phys.a_x_f_a
+        g = np.minimum(gap(t_lo), gap(t_yf))
+        if af < a:
+            t_v = np.minimum(np.maximum((s.vxf - s.vx) / (a - af), 0.0), t2)
+            g = np.minimum(g, gap(in_window(t_v)))
+        return np.asarray(g, dtype=np.float64)
+    df = phys.a_x_f_d
+    t_fs = s.vxf / df
+    t_star = (s.vxf - s.vx) / (a + df)
+    if df == d:
+        t_min = np.where(s.vx >= s.vxf, 0.0, np.where(t_star <= t2, t_star, t_fs))
+        return gap(in_window(t_min))
+    t_es = t2 + (s.vx + a * t2) / d
+    cands = [t_lo, t_yf, t2, t_es, t_fs, t_star]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cands.append((s.vxf - s.vx - (a + d) * t2) / (df - d))
+    g = np.full(s.x.shape, _INF)
+    for t in cands:
+        tt = in_window(np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0))
+        g = np.minimum(g, gap(tt))
+    return np.asarray(g, dtype=np.float64)
+
+
+# ----------------------------------------------------------------- the test (SPEC 5.7)
+
+
+def aggressive_mask(aggressive: BoolB | bool | np.ndarray, batch: int) -> BoolB:
+    """``aggressive`` as a (B,) bool array (a scalar is broadcast)."""
+    arr = np.asarray(aggressive)
+    if arr.ndim == 0:
+        return np.full(batch, bool(arr))
+    if arr.shape != (batch,):
+        raise ValueError(f"aggressive: expected shape ({batch},), got {arr.shape}")
+    return arr.astype(bool, copy=False)
+
+
+def safe_evasion(
+    state: TrafficState, aggressive: BoolB | bool, phys: Physics
+) -> EvasionResult:
+    """Whether a safe evasion exists from each state (SPEC 5.7, paper section 3.3).
+
+    The algorithm of SPEC 5.7 with the exact pieces: lateral times (SPEC 5.1), the
+    largest L-safe t_2 in closed form (SPEC 5.3, 5.4), then F's constraint at that
+    t_2 (paper Eq. 4 / SPEC 5.5 aggressive, SPEC 5.6 cautious), over the window
+    [t_in, t_yf] in which the ego overlaps the target lane. Gaps must be >= p_m + tol.
+
+    Batches of at most :data:`SCALAR_BATCH_MAX` rows use the scalar reference
+    (:func:`safin.safety.reference.safe_evasion_loop`), which is faster there.
+
+    Args:
+        state: (B,) states.
+        aggressive: (B,) or scalar: treat F as aggressive (else cautious).
+        phys: Constants (a = a_y_evasion, A = a_x_a, D = a_x_d, a_x_f_a, a_x_f_d,
+            p_m, tol).
+
+    Returns:
+        The per-row :class:`EvasionResult`.
+    """
+    if state.batch <= SCALAR_BATCH_MAX:
+        from safin.safety.reference import safe_evasion_loop
+
+        return safe_evasion_loop(state, aggressive, phys)
+    return safe_evasion_vectorized(state, aggressive, phys)
+
+
+def safe_evasion_vectorized(
+    state: TrafficState, aggressive: BoolB | bool, phys: Physics
+) -> EvasionResult:
+    """:func:`safe_evasion` without the small-batch scalar path (always numpy)."""
+    s = state
+    b = s.batch
+    aggr = aggressive_mask(aggressive, b)
+    t1, t_yf, t_in = lateral_times(s.y, s.vy, phys)
+    active = t_yf > 0.0  # (B,) the ego overlaps the target lane during the evasion
+
+    t2s, feasible = t2_star(s, t_in, t_yf, phys)
+    t2b = np.where(feasible & active, t2s, 0.0)
+
+    all_aggr, no_aggr = bool(aggr.all()), not bool(aggr.any())
+    if all_aggr or no_aggr:
+        g_f = follower_min_gap(s, t_in, t_yf, t2b, all_aggr, phys)
+    else:
+        g_f = np.where(
+            aggr,
+            follower_min_gap(s, t_in, t_yf, t2b, True, phys),
+            follower_min_gap(s, t_in, t_yf, t2b, False, phys),
+        )
+    g_l = leader_min_gap(s, t_in, t_yf, t2b, phys)
+    m = phys.p_m + phys.tol
+    f_ok = g_f >= m
+    safe = ~active | (feasible & f_ok)
+    reason = (~feasible).astype(np.uint8) * np.uint8(Violation.LEADER)
+    reason |= (~f_ok).astype(np.uint8) * np.uint8(Violation.FOLLOWER)
+    reason = np.where(active, reason, np.uint8(0)).astype(np.uint8)
+    margin = np.where(active, np.minimum(g_l, g_f) - phys.p_m, _INF)
+    return EvasionResult(
+        safe=safe,
+        t1=t1,
+        t_yf=t_yf,
+        t_in=t_in,
+        t2=np.where(safe, t2b, np.nan),
+        t2_best=t2b,
+        margin=margin,
+        reason=reason,
+    )
+
+
+# ------------------------------------------------------ executing the evasion (SPEC 6.4)
+
+
+def evasion_state(
+    state: TrafficState,
+    t: FloatB | float,
+    t1: FloatB,
+    t_yf: FloatB,
+    t2: FloatB,
+    phys: Physics,
+    ax_free: FloatB | float = 0.0,
+) -> tuple[FloatB, FloatB, FloatB, FloatB]:
+    """The exact ego state at time t along the evasion (SPEC 5.1, 5.2, 6.4).
+
+    Laterally −a on [0, t_1], +a on [t_1, t_e] (t_e of :func:`lateral_end_time`),
+    then 0. Longitudinally, where t_yf > 0, +A on [0, t_2] then −D with the speed
+    held at 0 once stopped; where t_yf == 0 the constant ``ax_free`` (speed clipped
+    at 0), as the abort of SPEC 6.4 keeps the planner's a_x.
+
+    Args:
+        state: (B,) states at the start of the evasion.
+        t: Time since the start, scalar or (B,), >= 0 [s].
+        t1: (B,) end of the −a lateral phase [s].
+        t_yf: (B,) lateral exit time [s] (0 selects the ``ax_free`` rows).
+        t2: (B,) end of the +A phase [s] (nan is read as 0).
+        phys: Constants.
+        ax_free: Longitudinal acceleration where t_yf == 0, scalar or (B,) [m/s^2].
+
+    Returns:
+        (x, vx, y, vy), each (B,).
+    """
+    s = state
+    aa, d, ay = phys.a_x_a, phys.a_x_d, phys.a_y_evasion
+    t = np.broadcast_to(np.asarray(t, dtype=np.float64), s.x.shape)
+    t2 = np.nan_to_num(t2, nan=0.0)
+    # Lateral, unclipped.
+    t_e = lateral_end_time(s.vy, t1, phys)
+    h1 = np.minimum(t, t1)
+    h2 = np.clip(t - t1, 0.0, t_e - t1)
+    h3 = np.maximum(t - t_e, 0.0)
+    y1, vy1 = s.y + h1 * (s.vy - 0.5 * ay * h1), s.vy - ay * h1
+    y2, vy2 = y1 + h2 * (vy1 + 0.5 * ay * h2), vy1 + ay * h2
+    y, vy = y2 + vy2 * h3, vy2
+    # Longitudinal: the accelerate-then-brake profile.
+    x_ev = ego_evasion_position(s.x, s.vx, t, t2, phys)
+    v2 = s.vx + aa * t2
+    vx_ev = np.where(t <= t2, s.vx + aa * t, np.maximum(v2 - d * (t - t2), 0.0))
+    # Longitudinal where t_yf == 0: constant ax_free, clipped at stop.
+    af = np.broadcast_to(np.asarray(ax_free, dtype=np.float64), s.x.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_stop = np.where(af < 0.0, s.vx / -af, _INF)
+    h = np.minimum(t, t_stop)
+    x_free = s.x + h * (s.vx + 0.5 * af * h)
+    vx_free = np.maximum(s.vx + af * h, 0.0)
+    free = t_yf <= 0.0
+    return (
+        np.where(free, x_free, x_ev),
+        np.where(free, vx_free, vx_ev),
+        np.asarray(y, dtype=np.float64),
+        np.asarray(vy, dtype=np.float64),
+    )
+
+
+def evasion_command(
+    state: TrafficState,
+    res: EvasionResult,
+    dt: float,
+    phys: Physics,
+    ax_free: FloatB | float = 0.0,
+) -> EgoCommand:
+    """One step of the evasion of ``res`` as an exact in-step command (SPEC 6.4).
+
+    Longitudinal phases (+A until min(t2_best, dt), then −D; the integrator holds the
+    speed at 0 once stopped), lateral phases (−a until min(t_1, dt), +a until
+    min(t_e, dt), then 0). Where t_yf == 0 the longitudinal command is ``ax_free``
+    held over the step and the lateral one brakes v_y to 0 at a (SPEC 6.4).
+    Integrating it with :func:`safin.sim.dynamics.integrate_command` gives
+    :func:`evasion_state` at dt exactly.
+
+    Args:
+        state: (B,) current states.
+        res: :func:`safe_evasion` of ``state`` (its ``t2_best`` is used: t_2 = 0
+            where no t_2 keeps the L gap).
+        dt: Step [s].
+        phys: Constants.
+        ax_free: Longitudinal acceleration where t_yf == 0 [m/s^2].
+
+    Returns:
+        An :class:`EgoCommand` with 2 longitudinal and 3 lateral phases.
+    """
+    b = state.batch
+    a = phys.a_y_evasion
+    free = res.t_yf <= 0.0
+    af = np.broadcast_to(np.asarray(ax_free, dtype=np.float64), (b,))
+    t2 = np.nan_to_num(res.t2_best, nan=0.0)
+    ax = np.empty((b, 2))
+    ax[:, 0] = np.where(free, af, phys.a_x_a)
+    ax[:, 1] = np.where(free, af, -phys.a_x_d)
+    tx = np.empty((b, 2))
+    tx[:, 0] = np.where(free, dt, np.minimum(t2, dt))
+    tx[:, 1] = dt
+    t_e = lateral_end_time(state.vy, res.t1, phys)
+    ay = np.empty((b, 3))
+    ay[:, 0], ay[:, 1], ay[:, 2] = -a, a, 0.0
+    ty = np.empty((b, 3))
+    ty[:, 0] = np.minimum(res.t1, dt)
+    ty[:, 1] = np.minimum(t_e, dt)
+    ty[:, 2] = dt
+    return EgoCommand(ax=ax, tx=tx, ay=ay, ty=ty)
+
+
+def _as_int8(a: np.ndarray) -> IntB:
+    return np.asarray(a, dtype=np.int8)
