@@ -175,7 +175,123 @@ def _add_reproduce(sub: Any) -> None:
     p.set_defaults(handler=_cmd_reproduce)
 
 
+# ----------------------------------------------------------------------- synthesize / train
+
+
+def _cmd_synthesize(a: argparse.Namespace) -> int:
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} exists and is not a directory")
+    if a.what == "planner-data":
+        from safin.learning.synthesize import SynthConfig, synthesize_planner_data
+
+        cfg = SynthConfig(
+            n_sims=a.n_sims if a.n_sims is not None else 360_000,
+            seed=a.seed if a.seed is not None else 1,
+            shard_sims=a.shard_sims,
+            planner=a.planner,
+            jobs=a.jobs,
+        )
+        m = synthesize_planner_data(cfg, out, progress=not a.quiet)
+        print(
+            f"{out}: {m['rows']} rows in {len(m['shards'])} shards (complete={m['complete']})"
+        )
+        return 0
+    from safin.learning.assessor_data import synthesize_assessor_data
+
+    m = synthesize_assessor_data(out, n=a.n, seed=a.seed if a.seed is not None else 0)
+    print(f"{out}: {m['rows']} rows in {len(m['shards'])} shards")
+    return 0
+
+
+def _add_synthesize(sub: Any) -> None:
+    p = sub.add_parser(
+        "synthesize", help="synthesize training data (MPC runs, IDM pairs)"
+    )
+    p.add_argument("what", choices=("planner-data", "assessor-data"))
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument(
+        "--n-sims",
+        type=_positive_int,
+        default=None,
+        help="planner-data: closed-loop simulations (default 360,000: ~36 M rows)",
+    )
+    p.add_argument(
+        "--n",
+        type=_positive_int,
+        default=1_000_000,
+        help="assessor-data: entries (default 1,000,000)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed (default: 1 for planner data, 0 for assessor data)",
+    )
+    p.add_argument(
+        "--shard-sims",
+        type=_positive_int,
+        default=4000,
+        help="planner-data: simulations per shard (multiple of 4)",
+    )
+    p.add_argument(
+        "--planner", default="mpc", help="planner-data: the expert (default mpc)"
+    )
+    p.add_argument(
+        "--jobs", type=int, default=0, help="worker processes (default: one per core)"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_cmd_synthesize)
+
+
+def _cmd_train(a: argparse.Namespace) -> int:
+    import dataclasses
+
+    from safin.learning import train as tr
+
+    data = Path(a.data)
+    if not data.is_dir():
+        raise UsageError(f"--data: {data} is not a directory")
+    base = tr.PLANNER_TRAIN if a.what == "planners" else tr.ASSESSOR_TRAIN
+    changes: dict[str, Any] = {"progress": not a.quiet}
+    for name in ("epochs", "batch_size", "lr", "seed", "max_rows", "patience"):
+        v = getattr(a, name)
+        if v is not None:
+            changes[name] = v
+    cfg = dataclasses.replace(base, **changes)
+    out = Path(a.out or f"runs/{a.what}")
+    if a.what == "planners":
+        meta = tr.train_planners(data, out, cfg)
+    else:
+        meta = tr.train_assessor(data, out, cfg)
+    print(
+        f"wrote weights to {out}: {', '.join(sorted(meta)) if meta else 'stopped early'}"
+    )
+    return 0
+
+
+def _add_train(sub: Any) -> None:
+    p = sub.add_parser("train", help="train the planners or the assessor (needs torch)")
+    p.add_argument("what", choices=("planners", "assessor"))
+    p.add_argument(
+        "--data", required=True, help="directory written by safin synthesize"
+    )
+    p.add_argument(
+        "--out", default=None, help="output directory (default: runs/<what>)"
+    )
+    p.add_argument("--epochs", type=_positive_int, default=None)
+    p.add_argument("--batch-size", type=_positive_int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--patience", type=_positive_int, default=None)
+    p.add_argument("--max-rows", type=_positive_int, default=None)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_cmd_train, out=None)
+
+
 def register(sub: Any) -> None:
     """Add every sub-command to the ``safin`` parser."""
     _add_simulate(sub)
     _add_reproduce(sub)
+    _add_synthesize(sub)
+    _add_train(sub)

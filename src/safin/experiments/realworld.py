@@ -49,6 +49,7 @@ are aligned (:func:`deduplicate`); the event with the longer window is kept.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -76,6 +77,7 @@ __all__ = [
     "points_in_polygon",
     "project_onto_polyline",
     "recording_from_commonroad",
+    "recording_from_ngsim",
     "recording_from_tracks",
     "scan_crossings",
 ]
@@ -276,7 +278,9 @@ def _offset_polyline(line: FloatN, delta: float) -> FloatN:
     seg = np.diff(line, axis=0)
     seg = seg / np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12)
     tangent = np.concatenate([seg[:1], seg[:-1] + seg[1:], seg[-1:]], axis=0)
-    tangent = tangent / np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12)
+    tangent = tangent / np.maximum(
+        np.linalg.norm(tangent, axis=1, keepdims=True), 1e-12
+    )
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)  # (P, 2) left normal
     return np.asarray(line + delta * normal)
 
@@ -316,7 +320,9 @@ def map_offset(scenario: RoadScenario) -> float:
     return float(np.median(np.concatenate(d_all))) if d_all else 0.0
 
 
-def recording_from_commonroad(scenario: RoadScenario, *, register: bool = True) -> Recording:
+def recording_from_commonroad(
+    scenario: RoadScenario, *, register: bool = True
+) -> Recording:
     """Give every sample of every track its lane (a chain of lanelets).
 
     Args:
@@ -355,7 +361,9 @@ def recording_from_commonroad(scenario: RoadScenario, *, register: bool = True) 
     tracks = []
     for tr in scenario.tracks:
         lanelet_ids = assign_lanelets(scenario.lanelets, np.stack([tr.x, tr.y], axis=1))
-        lane = np.asarray([lane_of.get(int(i), OFF_ROAD) for i in lanelet_ids], dtype=np.int64)
+        lane = np.asarray(
+            [lane_of.get(int(i), OFF_ROAD) for i in lanelet_ids], dtype=np.int64
+        )
         tracks.append(_with_lane(tr, lane))
     return Recording(
         name=scenario.name,
@@ -380,6 +388,21 @@ def _with_lane(tr: Track, lane: IntN) -> Track:
         lane=lane,
         kind=tr.kind,
     )
+
+
+def recording_from_ngsim(path: str | Path, *, location: str | None = None) -> Recording:
+    """Read a raw NGSIM trajectory file into a :class:`Recording` (straight lanes).
+
+    See :func:`safin.integrations.ngsim.read_ngsim` for the frame and units and
+    :func:`recording_from_tracks` for the lanes.
+    """
+    from safin.integrations.ngsim import read_ngsim
+
+    p = Path(path)
+    tracks = read_ngsim(p, location=location)
+    if not tracks:
+        raise ValueError(f"{p}: no vehicles")
+    return recording_from_tracks(tracks, name=p.stem, source=p)
 
 
 def recording_from_tracks(
@@ -484,7 +507,13 @@ class ExtractionRules:
     dedup_speed_tol: float = 0.1  # [m/s]
 
     def __post_init__(self) -> None:
-        for name in ("min_before", "max_before", "min_after", "max_window", "dedup_speed_tol"):
+        for name in (
+            "min_before",
+            "max_before",
+            "min_after",
+            "max_window",
+            "dedup_speed_tol",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"rules.{name}: must be finite and >= 0, got {v!r}")
@@ -603,8 +632,13 @@ class _TimeIndex:
 
 
 def _neighbours_in_lane(
-    rec: Recording, index: _TimeIndex, steps: Sequence[IntN], ego: int, lane: int,
-    gstep: int, ref: FloatN,
+    rec: Recording,
+    index: _TimeIndex,
+    steps: Sequence[IntN],
+    ego: int,
+    lane: int,
+    gstep: int,
+    ref: FloatN,
 ) -> tuple[int | None, int | None]:
     """Nearest vehicles ahead of and behind E in ``lane`` at global step ``gstep``.
 
@@ -622,12 +656,23 @@ def _neighbours_in_lane(
         return None, None
     pts = np.asarray(
         [(tr_e.x[ie], tr_e.y[ie])]
-        + [(rec.tracks[j].x[i], rec.tracks[j].y[i]) for j, i in zip(cand, samp, strict=True)]
+        + [
+            (rec.tracks[j].x[i], rec.tracks[j].y[i])
+            for j, i in zip(cand, samp, strict=True)
+        ]
     )
     s, _, _ = project_onto_polyline(ref, pts)
     rel = s[1:] - s[0]  # (C,) centre distance ahead of E
-    lead = int(cand[np.argmin(np.where(rel > 0, rel, np.inf))]) if np.any(rel > 0) else None
-    foll = int(cand[np.argmax(np.where(rel <= 0, rel, -np.inf))]) if np.any(rel <= 0) else None
+    lead = (
+        int(cand[np.argmin(np.where(rel > 0, rel, np.inf))])
+        if np.any(rel > 0)
+        else None
+    )
+    foll = (
+        int(cand[np.argmax(np.where(rel <= 0, rel, -np.inf))])
+        if np.any(rel <= 0)
+        else None
+    )
     return lead, foll
 
 
@@ -665,7 +710,7 @@ def scan_crossings(rec: Recording, rules: ExtractionRules) -> list[Crossing]:
     for e, tr in enumerate(rec.tracks):
         assert tr.lane is not None
         runs = _runs(tr.lane)
-        for (la, a0, _a1), (lb, b0, b1) in zip(runs[:-1], runs[1:], strict=True):
+        for (la, a0, _a1), (lb, b0, b1) in itertools.pairwise(runs):
             if la == OFF_ROAD or lb == OFF_ROAD or not rec.lanes.adjacent(la, lb):
                 continue
             g_cross = int(steps[e][b0])
@@ -695,7 +740,8 @@ def scan_crossings(rec: Recording, rules: ExtractionRules) -> list[Crossing]:
                     foll,
                 )
             k0 = int(steps[e][0])
-            y_start = _toward_target(rec, la, lb, tr.x[ie : ie + 1], tr.y[ie : ie + 1])[0]
+            xe, ye = tr.x[ie : ie + 1], tr.y[ie : ie + 1]
+            y_start = float(_toward_target(rec, la, lb, xe, ye)[0])
             out.append(
                 Crossing(
                     ego=e,
@@ -733,7 +779,9 @@ def _toward_target(
     rec: Recording, original: int, target: int, x: FloatN, y: FloatN
 ) -> FloatN:
     """(N,) lateral positions from the original lane's centre, positive toward the target."""
-    s, d, _ = project_onto_polyline(rec.lanes.centers[original], np.stack([x, y], axis=1))
+    s, d, _ = project_onto_polyline(
+        rec.lanes.centers[original], np.stack([x, y], axis=1)
+    )
     side = np.sign(np.mean(_target_offset(rec, original, target, s)))
     return np.asarray(d * (side if side != 0 else 1.0))
 
@@ -851,7 +899,8 @@ def _frame(
 
 
 def _event(rec: Recording, c: Crossing) -> LaneChangeEvent:
-    assert c.leader is not None and c.follower is not None
+    assert c.leader is not None
+    assert c.follower is not None
     dt = rec.dt
     ego = rec.tracks[c.ego]
     ks = np.arange(c.k_start, c.k_end + 1)
@@ -902,7 +951,9 @@ def _event(rec: Recording, c: Crossing) -> LaneChangeEvent:
 
 def find_events(rec: Recording, rules: ExtractionRules) -> list[LaneChangeEvent]:
     """The lane changes of one recording that pass ``rules``, in track order."""
-    return [_event(rec, c) for c in scan_crossings(rec, rules) if _passes(c, rules, rec.dt)]
+    return [
+        _event(rec, c) for c in scan_crossings(rec, rules) if _passes(c, rules, rec.dt)
+    ]
 
 
 def _same_event(a: LaneChangeEvent, b: LaneChangeEvent, tol: float, dt: float) -> bool:
@@ -1015,7 +1066,9 @@ def extract_events(
     files = sorted(d.glob("*.xml"))
     if not files:
         raise ValueError(f"data_dir: no .xml files in {d}")
-    recs = (recording_from_commonroad(read_commonroad(f, backend=backend)) for f in files)
+    recs = (
+        recording_from_commonroad(read_commonroad(f, backend=backend)) for f in files
+    )
     return extract_events_from_recordings(recs, rules, dedup=dedup)
 
 
@@ -1060,7 +1113,9 @@ def event_to_scenario_dict(
     if sizes not in ("recorded", "spec"):
         raise ValueError(f"sizes: expected recorded or spec, got {sizes!r}")
     if ego_lateral not in ("centre", "recorded"):
-        raise ValueError(f"ego_lateral: expected centre or recorded, got {ego_lateral!r}")
+        raise ValueError(
+            f"ego_lateral: expected centre or recorded, got {ego_lateral!r}"
+        )
     dt = round(float(event.t[1] - event.t[0]), 10) if event.t.shape[0] > 1 else 0.1
     if horizon is None:
         horizon = math.floor(event.duration / dt + 1e-6) * dt
@@ -1075,7 +1130,9 @@ def event_to_scenario_dict(
         scale = 3.5 / event.lane_width
     if sizes == "recorded":
         le = event.ego_size[0]
-        reach = max(0.5 * (le + event.leader_size[0]), 0.5 * (le + event.follower_size[0]))
+        reach = max(
+            0.5 * (le + event.leader_size[0]), 0.5 * (le + event.follower_size[0])
+        )
         reach = math.ceil(reach * 100.0 - 1e-9) / 100.0
         params.update(w_v=round(event.ego_size[1], 2), l_v=reach, p_m=reach)
     y0, vy0 = 0.0, 0.0

@@ -77,7 +77,9 @@ class Lanelet:
     @property
     def width(self) -> FloatN:
         """(P,) distance between the bounds at each vertex pair [m]."""
-        return np.asarray(np.linalg.norm(self.left - self.right, axis=1), dtype=np.float64)
+        return np.asarray(
+            np.linalg.norm(self.left - self.right, axis=1), dtype=np.float64
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,7 +174,9 @@ def read_commonroad(
         ImportError: ``backend="commonroad-io"`` without the package.
     """
     if backend not in ("auto", "commonroad-io", "stdlib"):
-        raise ValueError(f"backend: expected auto, commonroad-io or stdlib, got {backend!r}")
+        raise ValueError(
+            f"backend: expected auto, commonroad-io or stdlib, got {backend!r}"
+        )
     if backend == "stdlib" or (backend == "auto" and not commonroad_io_available()):
         return read_commonroad_xml(path)
     return _read_with_commonroad_io(Path(path))
@@ -183,6 +187,7 @@ def read_commonroad(
 
 def _read_with_commonroad_io(path: Path) -> RoadScenario:
     from commonroad.common.file_reader import CommonRoadFileReader
+
     if not path.is_file():
         raise ValueError(f"path: no such file {path}")
     scenario, _ = CommonRoadFileReader(str(path)).open()
@@ -347,7 +352,9 @@ def read_commonroad_xml(path: str | Path) -> RoadScenario:
     try:
         dt = float(root.attrib["timeStepSize"])
     except (KeyError, ValueError):
-        raise ValueError(f"{p}: commonRoad.timeStepSize missing or not a number") from None
+        raise ValueError(
+            f"{p}: commonRoad.timeStepSize missing or not a number"
+        ) from None
     name = root.attrib.get("benchmarkID", p.stem)
 
     lanelets = []

@@ -102,9 +102,13 @@ def read_ngsim_table(
     if location is not None:
         raise ValueError("location: only CSV files have a Location column")
     try:
-        table = np.loadtxt(p, dtype=np.float64, usecols=range(len(NGSIM_COLUMNS)), ndmin=2)
+        table = np.loadtxt(
+            p, dtype=np.float64, usecols=range(len(NGSIM_COLUMNS)), ndmin=2
+        )
     except ValueError as e:
-        raise ValueError(f"{p}: not an NGSIM text file ({str(e).splitlines()[0]})") from None
+        raise ValueError(
+            f"{p}: not an NGSIM text file ({str(e).splitlines()[0]})"
+        ) from None
     return np.asarray(table, dtype=np.float64)
 
 
@@ -116,7 +120,9 @@ def _read_csv(p: Path, location: str | None) -> npt.NDArray[np.float64]:
     try:
         table = pcsv.read_csv(p)
     except pa.ArrowInvalid as e:
-        raise ValueError(f"{p}: not a readable CSV file ({str(e).splitlines()[0]})") from None
+        raise ValueError(
+            f"{p}: not a readable CSV file ({str(e).splitlines()[0]})"
+        ) from None
     names = {n.strip().lower(): n for n in table.column_names}
     missing = [c for c in NGSIM_COLUMNS if c.lower() not in names]
     if missing:
@@ -129,13 +135,23 @@ def _read_csv(p: Path, location: str | None) -> npt.NDArray[np.float64]:
     cols = []
     for c in NGSIM_COLUMNS:
         try:
-            cols.append(table[names[c.lower()]].to_numpy(zero_copy_only=False).astype(np.float64))
+            cols.append(
+                table[names[c.lower()]]
+                .to_numpy(zero_copy_only=False)
+                .astype(np.float64)
+            )
         except (ValueError, pa.ArrowInvalid):
             raise ValueError(f"{p}: column {c} is not numeric") from None
-    return np.stack(cols, axis=1) if cols[0].shape[0] else np.zeros((0, len(NGSIM_COLUMNS)))
+    return (
+        np.stack(cols, axis=1)
+        if cols[0].shape[0]
+        else np.zeros((0, len(NGSIM_COLUMNS)))
+    )
 
 
-def _heading(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+def _heading(
+    x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     if x.shape[0] < 2:
         return np.zeros_like(x)
     return np.asarray(np.arctan2(np.gradient(y), np.gradient(x)))

@@ -35,7 +35,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.sim.state import TrafficState
-from safin.types import BoolB, EgoCommand, FloatB, IntB
+from safin.types import BoolB, EgoCommand, FloatB
 
 __all__ = [
     "SCALAR_BATCH_MAX",
@@ -684,7 +684,3 @@ def evasion_command(
     ty[:, 1] = np.minimum(t_e, dt)
     ty[:, 2] = dt
     return EgoCommand(ax=ax, tx=tx, ay=ay, ty=ty)
-
-
-def _as_int8(a: np.ndarray) -> IntB:
-    return np.asarray(a, dtype=np.int8)

@@ -1,0 +1,63 @@
+"""Planner-data synthesis: rows, determinism, resumption, truncated shards."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safin.learning.synthesize import SynthConfig, read_planner_data, synthesize_planner_data
+
+
+def _cfg(**kw: object) -> SynthConfig:
+    base = dict(n_sims=24, shard_sims=8, planner="feedback", jobs=1)
+    base.update(kw)
+    return SynthConfig(**base)  # type: ignore[arg-type]
+
+
+def test_rows_and_columns(tmp_path: Path) -> None:
+    m = synthesize_planner_data(_cfg(), tmp_path, progress=False)
+    assert m["complete"]
+    d = read_planner_data(tmp_path)
+    # 24 simulations of at most 100 steps; collided ones stop at the collision.
+    assert len(np.unique(d["sim"])) == 24
+    assert m["rows"] == d["sim"].shape[0] <= 2400
+    assert set(np.unique(d["cls"])) == {1, 2, 3, 4}
+    # Steps are consecutive from 0 within a simulation.
+    for s in np.unique(d["sim"]):
+        st = d["step"][d["sim"] == s]
+        np.testing.assert_array_equal(st, np.arange(st.shape[0]))
+    assert np.all(d["y"][d["step"] == 0] == 0)
+
+
+def test_resume_after_kill_gives_same_data(tmp_path: Path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    synthesize_planner_data(_cfg(), a, progress=False)
+
+    class Kill(Exception):
+        pass
+
+    def kill_after_first(j: int) -> None:
+        raise Kill
+
+    with pytest.raises(Kill):
+        synthesize_planner_data(_cfg(), b, progress=False, on_shard=kill_after_first)
+    assert len(list(b.glob("shard-*.parquet"))) == 1
+    assert not json.loads((b / "manifest.json").read_text())["complete"]
+    assert not list(b.glob("*.tmp"))
+    synthesize_planner_data(_cfg(), b, progress=False)
+    da, db = read_planner_data(a), read_planner_data(b)
+    for k in da:
+        np.testing.assert_array_equal(da[k], db[k])
+
+
+def test_other_config_refused_and_truncated_shard_named(tmp_path: Path) -> None:
+    synthesize_planner_data(_cfg(), tmp_path, progress=False)
+    with pytest.raises(ValueError, match="another config"):
+        synthesize_planner_data(_cfg(seed=5), tmp_path, progress=False)
+    shard = tmp_path / "shard-00001.parquet"
+    shard.write_bytes(shard.read_bytes()[:100])
+    with pytest.raises(ValueError, match=r"shard-00001.parquet: cannot read shard"):
+        read_planner_data(tmp_path)

@@ -1,0 +1,147 @@
+"""Training loops: smoke tests, resume after an interruption, export."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from safin.learning.assessor_data import AssessorDataConfig, synthesize_assessor_data
+from safin.learning.train import (
+    CHECKPOINT,
+    TrainConfig,
+    load_planner_data,
+    train_assessor,
+    train_planners,
+)
+from safin.planners.neural import AssessorNet, NNPlanner, load_mlp
+from safin.sim.state import Observation, TrafficState
+
+TINY = TrainConfig(
+    hidden=(16, 16), batch_size=128, epochs=6, patience=3, seed=1, progress=False
+)
+
+
+def policy(c: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth analytic 'MPC' for the tests."""
+    ax = 0.1 * (c["xl"] - c["x"] - 20.0) - 0.2 * (c["vx"] - c["vxl"])
+    ay = 1.0 - 0.5 * c["y"] - c["vy"]
+    return ax, ay
+
+
+def make_planner_data(d: Path, n: int, seed: int, shards: int = 2) -> None:
+    rng = np.random.default_rng(seed)
+    d.mkdir(parents=True)
+    for k in range(shards):
+        m = n // shards
+        c = {
+            "x": rng.uniform(0, 200, m),
+            "y": rng.uniform(0, 3.5, m),
+            "vx": rng.uniform(20, 40, m),
+            "vy": rng.uniform(-1, 1, m),
+            "vxl": rng.uniform(20, 40, m),
+            "vxf": rng.uniform(20, 40, m),
+        }
+        c["xl"] = c["x"] + rng.uniform(5, 40, m)
+        c["xf"] = c["x"] - rng.uniform(5, 40, m)
+        c["ax"], c["ay"] = policy(c)
+        c["t"] = np.zeros(m)  # extra metadata columns are allowed
+        pq.write_table(pa.table(c), d / f"part-{k:03d}.parquet")
+
+
+def test_load_planner_data(tmp_path):
+    make_planner_data(tmp_path / "p", 1000, 0)
+    X, Y, fp = load_planner_data(tmp_path / "p")
+    assert X.shape == (1000, 7) and Y.shape == (1000, 2) and X.dtype == np.float32
+    t = pq.read_table(tmp_path / "p" / "part-000.parquet").to_pydict()
+    np.testing.assert_allclose(X[0, 3], t["xl"][0] - t["x"][0], rtol=1e-6)
+    np.testing.assert_allclose(X[0, 5], t["x"][0] - t["xf"][0], rtol=1e-6)
+    assert len(fp) == 64
+    X2, _, _ = load_planner_data(tmp_path / "p", max_rows=300)
+    assert X2.shape == (300, 7)
+    pq.write_table(pa.table({"x": [1.0]}), tmp_path / "p" / "part-999.parquet")
+    with pytest.raises(ValueError, match=r"part-999.parquet.*missing columns"):
+        load_planner_data(tmp_path / "p")
+
+
+def test_train_planners_learns_and_exports(tmp_path):
+    make_planner_data(tmp_path / "p", 6000, 0)
+    meta = train_planners(tmp_path / "p", tmp_path / "out", TINY)
+    assert set(meta) == {"planner_x", "planner_y"}
+    for stem, out in (("planner_x", "a_x"), ("planner_y", "a_y")):
+        m = json.loads((tmp_path / "out" / f"{stem}.json").read_text())
+        h = m["metrics"]["history_val_mse_standardised"]
+        assert h[-1] < 0.5 * h[0]  # the loss decreased
+        assert m["metrics"]["val_rmse"][out] < 0.25  # targets have std ~ 1.5 / 0.8
+        assert m["data"]["rows"] == 6000 and m["data"]["val_rows"] == 600
+        assert m["config"]["hidden"] == [16, 16]
+    # exported weights run on numpy and reproduce the policy
+    planner = NNPlanner(tmp_path / "out" / "planner_x.safetensors", tmp_path / "out" / "planner_y.safetensors")
+    rng = np.random.default_rng(9)
+    b = 400
+    s = TrafficState.from_arrays(
+        x=np.zeros(b),
+        y=rng.uniform(0, 3.5, b),
+        vx=rng.uniform(22, 38, b),
+        vy=rng.uniform(-1, 1, b),
+        xl=rng.uniform(8, 37, b),
+        vxl=rng.uniform(22, 38, b),
+        xf=-rng.uniform(8, 37, b),
+        vxf=rng.uniform(22, 38, b),
+    )
+    ax, ay = planner(Observation(s, 0.0, np.zeros(b), np.zeros(b), np.zeros(b, np.int8)))
+    tx, ty = policy({f: getattr(s, f) for f in ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf")})
+    assert np.sqrt(np.mean((ax - tx) ** 2)) < 0.3
+    assert np.sqrt(np.mean((ay - ty) ** 2)) < 0.3
+
+
+def test_interrupted_training_resumes_to_same_weights(tmp_path):
+    make_planner_data(tmp_path / "p", 3000, 1)
+    cfg = dataclasses.replace(TINY, epochs=4, patience=10)
+    full = tmp_path / "full"
+    train_planners(tmp_path / "p", full, cfg)
+    part = tmp_path / "part"
+    assert train_planners(tmp_path / "p", part, cfg, stop_after=2) == {}
+    assert (part / CHECKPOINT).is_file() and not (part / "planner_x.safetensors").exists()
+    meta = train_planners(tmp_path / "p", part, cfg)  # resumes at epoch 3
+    assert meta["planner_x"]["metrics"]["epochs_run"] == 4
+    for stem in ("planner_x", "planner_y"):
+        a = load_mlp(full / f"{stem}.safetensors")
+        b = load_mlp(part / f"{stem}.safetensors")
+        for wa, wb in zip(a.weights + a.biases, b.weights + b.biases, strict=True):
+            np.testing.assert_array_equal(wa, wb)
+    # a checkpoint from another config is refused
+    with pytest.raises(ValueError, match="checkpoint"):
+        train_planners(tmp_path / "p", part, dataclasses.replace(cfg, lr=5e-4))
+
+
+def test_train_assessor_smoke(tmp_path):
+    synthesize_assessor_data(
+        tmp_path / "a", n=6000, seed=0, cfg=AssessorDataConfig(mean_grid=4)
+    )
+    meta = train_assessor(tmp_path / "a", tmp_path / "out", dataclasses.replace(TINY, epochs=8))
+    rm = meta["metrics"]["val_rmse"]
+    assert rm["a1"] < 1.2 and rm["a0"] < 1.2  # targets have std ~ 2.7 / 2.3
+    h = meta["metrics"]["history_val_mse_standardised"]
+    assert h[-1] < h[0]
+    assert "val_rmse_vs_single_sample" in meta["metrics"]
+    net = AssessorNet(tmp_path / "out" / "assessor.safetensors")
+    a1, a0 = net(np.array([[20.0, 30.0, 30.0, 30.0, 30.0]]))
+    assert a1.shape == (1,) and a0.shape == (1,)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="val_fraction"):
+        TrainConfig(val_fraction=1.0)
+    with pytest.raises(ValueError, match="hidden"):
+        TrainConfig(hidden=())
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(batch_size=0)
