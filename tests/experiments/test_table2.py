@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 
 import numpy as np
 import pytest
@@ -61,8 +62,8 @@ def test_sweep_is_monotone(held_out):
         assert [x.a_th for x in r] == list(a_ths)
         unc = [x.uncertain_rate for x in r]
         err = [x.error_rate for x in r]
-        assert all(b >= a for a, b in zip(unc, unc[1:])), (diff, unc)
-        assert all(b <= a for a, b in zip(err, err[1:])), (diff, err)
+        assert all(b >= a for a, b in itertools.pairwise(unc)), (diff, unc)
+        assert all(b <= a for a, b in itertools.pairwise(err)), (diff, err)
         assert r[0].uncertain_rate < 0.01  # a_th = 0: ties only
     assert sum(x.n for x in rows if x.a_th == 0.0) == 30_000
 

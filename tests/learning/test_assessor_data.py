@@ -49,13 +49,21 @@ def test_entries_follow_spec(rng):
         assert lo <= d[c].min() and d[c].max() <= hi, c
     cfg = IDMConfig()
     # a_1: F behind E with v_m = v_lead = v_x; a_0: F behind L, gap Δp_l + Δp_f − l_v
-    a1 = idm_accel(d["dp_f"] - 5.0, d["v_xf"], d["v_x"], d["v_x"], d["h_s"], d["t_g"], cfg)
+    a1 = idm_accel(
+        d["dp_f"] - 5.0, d["v_xf"], d["v_x"], d["v_x"], d["h_s"], d["t_g"], cfg
+    )
     a0 = idm_accel(
-        d["dp_l"] + d["dp_f"] - 5.0, d["v_xf"], d["v_xl"], d["v_xl"], d["h_s"], d["t_g"], cfg
+        d["dp_l"] + d["dp_f"] - 5.0,
+        d["v_xf"],
+        d["v_xl"],
+        d["v_xl"],
+        d["h_s"],
+        d["t_g"],
+        cfg,
     )
     np.testing.assert_array_equal(d["a1"], a1)
     np.testing.assert_array_equal(d["a0"], a0)
-    assert np.all((-6 <= d["a1_mean"]) & (d["a1_mean"] <= 4))
+    assert np.all((d["a1_mean"] >= -6) & (d["a1_mean"] <= 4))
     # following L (farther away) is never harsher than following E at equal speeds
     assert np.mean(d["a0_mean"] >= d["a1_mean"] - 1e-9) > 0.7
 
@@ -78,5 +86,5 @@ def test_bad_inputs_raise(tmp_path):
         AssessorDataConfig(n=0)
     with pytest.raises(ValueError, match="v_range"):
         AssessorDataConfig(v_range=(40.0, 20.0))
-    with pytest.raises(ValueError, match="manifest.json"):
+    with pytest.raises(ValueError, match=r"manifest\.json"):
         load_assessor_data(tmp_path)

@@ -84,7 +84,10 @@ def test_train_planners_learns_and_exports(tmp_path):
         assert m["data"]["rows"] == 6000 and m["data"]["val_rows"] == 600
         assert m["config"]["hidden"] == [16, 16]
     # exported weights run on numpy and reproduce the policy
-    planner = NNPlanner(tmp_path / "out" / "planner_x.safetensors", tmp_path / "out" / "planner_y.safetensors")
+    planner = NNPlanner(
+        tmp_path / "out" / "planner_x.safetensors",
+        tmp_path / "out" / "planner_y.safetensors",
+    )
     rng = np.random.default_rng(9)
     b = 400
     s = TrafficState.from_arrays(
@@ -97,8 +100,12 @@ def test_train_planners_learns_and_exports(tmp_path):
         xf=-rng.uniform(8, 37, b),
         vxf=rng.uniform(22, 38, b),
     )
-    ax, ay = planner(Observation(s, 0.0, np.zeros(b), np.zeros(b), np.zeros(b, np.int8)))
-    tx, ty = policy({f: getattr(s, f) for f in ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf")})
+    ax, ay = planner(
+        Observation(s, 0.0, np.zeros(b), np.zeros(b), np.zeros(b, np.int8))
+    )
+    tx, ty = policy(
+        {f: getattr(s, f) for f in ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf")}
+    )
     assert np.sqrt(np.mean((ax - tx) ** 2)) < 0.3
     assert np.sqrt(np.mean((ay - ty) ** 2)) < 0.3
 
@@ -110,7 +117,9 @@ def test_interrupted_training_resumes_to_same_weights(tmp_path):
     train_planners(tmp_path / "p", full, cfg)
     part = tmp_path / "part"
     assert train_planners(tmp_path / "p", part, cfg, stop_after=2) == {}
-    assert (part / CHECKPOINT).is_file() and not (part / "planner_x.safetensors").exists()
+    assert (part / CHECKPOINT).is_file() and not (
+        part / "planner_x.safetensors"
+    ).exists()
     meta = train_planners(tmp_path / "p", part, cfg)  # resumes at epoch 3
     assert meta["planner_x"]["metrics"]["epochs_run"] == 4
     for stem in ("planner_x", "planner_y"):
@@ -127,7 +136,9 @@ def test_train_assessor_smoke(tmp_path):
     synthesize_assessor_data(
         tmp_path / "a", n=6000, seed=0, cfg=AssessorDataConfig(mean_grid=4)
     )
-    meta = train_assessor(tmp_path / "a", tmp_path / "out", dataclasses.replace(TINY, epochs=8))
+    meta = train_assessor(
+        tmp_path / "a", tmp_path / "out", dataclasses.replace(TINY, epochs=8)
+    )
     rm = meta["metrics"]["val_rmse"]
     assert rm["a1"] < 1.2 and rm["a0"] < 1.2  # targets have std ~ 2.7 / 2.3
     h = meta["metrics"]["history_val_mse_standardised"]

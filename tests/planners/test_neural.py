@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-import safin.planners.neural as neural
 from safin.config import IDMConfig, Physics
+from safin.planners import neural
 from safin.planners.neural import (
     ASSESSOR_FILE,
     MLP,
@@ -25,7 +26,9 @@ from safin.sim.state import Observation, TrafficState
 
 
 def random_mlp(rng: np.random.Generator, sizes: tuple[int, ...]) -> MLP:
-    ws = [rng.standard_normal((o, i)) / np.sqrt(i) for i, o in zip(sizes[:-1], sizes[1:])]
+    ws = [
+        rng.standard_normal((o, i)) / np.sqrt(i) for i, o in itertools.pairwise(sizes)
+    ]
     bs = [0.3 * rng.standard_normal(o) for o in sizes[1:]]
     return MLP(
         ws,
@@ -80,7 +83,9 @@ def test_numpy_equals_torch(rng, sizes):
     scale = float(np.abs(ref).max())
     np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5 * max(scale, 1.0))
     # the unfolded float64 reference agrees too
-    np.testing.assert_allclose(got, mlp.reference_forward(x), atol=2e-5 * max(scale, 1.0))
+    np.testing.assert_allclose(
+        got, mlp.reference_forward(x), atol=2e-5 * max(scale, 1.0)
+    )
 
 
 def test_threaded_equals_serial(rng):
@@ -111,14 +116,14 @@ def saved(rng, tmp_path) -> Path:
 
 def test_missing_file_names_it(tmp_path):
     path = tmp_path / "nope.safetensors"
-    with pytest.raises(ValueError, match="nope.safetensors"):
+    with pytest.raises(ValueError, match=r"nope.safetensors"):
         load_mlp(path)
 
 
 def test_truncated_file_names_it(saved):
     data = saved.read_bytes()
     saved.write_bytes(data[: len(data) // 2])
-    with pytest.raises(ValueError, match="weights.safetensors"):
+    with pytest.raises(ValueError, match=r"weights.safetensors"):
         load_mlp(saved)
 
 
@@ -126,14 +131,14 @@ def test_corrupted_header_names_it(saved):
     data = bytearray(saved.read_bytes())
     data[8:40] = b"\xff" * 32  # garbage inside the JSON header
     saved.write_bytes(bytes(data))
-    with pytest.raises(ValueError, match="weights.safetensors"):
+    with pytest.raises(ValueError, match=r"weights.safetensors"):
         load_mlp(saved)
 
 
 def test_random_bytes_names_it(tmp_path, rng):
     path = tmp_path / "junk.safetensors"
     path.write_bytes(rng.bytes(1000))
-    with pytest.raises(ValueError, match="junk.safetensors"):
+    with pytest.raises(ValueError, match=r"junk.safetensors"):
         load_mlp(path)
 
 
@@ -154,7 +159,7 @@ def test_wrong_shapes_rejected(tmp_path, rng):
         load_mlp(path)
     bad = {k: v for k, v in good.items() if k != "layers.3.bias"}
     save_file(bad, str(path))
-    with pytest.raises(ValueError, match="layers.3"):
+    with pytest.raises(ValueError, match=r"layers.3"):
         load_mlp(path)
     bad = dict(good)
     bad["input_std"] = np.zeros(7, np.float32)
@@ -169,7 +174,7 @@ def test_wrong_shapes_rejected(tmp_path, rng):
 
 
 def test_unknown_shipped_file_names_it():
-    with pytest.raises(ValueError, match="no_such_net.safetensors"):
+    with pytest.raises(ValueError, match=r"no_such_net.safetensors"):
         load_shipped("no_such_net.safetensors")
 
 
@@ -180,7 +185,9 @@ def test_nn_planner_uses_features_and_does_not_clip(rng, tmp_path):
     # a linear "network": a_x = 100 + 2·Δp_l (far beyond the 4 m/s^2 limit)
     w = np.zeros((1, 7))
     w[0, 3] = 2.0
-    lin = MLP([w], [np.array([100.0])], np.zeros(7), np.ones(7), np.zeros(1), np.ones(1))
+    lin = MLP(
+        [w], [np.array([100.0])], np.zeros(7), np.ones(7), np.zeros(1), np.ones(1)
+    )
     w_y = np.zeros((1, 7))
     w_y[0, 0] = -1.0
     lin_y = MLP([w_y], [np.zeros(1)], np.zeros(7), np.ones(7), np.zeros(1), np.ones(1))

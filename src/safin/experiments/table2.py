@@ -167,8 +167,12 @@ def table2(
         raise ValueError(f"n_eval: must be >= 1, got {n_eval}")
     ss_entries, ss_modes = np.random.SeedSequence(seed).spawn(2)
     if data is None:
-        data = sample_assessor_entries(n_eval, np.random.default_rng(ss_entries), data_cfg)
-    feats = np.stack([np.asarray(data[c], dtype=np.float64) for c in FEATURE_COLUMNS], 1)
+        data = sample_assessor_entries(
+            n_eval, np.random.default_rng(ss_entries), data_cfg
+        )
+    feats = np.stack(
+        [np.asarray(data[c], dtype=np.float64) for c in FEATURE_COLUMNS], 1
+    )
     a1_true = np.asarray(data["a1"], dtype=np.float64)  # (B,) cautious, leader E
     a0_true = np.asarray(data["a0"], dtype=np.float64)  # (B,) aggressive, leader L
     n = a1_true.shape[0]
@@ -202,8 +206,10 @@ def table2_markdown(rows: Sequence[Table2Row], note: str = "") -> str:
     if note:
         lines += [note, ""]
     lines += [
-        "| difficulty | a_th | n | uncertain (ours) | uncertain (paper) "
-        "| error (ours) | error (paper) |",
+        (
+            "| difficulty | a_th | n | uncertain (ours) | uncertain (paper) "
+            "| error (ours) | error (paper) |"
+        ),
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -228,8 +234,10 @@ def write_table2(
     out_dir: str | Path,
     meta: Mapping[str, Any] | None = None,
 ) -> tuple[Path, Path]:
-    """Write ``table2.csv`` (columns difficulty, a_th, uncertain_rate, error_rate, n)
-    and ``table2.md`` (with the paper's numbers); also ``table2.json`` with ``meta``.
+    """Write table2.csv, table2.md (beside the paper's numbers) and table2.json.
+
+    ``table2.csv`` has exactly the columns difficulty, a_th, uncertain_rate,
+    error_rate, n (rates as fractions); ``table2.json`` also holds ``meta``.
 
     Returns:
         Paths of the CSV and Markdown files.
@@ -243,12 +251,20 @@ def write_table2(
         w.writerow(["difficulty", "a_th", "uncertain_rate", "error_rate", "n"])
         for r in rows:
             w.writerow(
-                [r.difficulty, f"{r.a_th:g}", f"{r.uncertain_rate:.6f}", f"{r.error_rate:.6f}", r.n]
+                [
+                    r.difficulty,
+                    f"{r.a_th:g}",
+                    f"{r.uncertain_rate:.6f}",
+                    f"{r.error_rate:.6f}",
+                    r.n,
+                ]
             )
     os.replace(tmp, csv_path)
     note = ""
     if meta:
-        note = ", ".join(f"{k} = {v}" for k, v in meta.items() if not isinstance(v, dict))
+        note = ", ".join(
+            f"{k} = {v}" for k, v in meta.items() if not isinstance(v, dict)
+        )
     _atomic_write(md_path, table2_markdown(rows, note))
     payload = {"meta": dict(meta or {}), "rows": [asdict(r) for r in rows]}
     _atomic_write(out / "table2.json", json.dumps(payload, indent=2) + "\n")

@@ -179,7 +179,14 @@ def sample_assessor_entries(
         "t_g": t_g,
     }
     a1, a0 = _idm_pair(
-        cols["dp_l"], cols["dp_f"], cols["v_x"], cols["v_xl"], cols["v_xf"], h_s, t_g, cfg
+        cols["dp_l"],
+        cols["dp_f"],
+        cols["v_x"],
+        cols["v_xl"],
+        cols["v_xf"],
+        h_s,
+        t_g,
+        cfg,
     )
     cols["a1"], cols["a0"] = a1, a0
     feats = np.stack([cols[c] for c in FEATURE_COLUMNS], axis=1)
@@ -256,8 +263,9 @@ def synthesize_assessor_data(
         "config": cfg.to_dict(),
         "shards": shards,
     }
-    _write_atomic_text(out / "manifest.json", json.dumps(manifest, indent=2) + "\n")
-    return manifest
+    text = json.dumps(manifest, indent=2) + "\n"
+    _write_atomic_text(out / "manifest.json", text)
+    return dict(json.loads(text))  # tuples as lists, exactly as on disk
 
 
 def load_assessor_data(
@@ -291,7 +299,9 @@ def load_assessor_data(
         except Exception as exc:  # pyarrow raises several error types
             raise ValueError(f"{path}: cannot read shard ({exc})") from exc
         if table.num_rows != shard["rows"]:
-            raise ValueError(f"{path}: has {table.num_rows} rows, manifest says {shard['rows']}")
+            raise ValueError(
+                f"{path}: has {table.num_rows} rows, manifest says {shard['rows']}"
+            )
         for c in columns:
             parts[c].append(table.column(c).to_numpy().astype(np.float64, copy=False))
     if not parts[columns[0]]:

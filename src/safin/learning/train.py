@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -99,7 +100,9 @@ class TrainConfig:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)}")
         if not 0 < self.val_fraction < 1:
-            raise ValueError(f"val_fraction: must be in (0, 1), got {self.val_fraction}")
+            raise ValueError(
+                f"val_fraction: must be in (0, 1), got {self.val_fraction}"
+            )
         if self.patience < 1:
             raise ValueError(f"patience: must be >= 1, got {self.patience}")
         if self.max_rows is not None and self.max_rows < 2:
@@ -149,7 +152,9 @@ def _shard_paths(data_dir: Path) -> tuple[list[Path], str]:
         raise ValueError(f"{data_dir}: no Parquet shards found")
     h = hashlib.sha256()
     for p in paths:
-        h.update(f"{p.name}:{p.stat().st_size}:{pq.ParquetFile(p).metadata.num_rows};".encode())
+        h.update(
+            f"{p.name}:{p.stat().st_size}:{pq.ParquetFile(p).metadata.num_rows};".encode()
+        )
     return paths, h.hexdigest()
 
 
@@ -214,7 +219,10 @@ def load_planner_data(
         if missing:
             raise ValueError(f"{p}: missing columns {', '.join(missing)}")
         take = min(count, total - row)
-        cols = {c: table.column(c).to_numpy()[:take].astype(np.float64) for c in PLANNER_COLUMNS}
+        cols = {
+            c: table.column(c).to_numpy()[:take].astype(np.float64)
+            for c in PLANNER_COLUMNS
+        }
         feats = planner_features(cols)
         targets = np.stack([cols["ax"], cols["ay"]], axis=1)
         if not (np.all(np.isfinite(feats)) and np.all(np.isfinite(targets))):
@@ -240,12 +248,12 @@ def _make_model(n_in: int, hidden: Sequence[int], n_out: int) -> Any:
     torch = _torch()
     nn = torch.nn
 
-    class TorchMLP(nn.Module):  # type: ignore[misc]
+    class TorchMLP(nn.Module):  # type: ignore[misc,name-defined]
         def __init__(self) -> None:
             super().__init__()
             sizes = [n_in, *hidden, n_out]
             self.layers = nn.ModuleList(
-                nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True)
+                nn.Linear(a, b) for a, b in itertools.pairwise(sizes)
             )
 
         def forward(self, x: Any) -> Any:
@@ -389,7 +397,9 @@ def _train_models(
     for epoch in range(start_epoch, cfg.epochs):
         if all(stopped) or (stop_after is not None and epochs_this_call >= stop_after):
             break
-        order = train_rows[np.random.default_rng([cfg.seed, epoch]).permutation(train_rows.size)]
+        order = train_rows[
+            np.random.default_rng([cfg.seed, epoch]).permutation(train_rows.size)
+        ]
         for m, s in zip(models, stopped, strict=True):
             m.train(not s)
         bar = tqdm(
@@ -426,7 +436,9 @@ def _train_models(
         if cfg.progress:
             tqdm.write(
                 f"epoch {epoch + 1}: val MSE (standardised) "
-                + ", ".join(f"{heads[k][0]}={history[k][-1]:.5f}" for k in range(len(heads)))
+                + ", ".join(
+                    f"{heads[k][0]}={history[k][-1]:.5f}" for k in range(len(heads))
+                )
             )
         _save_atomic(
             {
@@ -472,7 +484,9 @@ def _train_models(
         truth = Y[val_rows][:, cols_l].astype(np.float64)
         rmse = np.sqrt(np.mean((pred - truth) ** 2, axis=0))
         metrics: dict[str, Any] = {
-            "val_rmse": {output_names[c]: float(r) for c, r in zip(cols_l, rmse, strict=True)},
+            "val_rmse": {
+                output_names[c]: float(r) for c, r in zip(cols_l, rmse, strict=True)
+            },
             "val_mse_standardised": best_val[k],
             "best_epoch": best_epoch[k] + 1,
             "epochs_run": len(history[k]),
@@ -514,7 +528,8 @@ def _train_models(
 
 def _unstandardise(xs: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
     """Standardised rows back in physical units (float32)."""
-    return (xs.astype(np.float64) * std + mean).astype(np.float32)
+    out: np.ndarray = (xs.astype(np.float64) * std + mean).astype(np.float32)
+    return out
 
 
 # ------------------------------------------------------------------------------------

@@ -47,10 +47,10 @@ from safin.types import FloatB
 __all__ = [
     "ASSESSOR_FEATURES",
     "ASSESSOR_FILE",
+    "MLP",
     "PLANNER_FEATURES",
     "PLANNER_X_FILE",
     "PLANNER_Y_FILE",
-    "MLP",
     "AssessorNet",
     "NNPlanner",
     "assessor_features",
@@ -73,7 +73,9 @@ ASSESSOR_FILE = "assessor.safetensors"
 PLANNER_X_FILE = "planner_x.safetensors"
 PLANNER_Y_FILE = "planner_y.safetensors"
 
-_CHUNK = 2048  # rows per matmul: 2048 x 64 float32 = 512 KiB, stays in L2 (measured best)
+_CHUNK = (
+    2048  # rows per matmul: 2048 x 64 float32 = 512 KiB, stays in L2 (measured best)
+)
 _LAYER_KEY = re.compile(r"^layers\.(\d+)\.(weight|bias)$")
 _NORM_KEYS = ("input_mean", "input_std", "output_mean", "output_std")
 
@@ -200,7 +202,9 @@ class MLP:
         for key, (value, size) in norm.items():
             a = np.ascontiguousarray(value, dtype=np.float32)
             if a.shape != (size,):
-                raise ValueError(f"{name}: {key} has shape {a.shape}, expected ({size},)")
+                raise ValueError(
+                    f"{name}: {key} has shape {a.shape}, expected ({size},)"
+                )
             arrays[key] = a
         for key in ("input_std", "output_std"):
             if not np.all(arrays[key] > 0):
@@ -364,7 +368,9 @@ class MLP:
                 raise ValueError(f"{name}: layers.{k} needs both weight and bias")
         for key, value in tensors.items():
             if np.asarray(value).dtype != np.float32:
-                raise ValueError(f"{name}: {key} is {np.asarray(value).dtype}, not float32")
+                raise ValueError(
+                    f"{name}: {key} is {np.asarray(value).dtype}, not float32"
+                )
         n = len(layers)
         return cls(
             [layers[k]["weight"] for k in range(n)],
@@ -377,7 +383,9 @@ class MLP:
         )
 
 
-def save_mlp(mlp: MLP, path: str | Path, metadata: Mapping[str, str] | None = None) -> None:
+def save_mlp(
+    mlp: MLP, path: str | Path, metadata: Mapping[str, str] | None = None
+) -> None:
     """Write an MLP to a safetensors file, atomically (temporary file + rename).
 
     Args:
@@ -476,7 +484,9 @@ class NNPlanner:
         weights_y: NN_y (7 → 1) as an :class:`MLP` or a safetensors path.
     """
 
-    def __init__(self, weights_x: MLP | str | Path, weights_y: MLP | str | Path) -> None:
+    def __init__(
+        self, weights_x: MLP | str | Path, weights_y: MLP | str | Path
+    ) -> None:
         n = len(PLANNER_FEATURES)
         self.nn_x = _as_mlp(weights_x, n, 1)
         self.nn_y = _as_mlp(weights_y, n, 1)

@@ -9,13 +9,13 @@ ego collides is frozen from then on (brax-style masked update), not dropped.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import cast
 
 import numpy as np
 
-from safin.config import SimConfig
+from safin.config import Physics, SimConfig
 from safin.sim.behavior import Behavior, Kind
 from safin.sim.dynamics import integrate, integrate_clipped, integrate_command
 from safin.sim.idm import NOT_IDM, follower_idm_accel, idm_accel
@@ -29,6 +29,9 @@ __all__ = [
     "Outcome",
     "RolloutResult",
     "Trajectory",
+    "advance",
+    "leader_desired_speed",
+    "overlap",
     "rollout",
     "traffic_accels",
 ]
@@ -207,6 +210,74 @@ def _overlap(
     return lat & (np.abs(s.xl - s.x) < l_v), lat & (np.abs(s.x - s.xf) < l_v)
 
 
+def advance(
+    sc: ScenarioBatch,
+    s: TrafficState,
+    out: object,
+    al: FloatB,
+    af: FloatB,
+    t_next: float,
+) -> tuple[TrafficState, FloatB, FloatB, Mapping[str, np.ndarray]]:
+    """Advance every scenario by one step (SPEC 2): the pure step function.
+
+    Args:
+        sc: The scenarios (driver models, config).
+        s: State at the start of the step.
+        out: The planner's output for this step: (a_x, a_y) or a :class:`PlanStep`.
+        al: (B,) L's acceleration over the step [m/s^2] (:func:`traffic_accels`).
+        af: (B,) F's acceleration over the step [m/s^2].
+        t_next: Time at the end of the step [s] (where replayed vehicles are put).
+
+    Returns:
+        The state at t_next (not masked: freezing is the caller's), the applied
+        (step-mean) a_x and a_y, and the planner's diagnostics.
+    """
+    dt = sc.cfg.dt
+    b = s.batch
+    if isinstance(out, PlanStep):
+        ax = np.asarray(out.ax, dtype=np.float64)
+        ay = np.asarray(out.ay, dtype=np.float64)
+        if out.command is not None:
+            x, vx, y, vy = integrate_command(s.x, s.vx, s.y, s.vy, out.command)
+        else:
+            x, vx = integrate_clipped(s.x, s.vx, ax, dt)
+            y, vy = integrate(s.y, s.vy, ay, dt)
+        info: Mapping[str, np.ndarray] = out.info
+    else:
+        ax_, ay_ = cast("tuple[np.typing.ArrayLike, np.typing.ArrayLike]", out)
+        ax = np.broadcast_to(np.asarray(ax_, dtype=np.float64), (b,))
+        ay = np.broadcast_to(np.asarray(ay_, dtype=np.float64), (b,))
+        x, vx = integrate_clipped(s.x, s.vx, ax, dt)
+        y, vy = integrate(s.y, s.vy, ay, dt)
+        info = {}
+    if not (np.all(np.isfinite(ax)) and np.all(np.isfinite(ay))):
+        bad = int(np.argmax(~(np.isfinite(ax) & np.isfinite(ay))))
+        raise ValueError(
+            f"planner returned a non-finite action at t={t_next - dt:g} s (row {bad})"
+        )
+    xl, vxl = integrate_clipped(s.xl, s.vxl, al, dt)
+    xf, vxf = integrate_clipped(s.xf, s.vxf, af, dt)
+    for role, b_ in (("l", sc.leader), ("f", sc.follower)):
+        replay = b_.kind == Kind.TRAJECTORY
+        if replay.any():
+            rx, rv, _ = b_.replay(t_next)
+            if role == "l":
+                xl, vxl = np.where(replay, rx, xl), np.where(replay, rv, vxl)
+            else:
+                xf, vxf = np.where(replay, rx, xf), np.where(replay, rv, vxf)
+    return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf), ax, ay, info
+
+
+def overlap(s: TrafficState, phys: Physics) -> tuple[BoolB, BoolB]:
+    """Rectangle overlap of E with L and with F (SPEC 7): |Δx| < l_v and |y − w_l| < w_v."""
+    return _overlap(s, phys.w_l, phys.w_v, phys.l_v)
+
+
+def leader_desired_speed(sc: ScenarioBatch) -> FloatB:
+    """v_m of IDM leaders: their ``v_m``, or their initial speed where unset."""
+    return np.where(np.isnan(sc.leader.v_m), sc.state0.vxl, sc.leader.v_m)
+
+
 def rollout(
     planner: Planner | Callable[[Observation], object],
     scenarios: ScenarioBatch,
@@ -292,11 +363,8 @@ def _rollout_chunk(
     b = sc.batch
     s = sc.state0
     leader, follower = sc.leader, sc.follower
-    v_m_leader = np.where(np.isnan(leader.v_m), s.vxl, leader.v_m)
+    v_m_leader = leader_desired_speed(sc)
     f_mode = np.where(follower.kind == Kind.IDM, follower.mode, NOT_IDM).astype(np.int8)
-    replay_l = leader.kind == Kind.TRAJECTORY
-    replay_f = follower.kind == Kind.TRAJECTORY
-    any_replay_l, any_replay_f = bool(replay_l.any()), bool(replay_f.any())
 
     reset = getattr(planner, "reset", None)
     if callable(reset):
@@ -331,41 +399,8 @@ def _rollout_chunk(
         t = k * dt
         al, af = traffic_accels(s, t, leader, follower, cfg, v_m_leader)
         obs = Observation(state=s, t=t, af=af, al=al, f_mode=f_mode)
-        out = planner(obs)
-        if isinstance(out, PlanStep):
-            ax, ay = (
-                np.asarray(out.ax, dtype=np.float64),
-                np.asarray(out.ay, dtype=np.float64),
-            )
-            if out.command is not None:
-                x, vx, y, vy = integrate_command(s.x, s.vx, s.y, s.vy, out.command)
-            else:
-                x, vx = integrate_clipped(s.x, s.vx, ax, dt)
-                y, vy = integrate(s.y, s.vy, ay, dt)
-            info = out.info
-        else:
-            pair = cast("tuple[np.typing.ArrayLike, np.typing.ArrayLike]", out)
-            ax_, ay_ = pair
-            ax = np.broadcast_to(np.asarray(ax_, dtype=np.float64), (b,))
-            ay = np.broadcast_to(np.asarray(ay_, dtype=np.float64), (b,))
-            x, vx = integrate_clipped(s.x, s.vx, ax, dt)
-            y, vy = integrate(s.y, s.vy, ay, dt)
-            info = {}
-        if not (np.all(np.isfinite(ax)) and np.all(np.isfinite(ay))):
-            bad = int(np.argmax(~(np.isfinite(ax) & np.isfinite(ay))))
-            raise ValueError(
-                f"planner returned a non-finite action at t={t:g} s (row {bad})"
-            )
-        xl, vxl = integrate_clipped(s.xl, s.vxl, al, dt)
-        xf, vxf = integrate_clipped(s.xf, s.vxf, af, dt)
         t_next = (k + 1) * dt
-        if any_replay_l:
-            rx, rv, _ = leader.replay(t_next)
-            xl, vxl = np.where(replay_l, rx, xl), np.where(replay_l, rv, vxl)
-        if any_replay_f:
-            rx, rv, _ = follower.replay(t_next)
-            xf, vxf = np.where(replay_f, rx, xf), np.where(replay_f, rv, vxf)
-        new = TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+        new, ax, ay, info = advance(sc, s, planner(obs), al, af, t_next)
         y_prev = s.y
         s = new.where(alive, s)
 
