@@ -289,9 +289,103 @@ def _add_train(sub: Any) -> None:
     p.set_defaults(handler=_cmd_train, out=None)
 
 
+# ----------------------------------------------------------------------- falsify
+
+
+def _range(value: str) -> tuple[float, float]:
+    vals = _float_list(value)
+    if len(vals) != 2:
+        raise argparse.ArgumentTypeError(f"expected LO,HI, got {value!r}")
+    return (vals[0], vals[1])
+
+
+def _cmd_falsify(a: argparse.Namespace) -> int:
+    from safin.experiments.falsify import FalsifyConfig, falsify
+
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} exists and is not a directory")
+    cfg = FalsifyConfig(
+        planner=a.planner,
+        assess=a.assess,
+        budget=a.budget,
+        cls=a.cls,
+        dp=a.dp,
+        dp_f=a.dp_f,
+        v=a.v,
+        segments=a.segments,
+        population=a.population,
+        objective=a.objective,
+        top_k=a.top_k,
+        seed=a.seed,
+        a_y_evasion=a.a_y_evasion,
+    )
+    s = falsify(cfg, out, progress=not a.quiet)
+    print(
+        f"{s['simulations']} simulations: {s['collisions_found']} collisions, "
+        f"{s['occupancy_violations_found']} occupancy violations; closest approach "
+        f"{s['closest_geometric_margin_m']:.3f} m (geometric), "
+        f"{s['closest_occupancy_margin_m']:.3f} m (occupancy); worst scenarios in {out}"
+    )
+    return 0
+
+
+def _add_falsify(sub: Any) -> None:
+    p = sub.add_parser("falsify", help="search for collisions with CMA-ES")
+    _planner_arg(p)
+    p.add_argument(
+        "--budget",
+        type=_positive_int,
+        default=100_000,
+        help="simulations (default 100,000)",
+    )
+    p.add_argument(
+        "--out", required=True, help="output directory (worst scenarios, summary.json)"
+    )
+    p.add_argument(
+        "--class",
+        dest="cls",
+        type=int,
+        default=1,
+        help="Table 1 class bounding the initial state",
+    )
+    p.add_argument(
+        "--dp", type=_range, default=None, help="initial L-E distance range LO,HI [m]"
+    )
+    p.add_argument(
+        "--dp-f", type=_range, default=None, help="initial E-F distance range LO,HI [m]"
+    )
+    p.add_argument(
+        "--v", type=_range, default=None, help="initial speed range LO,HI [m/s]"
+    )
+    p.add_argument(
+        "--segments",
+        type=_positive_int,
+        default=10,
+        help="acceleration segments of L and F",
+    )
+    p.add_argument(
+        "--population",
+        type=_positive_int,
+        default=256,
+        help="initial CMA-ES population",
+    )
+    p.add_argument(
+        "--objective", choices=("geometric", "occupancy"), default="geometric"
+    )
+    p.add_argument(
+        "--top-k", type=_positive_int, default=5, help="worst scenarios to write"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--a-y-evasion", type=float, default=2.0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_cmd_falsify)
+
+
 def register(sub: Any) -> None:
     """Add every sub-command to the ``safin`` parser."""
     _add_simulate(sub)
     _add_reproduce(sub)
     _add_synthesize(sub)
     _add_train(sub)
+    _add_falsify(sub)

@@ -202,7 +202,9 @@ def make_road() -> Callable[..., Road]:
 
 
 def _pts(line: np.ndarray) -> str:
-    return "".join(f"<point><x>{x!r}</x><y>{y!r}</y></point>" for x, y in line)
+    return "".join(
+        f"<point><x>{float(x)!r}</x><y>{float(y)!r}</y></point>" for x, y in line
+    )
 
 
 def _state(

@@ -101,7 +101,8 @@ def test_csv_export_with_location_filter_matches_text(tmp_path):
     for ta, tb in zip(a, b, strict=True):
         for name in ("t", "x", "y", "v", "heading"):
             np.testing.assert_allclose(getattr(ta, name), getattr(tb, name), atol=2e-3)
-    assert len(read_ngsim(tmp_path / "b.csv")) == len(a) + 1
+    # Without the filter the four i-80 vehicles (ids 1007-1010) come too.
+    assert len(read_ngsim(tmp_path / "b.csv")) == len(a) + 4
 
 
 def test_duplicate_rows_and_vehicle_filter(tmp_path):

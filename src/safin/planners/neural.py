@@ -148,6 +148,12 @@ def _pool() -> ThreadPoolExecutor:
 
 
 def _default_threads() -> int:
+    """Worker threads: ``SAFIN_NN_THREADS`` if set, else 2 on >= 2 cores."""
+    env = os.environ.get("SAFIN_NN_THREADS")
+    if env is not None:
+        if not env.isdigit() or int(env) < 1:
+            raise ValueError(f"SAFIN_NN_THREADS: expected an integer >= 1, got {env!r}")
+        return int(env)
     return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
@@ -287,7 +293,8 @@ class MLP:
 
         Args:
             x: (B, n_in) inputs in physical units (standardised inside).
-            threads: Worker threads for large batches (default: 2 on >= 2 cores).
+            threads: Worker threads for large batches (default: ``SAFIN_NN_THREADS``
+                or 2 on >= 2 cores).
 
         Returns:
             (B, n_out) float32 outputs in physical units.
@@ -301,7 +308,10 @@ class MLP:
         out = np.empty((n, self.n_out), dtype=np.float32)
         threads = _default_threads() if threads is None else max(1, int(threads))
         if threads == 1 or n < 4 * _CHUNK:
-            self._forward_rows(a, out)
+            # OpenBLAS's own threads only slow these thin matmuls down (and stall
+            # badly when another process holds a core), so hold it to one thread.
+            with _BLAS.limit(1):
+                self._forward_rows(a, out)
             return out
         # Split into `threads` contiguous parts aligned to chunks.
         per = -(-n // threads)

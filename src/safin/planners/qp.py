@@ -370,7 +370,7 @@ class BatchADMM:
         self.D, self.E, self.c = D, E, c
         Pb = c * D[:, None] * s.P * D[None, :]
         Ab = E[:, None] * s.A * D[None, :]
-        rho = np.full(m, cfg.rho)
+        rho = np.full(m, float(cfg.rho))
         rho[s.m_hinge + s.m_box :] *= cfg.rho_soft
         self.rho = rho  # (m,) per-row ρ of the scaled problem
         kkt = Pb + cfg.sigma * np.eye(n) + Ab.T @ (rho[:, None] * Ab)

@@ -222,11 +222,12 @@ def paper_safe_evasion_scalar(
     """The paper-faithful analysis of SPEC 9 for one state (known unsound if cautious).
 
     Window [0, t_yf] (the paper has no t_in). L (paper Eqs. 'leading vehicle
-    brakes'): if v_l >= v, braking alone is safe iff p_l − p >= p_m (t_2 = 0);
-    otherwise C_1 (t_xf = v/D >= t_yf) or C_2 (t_xf < t_yf) must be < 0, and
-    t_2 = t_yf − √(t_yf² + 2C_1/(A+D)) (t_yf if the radicand is negative) or
-    t_2 = (−v + √(v² − 2AD C_2/(A+D)))/A clipped to [0, t_yf] (SPEC 5.4 paper
-    formulas). F: paper Eq. 4 at t_yf with +a_{x,f,a} t_yf²/2 (aggressive), or the
+    brakes'): if v_l >= v, braking alone is safe iff p_l − p >= p_m; otherwise C_1
+    (t_xf = v/D >= t_yf) or C_2 (t_xf < t_yf) must be < 0. In both cases t_2 comes
+    from the same regime: t_2 = t_yf − √(t_yf² + 2C_1/(A+D)) (t_yf if the radicand is
+    negative) or t_2 = (−v + √(v² − 2AD C_2/(A+D)))/A, clipped to [0, t_yf]
+    (SPEC 5.4 paper formulas; for v_l >= v the paper gives no t_2, and this use of
+    them is the optimistic reading that SPEC 9 measured). F: paper Eq. 4 at t_yf with +a_{x,f,a} t_yf²/2 (aggressive), or the
     naive analogue with −a_{x,f,d} t_yf²/2 and no stop of F (cautious). The current
     gaps are also required where the ego is in the target lane. p_m is replaced by
     p_m + tol throughout, as in the exact analysis.
@@ -242,26 +243,25 @@ def paper_safe_evasion_scalar(
     in_target = y > phys.y_s
     if in_target:
         margins.append(pl - p - pm)
-    if vl >= v:
-        l_ok = pl - p >= m
-        margins.append(pl - p - pm)
-        t2 = 0.0
-    elif v / d >= T:
+    if v / d >= T:
         if vl / d < T:
             c1 = p - pl + v * T - 0.5 * d * T * T - vl * vl / (2.0 * d) + m
         else:
             c1 = p - pl + (v - vl) * T + m
-        l_ok = c1 < 0.0
-        margins.append(-c1 + m - pm)
         rad = T * T + 2.0 * c1 / (aa + d)
         t2 = T - math.sqrt(rad) if rad >= 0.0 else T
+        c = c1
     else:
         c2 = p - pl + v * v / (2.0 * d) - vl * vl / (2.0 * d) + m
-        l_ok = c2 < 0.0
-        margins.append(-c2 + m - pm)
         rad = v * v - 2.0 * aa * d * c2 / (aa + d)
         t2 = (-v + math.sqrt(max(rad, 0.0))) / aa
-        t2 = min(max(t2, 0.0), T)
+        c = c2
+    if vl >= v:  # "the ego can prevent collisions ... if it decelerates"
+        l_ok = pl - p >= m
+        margins.append(pl - p - pm)
+    else:
+        l_ok = c < 0.0
+        margins.append(-c + m - pm)
     if in_target and pl - p < m:
         l_ok = False
     if not l_ok:

@@ -1,0 +1,276 @@
+"""Falsification: search initial states and L/F behaviours for collisions (CMA-ES).
+
+Random sampling rarely finds the corner that breaks a planner, so the falsifier
+*optimizes* for it: CMA-ES (the ``cmaes`` package) over a box of
+
+- the initial state (δp = p_{x,l} − p_x, δp_f = p_x − p_{x,f}, v_x, v_{x,l}, v_{x,f}),
+  within a Table 1 class or ranges the user gives, and
+- L's and F's behaviours: piecewise-constant accelerations on ``segments`` equal
+  intervals of the horizon, each in [−a_{x,d}, a_{x,a}] = [−6, 4] m/s² (speeds are
+  clipped at 0 by the simulator),
+
+minimizing a continuous *safety margin*: over all steps, the smaller of
+
+    geometric:  max(|p_o − p_x| − l_v, |p_y − w_l| − w_v),  o ∈ {L, F}     (< 0: collision)
+    occupancy:  max(|p_o − p_x| − p_m, y_s − p_y)                           (< 0: the
+                stricter violation that the safe-evasion analysis rules out, SPEC 7)
+
+Each generation is one vectorized rollout of the whole population. When a run of
+CMA-ES stalls it restarts (IPOP: population doubled) until the simulation budget is
+spent. The worst scenarios found are written as SPEC 11.1 scenario files that
+``safin simulate`` replays to the same outcome.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safin.config import SimConfig
+from safin.io import run_metadata, write_json
+from safin.planners.registry import make_planner
+from safin.sim.behavior import Behavior
+from safin.sim.rollout import rollout
+from safin.sim.scenario import CLASSES, ScenarioBatch, scenario_to_dict
+from safin.sim.state import TrafficState
+
+__all__ = ["FalsifyConfig", "decode", "falsify", "margins"]
+
+
+@dataclass(frozen=True, slots=True)
+class FalsifyConfig:
+    """Settings of ``safin falsify``.
+
+    Attributes:
+        planner: Planner under test (``mpc``, ``nn``, ``safin``, ...).
+        assess: F assessment for ``safin``.
+        budget: Total simulated scenarios.
+        cls: Table 1 class whose ranges bound the initial state (1-4).
+        dp: Override of the δp range [m].
+        dp_f: Override of the δp_f range [m].
+        v: Override of the initial-speed range [m/s].
+        segments: Piecewise-constant segments of L's and F's accelerations.
+        population: Initial CMA-ES population (doubled at each restart).
+        sigma: Initial CMA-ES step size in the unit box.
+        objective: ``geometric`` (collisions) or ``occupancy`` (the guarantee).
+        top_k: Worst scenarios written as files.
+        seed: Seed of the optimizer.
+        a_y_evasion: Lateral limit of the evasion (SPEC 1) [m/s^2].
+    """
+
+    planner: str = "safin"
+    assess: str = "aggressive"
+    budget: int = 100_000
+    cls: int = 1
+    dp: tuple[float, float] | None = None
+    dp_f: tuple[float, float] | None = None
+    v: tuple[float, float] | None = None
+    segments: int = 10
+    population: int = 256
+    sigma: float = 0.3
+    objective: str = "geometric"
+    top_k: int = 5
+    seed: int = 0
+    a_y_evasion: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.budget <= 0:
+            raise ValueError(f"--budget: must be positive, got {self.budget}")
+        if self.cls not in CLASSES:
+            raise ValueError(f"--class: expected 1-4, got {self.cls}")
+        if self.segments < 1 or self.segments > 100:
+            raise ValueError(f"--segments: expected 1..100, got {self.segments}")
+        if self.population < 4:
+            raise ValueError(f"--population: must be >= 4, got {self.population}")
+        if self.objective not in ("geometric", "occupancy"):
+            raise ValueError(
+                f"--objective: expected geometric or occupancy, got {self.objective!r}"
+            )
+        if not 0 < self.sigma <= 1:
+            raise ValueError(f"--sigma: expected (0, 1], got {self.sigma}")
+        for name in ("dp", "dp_f", "v"):
+            r = getattr(self, name)
+            if r is not None and not (
+                len(r) == 2 and all(math.isfinite(x) for x in r) and r[0] <= r[1]
+            ):
+                raise ValueError(
+                    f"--{name.replace('_', '-')}: expected LO,HI with LO <= HI, got {r}"
+                )
+        if self.v is not None and self.v[0] < 0:
+            raise ValueError(f"--v: speeds must be >= 0, got {self.v}")
+        if self.top_k < 1:
+            raise ValueError(f"--top-k: must be >= 1, got {self.top_k}")
+
+    def ranges(
+        self,
+    ) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
+        """(δp, δp_f, v) ranges of the initial state."""
+        spec = CLASSES[self.cls]
+        return (self.dp or spec.dp, self.dp_f or spec.dp_f, self.v or spec.v)
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the search space."""
+        return 5 + 2 * self.segments
+
+
+def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
+    """Map points of the unit box, (P, dim), to scenarios."""
+    z = np.clip(z, 0.0, 1.0)
+    (dp0, dp1), (df0, df1), (v0, v1) = cfg.ranges()
+    phys = sim.physics
+    lin = lambda u, lo, hi: lo + u * (hi - lo)  # noqa: E731
+    p = z.shape[0]
+    state = TrafficState(
+        x=np.zeros(p),
+        y=np.zeros(p),
+        vx=lin(z[:, 2], v0, v1),
+        vy=np.zeros(p),
+        xl=lin(z[:, 0], dp0, dp1),
+        vxl=lin(z[:, 3], v0, v1),
+        xf=-lin(z[:, 1], df0, df1),
+        vxf=lin(z[:, 4], v0, v1),
+    )
+    k = cfg.segments
+    times = np.arange(k) * (sim.horizon / k)
+    acc = lin(z[:, 5:], -phys.a_x_d, phys.a_x_a)
+    leader = Behavior.schedule([times] * p, list(acc[:, :k]))
+    follower = Behavior.schedule([times] * p, list(acc[:, k:]))
+    return ScenarioBatch(
+        state, leader, follower, sim, np.full(p, cfg.cls, dtype=np.int8)
+    )
+
+
+def margins(sc: ScenarioBatch, planner: Any) -> tuple[np.ndarray, np.ndarray, Any]:
+    """Smallest geometric and occupancy margins of each scenario over its run [m]."""
+    res = rollout(planner, sc, record=True)
+    tr = res.traj
+    assert tr is not None
+    ph = sc.cfg.physics
+    st = tr.states
+    lat = np.abs(st["y"] - ph.w_l) - ph.w_v  # (T+1, B)
+    dl = np.abs(st["xl"] - st["x"])
+    df = np.abs(st["x"] - st["xf"])
+    geo = np.minimum(np.maximum(dl - ph.l_v, lat), np.maximum(df - ph.l_v, lat))
+    occ_lat = ph.y_s - st["y"]
+    occ = np.minimum(np.maximum(dl - ph.p_m, occ_lat), np.maximum(df - ph.p_m, occ_lat))
+    return geo.min(axis=0), occ.min(axis=0), res
+
+
+def falsify(
+    cfg: FalsifyConfig, out: Path | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Run the search; write the worst scenarios and ``summary.json`` into ``out``."""
+    from cmaes import CMA
+
+    sim = SimConfig()
+    sim = dataclasses.replace(
+        sim, physics=dataclasses.replace(sim.physics, a_y_evasion=cfg.a_y_evasion)
+    )
+    planner = make_planner(cfg.planner, sim.physics, assess=cfg.assess, dt=sim.dt)
+    rng = np.random.default_rng(cfg.seed)
+    spent, restarts, generations = 0, 0, 0
+    best: list[tuple[float, np.ndarray]] = []  # (objective, z)
+    n_coll = n_occ = 0
+    closest_geo = closest_occ = math.inf
+    pop = cfg.population
+    t0 = time.perf_counter()
+    bar: Any = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=cfg.budget,
+            desc=f"falsify {cfg.planner}",
+            unit="sim",
+            dynamic_ncols=True,
+        )
+    try:
+        while spent < cfg.budget:
+            opt = CMA(
+                mean=rng.uniform(0.2, 0.8, cfg.dim),
+                sigma=cfg.sigma,
+                bounds=np.tile([0.0, 1.0], (cfg.dim, 1)),
+                seed=int(rng.integers(2**31)),
+                population_size=pop,
+            )
+            while spent < cfg.budget and not opt.should_stop():
+                n = min(opt.population_size, cfg.budget - spent)
+                zs = np.stack([opt.ask() for _ in range(opt.population_size)])
+                geo, occ, _ = margins(decode(zs[:n], cfg, sim), planner)
+                obj = geo if cfg.objective == "geometric" else occ
+                spent += n
+                generations += 1
+                n_coll += int(np.sum(geo < 0))
+                n_occ += int(np.sum(occ < 0))
+                closest_geo = min(closest_geo, float(geo.min()))
+                closest_occ = min(closest_occ, float(occ.min()))
+                for i in np.argsort(obj)[: cfg.top_k]:
+                    best.append((float(obj[i]), zs[i].copy()))
+                best = sorted(best, key=lambda e: e[0])[: 4 * cfg.top_k]
+                if bar is not None:
+                    bar.update(n)
+                    bar.set_postfix(
+                        closest=f"{min(closest_geo, closest_occ):.3f}",
+                        collisions=n_coll,
+                    )
+                if n < opt.population_size:
+                    break
+                # CMA-ES needs the whole population told; values beyond n are not simulated.
+                opt.tell([(zs[i], float(obj[i])) for i in range(n)])
+            restarts += 1
+            pop = min(pop * 2, 8192)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    # Deduplicate the worst points and replay them as files.
+    chosen: list[tuple[float, np.ndarray]] = []
+    for v, z in best:
+        if all(np.max(np.abs(z - c)) > 1e-3 for _, c in chosen):
+            chosen.append((v, z))
+        if len(chosen) == cfg.top_k:
+            break
+    worst = decode(np.stack([z for _, z in chosen]), cfg, sim)
+    geo_w, occ_w, res_w = margins(worst, planner)
+    files = []
+    summary: dict[str, Any] = {
+        "planner": cfg.planner,
+        "assess": cfg.assess if cfg.planner == "safin" else None,
+        "budget": cfg.budget,
+        "simulations": spent,
+        "generations": generations,
+        "restarts": restarts,
+        "collisions_found": n_coll,
+        "occupancy_violations_found": n_occ,
+        "closest_geometric_margin_m": closest_geo,
+        "closest_occupancy_margin_m": closest_occ,
+        "wall_s": round(wall, 1),
+        "sims_per_s": round(spent / wall, 1) if wall > 0 else None,
+    }
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        for i in range(worst.batch):
+            name = f"worst-{i + 1}"
+            d = scenario_to_dict(worst, i, name=f"falsify-{cfg.planner}-{name}")
+            path = out / f"{name}.json"
+            write_json(path, d)
+            files.append(
+                {
+                    "file": path.name,
+                    "geometric_margin_m": float(geo_w[i]),
+                    "occupancy_margin_m": float(occ_w[i]),
+                    "collided": bool(res_w.outcome.collided[i]),
+                    "collision_time": float(res_w.outcome.collision_time[i]),
+                }
+            )
+        summary["worst"] = files
+        summary["run"] = run_metadata("falsify", dataclasses.asdict(cfg))
+        write_json(out / "summary.json", summary)
+    return summary

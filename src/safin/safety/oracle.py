@@ -1,0 +1,205 @@
+"""Brute-force oracle of the safe-evasion question (SPEC 9), vectorized numpy.
+
+A state is safe iff some t_2 keeps both centre gaps >= p_m at every time the ego
+overlaps the target lane (p_y > y_s) during the evasion, against the same worst cases
+as the analysis (SPEC 5.2: L brakes at D until it stops; F accelerates at a_{x,f,a},
+or brakes at a_{x,f,d} until it stops). The oracle shares no algebra with
+:mod:`safin.safety.evasion`:
+
+* lateral: t_1 is found by bisection on the final height of the profile "−a until t_1,
+  then +a until v_y = 0" (the time-optimal return of SPEC 5.1), and the overlap is
+  read off p_y(t) > y_s on the time grid;
+* time: a grid over [0, t_end] (t_end: v_y back to 0) with spacing <= ``dt_max``
+  (2 ms by default) per state; the overlap is taken closed (p_y >= y_s − 1e-9 m),
+  which by continuity of the gaps asks the same question and keeps the exit instant;
+* t_2: a uniform grid of ``n_t2`` values over [0, t_end], plus any candidates the
+  caller supplies (e.g. the analysis' own t_2, which the oracle then checks
+  independently on its time grid).
+
+No tolerance is added: the oracle demands gaps >= p_m, the analysis >= p_m + tol.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from safin.config import Physics
+from safin.sim.state import TrafficState
+from safin.types import BoolB, FloatB
+
+__all__ = ["OracleResult", "oracle_lateral", "oracle_safe"]
+
+
+@dataclass(frozen=True, slots=True)
+class OracleResult:
+    """Brute-force verdicts for both F modes; every field is ``(B,)``.
+
+    Attributes:
+        safe_aggressive: Some t_2 keeps both gaps >= p_m (F aggressive).
+        safe_cautious: Same with F cautious.
+        margin_aggressive: max over t_2 of (smallest gap − p_m) while overlapping,
+            F aggressive [m] (+inf if the ego never overlaps the target lane).
+        margin_cautious: Same with F cautious [m].
+        t2_aggressive: The t_2 achieving ``margin_aggressive`` [s].
+        t2_cautious: The t_2 achieving ``margin_cautious`` [s].
+    """
+
+    safe_aggressive: BoolB
+    safe_cautious: BoolB
+    margin_aggressive: FloatB
+    margin_cautious: FloatB
+    t2_aggressive: FloatB
+    t2_cautious: FloatB
+
+    def safe(self, aggressive: bool) -> BoolB:
+        """The verdict for one mode."""
+        return self.safe_aggressive if aggressive else self.safe_cautious
+
+    def margin(self, aggressive: bool) -> FloatB:
+        """The best margin for one mode [m]."""
+        return self.margin_aggressive if aggressive else self.margin_cautious
+
+
+def oracle_lateral(
+    y: FloatB, vy: FloatB, phys: Physics, iters: int = 200
+) -> tuple[FloatB, FloatB]:
+    """(t_1, t_end) of the time-optimal lateral return, by bisection [s].
+
+    The profile is −a on [0, t_1], then +a until v_y = 0 at t_end, with t_1 >=
+    max(v_y, 0)/a so that the +a phase only brakes. Its final height
+    h(t_1) = y + v_y t_1 − a t_1²/2 − (v_y − a t_1)²/(2a) decreases in t_1; t_1 solves
+    h(t_1) = y_s, or is max(v_y, 0)/a if h is already <= y_s there.
+
+    Args:
+        y: (B,) lateral position [m].
+        vy: (B,) lateral speed [m/s].
+        phys: Constants (a_y_evasion, y_s).
+        iters: Bisection steps.
+    """
+    a, ys = phys.a_y_evasion, phys.y_s
+
+    def height(t1: FloatB) -> FloatB:
+        w = vy - a * t1
+        return np.asarray(y + vy * t1 - 0.5 * a * t1 * t1 - w * w / (2 * a))
+
+    lo = np.maximum(vy, 0.0) / a
+    h0 = height(lo)
+    hi = lo + np.sqrt(np.maximum(h0 - ys, 0.0) / a) + 1.0
+    need = h0 > ys
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        above = height(mid) > ys
+        lo = np.where(need & above, mid, lo)
+        hi = np.where(need & ~above, mid, hi)
+    t1 = np.where(need, hi, lo)
+    t_end = t1 + np.maximum(a * t1 - vy, 0.0) / a
+    return t1, t_end
+
+
+def oracle_safe(
+    state: TrafficState,
+    phys: Physics,
+    *,
+    dt_max: float = 0.002,
+    n_t2: int = 25,
+    extra_t2: Sequence[FloatB] = (),
+    chunk: int = 128,
+) -> OracleResult:
+    """Brute-force safety of each state for both F modes (SPEC 9).
+
+    Args:
+        state: (B,) states.
+        phys: Constants (same worst cases as the analysis).
+        dt_max: Largest time-grid spacing [s].
+        n_t2: Uniform t_2 grid size over [0, t_end].
+        extra_t2: Further (B,) t_2 candidates [s]; nan entries are ignored.
+        chunk: Rows per vectorized block (memory ~ chunk x t_end/dt_max x 8 B x 12).
+
+    Returns:
+        The :class:`OracleResult`.
+    """
+    b = state.batch
+    out = {
+        k: np.empty(b) for k in ("ma", "mc", "ta", "tc")
+    }
+    for start in range(0, b, chunk):
+        sl = slice(start, min(start + chunk, b))
+        extras = [np.asarray(e, dtype=np.float64)[sl] for e in extra_t2]
+        ma, mc, ta, tc = _oracle_chunk(state.take(sl), phys, dt_max, n_t2, extras)
+        out["ma"][sl], out["mc"][sl], out["ta"][sl], out["tc"][sl] = ma, mc, ta, tc
+    return OracleResult(
+        safe_aggressive=out["ma"] >= 0.0,
+        safe_cautious=out["mc"] >= 0.0,
+        margin_aggressive=out["ma"],
+        margin_cautious=out["mc"],
+        t2_aggressive=out["ta"],
+        t2_cautious=out["tc"],
+    )
+
+
+def _oracle_chunk(
+    s: TrafficState, phys: Physics, dt_max: float, n_t2: int, extras: list[FloatB]
+) -> tuple[FloatB, FloatB, FloatB, FloatB]:
+    a_y, ys = phys.a_y_evasion, phys.y_s
+    aa, d = phys.a_x_a, phys.a_x_d
+    afa, afd = phys.a_x_f_a, phys.a_x_f_d
+    pm = phys.p_m
+    nb = s.batch
+    t1, t_end = oracle_lateral(s.y, s.vy, phys)
+    n_t = max(int(np.ceil(float(np.max(t_end, initial=0.0)) / dt_max)) + 1, 2)
+    col = lambda v: v[:, None]  # noqa: E731  (B,) -> (B, 1)
+    t = col(t_end) * np.linspace(0.0, 1.0, n_t)[None, :]  # (B, N) time grid [s]
+    tt = t * t
+    # Lateral position along the return, and the overlap mask.
+    y1 = s.y + s.vy * t1 - 0.5 * a_y * t1 * t1
+    vy1 = s.vy - a_y * t1
+    h = t - col(t1)
+    py = np.where(
+        t <= col(t1),
+        col(s.y) + col(s.vy) * t - 0.5 * a_y * tt,
+        col(y1) + col(vy1) * h + 0.5 * a_y * h * h,
+    )
+    # (B, N) 0 while overlapping. The closure of {p_y > y_s} (a 1e-9 m allowance) keeps
+    # the exit time t_end itself, where the gap to an aggressive F is often smallest;
+    # by continuity of the gaps this does not change the question.
+    pen = np.where(py > ys - 1e-9, 0.0, np.inf)
+    # Worst-case L and F on the grid.
+    t_ls = col(s.vxl / d)
+    p_l = np.where(
+        t < t_ls,
+        col(s.xl) + col(s.vxl) * t - 0.5 * d * tt,
+        col(s.xl + s.vxl * s.vxl / (2 * d)),
+    )
+    p_fa = col(s.xf) + col(s.vxf) * t + 0.5 * afa * tt
+    p_fc = np.where(
+        t < col(s.vxf / afd),
+        col(s.xf) + col(s.vxf) * t - 0.5 * afd * tt,
+        col(s.xf + s.vxf * s.vxf / (2 * afd)),
+    )
+    p_acc = col(s.x) + col(s.vx) * t + 0.5 * aa * tt  # ego while accelerating
+    cands = [t_end * f for f in np.linspace(0.0, 1.0, n_t2)]
+    cands += [np.where(np.isnan(e), 0.0, np.clip(e, 0.0, t_end)) for e in extras]
+    best_a = np.full(nb, -np.inf)
+    best_c = np.full(nb, -np.inf)
+    arg_a = np.zeros(nb)
+    arg_c = np.zeros(nb)
+    for t2 in cands:
+        v2 = s.vx + aa * t2
+        p2 = s.x + s.vx * t2 + 0.5 * aa * t2 * t2
+        t_es = t2 + v2 / d
+        # Braking phase: p2 + v2 (t − t2) − D (t − t2)²/2, frozen after the stop.
+        tb = np.minimum(t, col(t_es)) - col(t2)
+        p_brake = col(p2) + col(v2) * tb - 0.5 * d * tb * tb
+        p_e = np.where(t <= col(t2), p_acc, p_brake)
+        g_l = np.min(p_l - p_e + pen, axis=1)
+        g_a = np.minimum(g_l, np.min(p_e - p_fa + pen, axis=1)) - pm
+        g_c = np.minimum(g_l, np.min(p_e - p_fc + pen, axis=1)) - pm
+        up_a, up_c = g_a > best_a, g_c > best_c
+        best_a = np.where(up_a, g_a, best_a)
+        best_c = np.where(up_c, g_c, best_c)
+        arg_a = np.where(up_a, t2, arg_a)
+        arg_c = np.where(up_c, t2, arg_c)
+    return best_a, best_c, arg_a, arg_c

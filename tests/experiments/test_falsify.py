@@ -1,0 +1,76 @@
+"""The falsifier finds collisions of an unsafe planner; its scenarios replay identically."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safin.cli import main
+from safin.config import SimConfig
+from safin.experiments.falsify import FalsifyConfig, decode, falsify
+
+
+def test_finds_collisions_and_files_replay(tmp_path: Path) -> None:
+    cfg = FalsifyConfig(
+        planner="feedback", budget=1024, population=128, top_k=3, seed=1
+    )
+    s = falsify(cfg, tmp_path, progress=False)
+    assert s["simulations"] == 1024
+    assert s["collisions_found"] > 0
+    assert s["closest_geometric_margin_m"] < 0
+    for w in s["worst"]:
+        out = tmp_path / (w["file"] + ".result.json")
+        assert (
+            main(
+                [
+                    "simulate",
+                    str(tmp_path / w["file"]),
+                    "--planner",
+                    "feedback",
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
+        r = json.loads(out.read_text())
+        assert r["collided"] == w["collided"]
+        if w["collided"]:
+            assert r["collision_time"] == pytest.approx(w["collision_time"])
+
+
+def test_lane_keep_never_collides() -> None:
+    """A planner that stays in its lane is safe: the search must not invent a collision."""
+    s = falsify(
+        FalsifyConfig(planner="lane-keep", budget=512, population=64),
+        None,
+        progress=False,
+    )
+    assert s["collisions_found"] == 0
+    assert s["occupancy_violations_found"] == 0
+    assert s["closest_geometric_margin_m"] > 0
+
+
+def test_decode_respects_bounds() -> None:
+    cfg = FalsifyConfig(cls=4, segments=3)
+    z = np.random.default_rng(0).uniform(-0.5, 1.5, (50, cfg.dim))
+    sc = decode(z, cfg, SimConfig())
+    assert sc.state0.xl.min() >= 7 and sc.state0.xl.max() <= 17
+    assert sc.leader.sched_a.min() >= -6 and sc.follower.sched_a.max() <= 4
+
+
+@pytest.mark.parametrize(
+    "args", [["--budget", "0"], ["--class", "9"], ["--dp", "5"], ["--segments", "-1"]]
+)
+def test_bad_arguments(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str]
+) -> None:
+    assert (
+        main(["falsify", "--planner", "feedback", "--out", str(tmp_path / "o"), *args])
+        == 2
+    )
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
