@@ -131,7 +131,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             a_y_evasion=a.a_y_evasion or (2.0,),
             jobs=a.jobs,
         )
-        run_table1(cfg, out, progress=not a.quiet)
+        run_table1(cfg, out, progress=not a.quiet, backend=a.backend, address=a.address)
         print(f"wrote {out / 'table1.csv'} and {out / 'table1.md'}")
         return 0
     raise UsageError(f"reproduce {a.what}: not available in this build")
@@ -170,6 +170,17 @@ def _add_reproduce(sub: Any) -> None:
     )
     p.add_argument(
         "--data", default=None, help="realworld: directory of NGSIM/CommonRoad files"
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="where chunks run: local processes or a Ray cluster (default: local)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address (default: start a local one)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(handler=_cmd_reproduce)

@@ -152,7 +152,7 @@ def lane_change_profile(
 def basic_road(
     *,
     t_end: float = 9.0,
-    lc_start: float = 2.0,
+    lc_start: float = 1.95,
     lc_duration: float = 4.0,
     gap_l: float = 20.0,
     gap_f: float = 20.0,
@@ -163,7 +163,8 @@ def basic_road(
     """E changes from lane 0 to lane 1 (or 1 to 0 with ``right``) between L and F.
 
     E drives 15 m/s from s = 50; its centre crosses the border at
-    lc_start + lc_duration / 2. L drives 15 m/s, F 14 m/s, in the target lane. A
+    lc_start + lc_duration / 2 (by default 3.95 s, so that the first sample in the
+    target lane, t = 4.0 s, is not on the border). L drives 15 m/s, F 14 m/s, in the target lane. A
     vehicle in the original lane 40 m ahead of E and one in the target lane 30 m
     ahead of L are distractors.
     """

@@ -95,7 +95,8 @@ def test_synthetic_left_lane_change_in_the_paper_frame(make_road):
     ev = events[0]
     assert (ev.ego_id, ev.leader_id, ev.follower_id) == (1, 2, 3)
     assert (ev.original_lane, ev.target_lane, ev.direction) == (100, 110, "left")
-    # Crossing at t = 4 s (cosine from 2 s to 6 s); the window starts 3 s before.
+    # First sample past the border t = 4 s (cosine from 1.95 s to 5.95 s); the window
+    # starts 3 s before.
     assert ev.t0 == pytest.approx(1.0)
     assert ev.t_cross == pytest.approx(3.0)
     assert ev.duration == pytest.approx(8.0)
@@ -104,13 +105,13 @@ def test_synthetic_left_lane_change_in_the_paper_frame(make_road):
     assert ev.ego_x[0] == 0.0
     assert ev.ego_y[0] == pytest.approx(0.0, abs=1e-9)
     assert ev.ego_y[-1] == pytest.approx(3.5, abs=1e-9)
-    y_true = 3.5 * 0.5 * (1 - np.cos(np.pi * np.clip((ev.t + 1.0 - 2.0) / 4.0, 0, 1)))
+    y_true = 3.5 * 0.5 * (1 - np.cos(np.pi * np.clip((ev.t + 1.0 - 1.95) / 4.0, 0, 1)))
     np.testing.assert_allclose(ev.ego_y, y_true, atol=1e-9)
     np.testing.assert_allclose(ev.ego_x, 15.0 * ev.t, atol=1e-9)
     np.testing.assert_allclose(ev.ego_vx, 15.0, atol=1e-9)
     assert ev.ego_vy.max() == pytest.approx(3.5 * np.pi / 8.0, rel=0.02)
     np.testing.assert_allclose(ev.leader_x, 20.0 + 15.0 * ev.t, atol=1e-9)
-    np.testing.assert_allclose(ev.follower_x, -20.0 - 1.0 * ev.t, atol=1e-9)
+    np.testing.assert_allclose(ev.follower_x, -21.0 + 14.0 * ev.t, atol=1e-9)
     np.testing.assert_allclose(ev.follower_vx, 14.0, atol=1e-9)
     assert ev.ego_size == (4.5, 1.8)
 
@@ -144,7 +145,7 @@ def test_rule_positive_gaps_at_the_window_start(make_road):
 
 
 def test_rule_minimum_time_before_the_crossing(make_road):
-    road = make_road(lc_start=-0.5)  # crosses at t = 1.5 s, observed from t = 0
+    road = make_road(lc_start=-0.55)  # crosses at t = 1.45 s, observed from t = 0
     (ev,) = _events(road)
     assert ev.t0 == 0.0 and ev.t_cross == pytest.approx(1.5)
     assert _events(road, min_before=1.5) != []
@@ -177,10 +178,10 @@ def test_rule_same_gap_at_the_crossing(make_road):
 
 
 def test_rule_start_offset(make_road):
-    road = make_road(lc_start=-2.0, lc_duration=6.0)  # crossing at 1 s, y(0) = 0.875
+    road = make_road(lc_start=-2.05, lc_duration=6.0)  # crosses at 0.95 s
     (ev,) = _events(road)
-    assert ev.ego_y[0] == pytest.approx(0.875, abs=1e-6)
-    assert _events(road, max_start_offset=0.8) == []
+    assert ev.ego_y[0] == pytest.approx(0.915, abs=1e-3)
+    assert _events(road, max_start_offset=0.85) == []
 
 
 def test_rules_are_validated():
@@ -274,7 +275,7 @@ def test_event_to_scenario_dict_is_a_valid_spec_scenario(make_road):
     d = event_to_scenario_dict(ev)
     assert d["ego"] == {"x": 0.0, "y": 0.0, "vx": pytest.approx(15.0), "vy": 0.0}
     assert d["leader"]["x"] == pytest.approx(20.0)
-    assert d["follower"]["x"] == pytest.approx(-20.0)
+    assert d["follower"]["x"] == pytest.approx(-21.0)
     assert d["leader"]["behavior"]["type"] == "trajectory"
     assert d["leader"]["behavior"]["t"][0] == 0.0
     assert d["horizon"] == pytest.approx(8.0)

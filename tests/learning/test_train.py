@@ -18,6 +18,7 @@ from safin.learning.assessor_data import AssessorDataConfig, synthesize_assessor
 from safin.learning.train import (
     CHECKPOINT,
     TrainConfig,
+    _split,
     load_planner_data,
     train_assessor,
     train_planners,
@@ -53,22 +54,44 @@ def make_planner_data(d: Path, n: int, seed: int, shards: int = 2) -> None:
         c["xl"] = c["x"] + rng.uniform(5, 40, m)
         c["xf"] = c["x"] - rng.uniform(5, 40, m)
         c["ax"], c["ay"] = policy(c)
-        c["t"] = np.zeros(m)  # extra metadata columns are allowed
+        c["step"] = np.zeros(m)  # extra metadata columns are allowed
+        c["sim"] = (k * m + np.arange(m)) // 10  # 10 rows per "simulation"
         pq.write_table(pa.table(c), d / f"part-{k:03d}.parquet")
 
 
 def test_load_planner_data(tmp_path):
     make_planner_data(tmp_path / "p", 1000, 0)
-    X, Y, fp = load_planner_data(tmp_path / "p")
+    X, Y, groups, fp = load_planner_data(tmp_path / "p")
+    assert groups is not None and groups.max() == 99
     assert X.shape == (1000, 7) and Y.shape == (1000, 2) and X.dtype == np.float32
     t = pq.read_table(tmp_path / "p" / "part-000.parquet").to_pydict()
     np.testing.assert_allclose(X[0, 3], t["xl"][0] - t["x"][0], rtol=1e-6)
     np.testing.assert_allclose(X[0, 5], t["x"][0] - t["xf"][0], rtol=1e-6)
     assert len(fp) == 64
-    X2, _, _ = load_planner_data(tmp_path / "p", max_rows=300)
+    X2, *_ = load_planner_data(tmp_path / "p", max_rows=300)
     assert X2.shape == (300, 7)
     pq.write_table(pa.table({"x": [1.0]}), tmp_path / "p" / "part-999.parquet")
     with pytest.raises(ValueError, match=r"part-999.parquet.*missing columns"):
+        load_planner_data(tmp_path / "p")
+
+
+def test_split_keeps_simulations_whole():
+    groups = np.repeat(np.arange(50), 7)
+    train, val = _split(groups.size, TINY, groups)
+    assert np.intersect1d(groups[train], groups[val]).size == 0
+    assert train.size + val.size == groups.size and val.size == 5 * 7
+    t2, v2 = _split(groups.size, TINY, groups)
+    np.testing.assert_array_equal(v2, val)  # seeded
+
+
+def test_incomplete_manifest_refused(tmp_path):
+    make_planner_data(tmp_path / "p", 100, 0)
+    (tmp_path / "p" / "manifest.json").write_text(
+        json.dumps(
+            {"complete": False, "shards": [{"file": "part-000.parquet", "rows": 50}]}
+        )
+    )
+    with pytest.raises(ValueError, match="incomplete"):
         load_planner_data(tmp_path / "p")
 
 
@@ -82,6 +105,7 @@ def test_train_planners_learns_and_exports(tmp_path):
         assert h[-1] < 0.5 * h[0]  # the loss decreased
         assert m["metrics"]["val_rmse"][out] < 0.25  # targets have std ~ 1.5 / 0.8
         assert m["data"]["rows"] == 6000 and m["data"]["val_rows"] == 600
+        assert m["data"]["split"].startswith("by simulation")
         assert m["config"]["hidden"] == [16, 16]
     # exported weights run on numpy and reproduce the policy
     planner = NNPlanner(

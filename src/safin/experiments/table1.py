@@ -18,15 +18,15 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from safin.config import SimConfig
+from safin.experiments.backends import make_executor
 from safin.io import atomic_write_bytes, atomic_write_text, run_metadata, write_json
 from safin.sim.scenario import SAMPLE_BLOCK, sample_class
 
@@ -133,7 +133,7 @@ class Table1Config:
         for a in self.a_y_evasion:
             if not (math.isfinite(a) and a > 0):
                 raise ValueError(f"--a-y-evasion: must be positive, got {a}")
-        if self.chunk <= 0 or SAMPLE_BLOCK % self.chunk and self.chunk % SAMPLE_BLOCK:
+        if self.chunk <= 0 or (SAMPLE_BLOCK % self.chunk and self.chunk % SAMPLE_BLOCK):
             raise ValueError(
                 f"--chunk: must divide or be a multiple of {SAMPLE_BLOCK}, got {self.chunk}"
             )
@@ -172,11 +172,6 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
 
 
 # ------------------------------------------------------------------ one chunk (worker)
-
-
-def _limit_threads() -> None:
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
 
 
 def run_chunk(
@@ -328,11 +323,15 @@ def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
     md = [
         "# Table 1: safin against the paper",
         "",
-        "Each cell: safin's value, then the paper's in parentheses where it reports one. "
-        "Rates in %, with the 95 % Wilson interval of safin's rate in brackets.",
+        (
+            "Each cell: safin's value, then the paper's in parentheses where it reports "
+            "one. Rates in %, with the 95 % Wilson interval of safin's rate in brackets."
+        ),
         "",
-        "| class | method | n | lane-changing time [s] | final lateral position [m] "
-        "| success rate [%] | collision rate [%] |",
+        (
+            "| class | method | n | lane-changing time [s] | final lateral position [m] "
+            "| success rate [%] | collision rate [%] |"
+        ),
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -366,8 +365,11 @@ def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
             "",
             "## Supervisor decisions (share of simulated steps, and of runs)",
             "",
-            "| class | method | proceed | hesitate | abort | runs with an abort | runs with a hesitation "
-            "| collisions, F aggressive | collisions, F cautious | occupancy violations |",
+            (
+                "| class | method | proceed | hesitate | abort | runs with an abort "
+                "| runs with a hesitation | collisions, F aggressive "
+                "| collisions, F cautious | occupancy violations |"
+            ),
             "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in sup:
@@ -419,8 +421,13 @@ def run_table1(
     *,
     progress: bool = True,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run (or resume) Table 1 into ``out``; returns the table rows.
+
+    ``backend`` is ``local`` (processes on this machine) or ``ray`` (a Ray cluster at
+    ``address``, a local one when None); the results do not depend on it.
 
     Writes ``out/table1.csv``, ``out/table1.md``, ``out/run.json`` (config, version,
     commit) and the chunk files under ``out/parts``; the tables are rewritten after every
@@ -489,10 +496,7 @@ def run_table1(
 
     n_jobs = cfg.jobs or os.cpu_count() or 1
     bar_factory = _bars(progress)
-    pool: ProcessPoolExecutor | None = None
-    if n_jobs > 1:
-        _limit_threads()
-        pool = ProcessPoolExecutor(max_workers=n_jobs, mp_context=get_context("spawn"))
+    pool = make_executor(backend, cfg.jobs, address)
     try:
         for job in jobs:
             todo = [(s, n, p) for s, n, p in job.chunks if not p.exists()]
@@ -509,7 +513,7 @@ def run_table1(
                 futs: dict[Future[tuple[bytes, float]], tuple[int, Path]] = {}
                 queue = list(todo)
                 while queue or futs:
-                    while queue and len(futs) < 2 * n_jobs:
+                    while queue and len(futs) < 2 * max(n_jobs, 2):
                         s, n, p = queue.pop(0)
                         f = pool.submit(
                             run_chunk, job.cls, job.method, job.a_y, cfg.seed, s, n

@@ -30,7 +30,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -49,6 +49,7 @@ __all__ = [
     "ASSESSOR_TRAIN",
     "PLANNER_COLUMNS",
     "PLANNER_TRAIN",
+    "PlannerData",
     "TrainConfig",
     "load_planner_data",
     "planner_features",
@@ -126,36 +127,44 @@ ASSESSOR_TRAIN = TrainConfig(hidden=(64, 64))
 
 
 def _shard_paths(data_dir: Path) -> tuple[list[Path], str]:
-    """Parquet shards of a planner-data directory and a fingerprint of the data.
+    """Parquet shards of a data directory and a fingerprint of the data.
 
     Shards are those listed under ``shards`` in ``manifest.json`` when present, else
-    every ``*.parquet`` file (sorted). The fingerprint is the SHA-256 of the manifest,
-    or of the shard names, sizes and row counts.
+    every ``*.parquet`` file (sorted). The fingerprint is the SHA-256 of the shard
+    list (file names, row counts and, where the manifest has them, shard hashes), so
+    it does not change when a manifest is rewritten with new timings.
+
+    Raises:
+        ValueError: No shards, bad manifest, or a manifest marked incomplete.
     """
     import pyarrow.parquet as pq
 
     mpath = data_dir / "manifest.json"
-    paths: list[Path] = []
+    entries: list[dict[str, Any]] = []
     if mpath.is_file():
-        raw = mpath.read_bytes()
         try:
-            manifest = json.loads(raw)
+            manifest = json.loads(mpath.read_bytes())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{mpath}: invalid JSON ({exc})") from exc
-        for s in manifest.get("shards", []) if isinstance(manifest, dict) else []:
-            name = s["file"] if isinstance(s, dict) else str(s)
-            paths.append(data_dir / name)
-        if paths:
-            return paths, hashlib.sha256(raw).hexdigest()
-    paths = sorted(data_dir.glob("*.parquet"))
-    if not paths:
+        if not isinstance(manifest, dict):
+            raise ValueError(f"{mpath}: expected a JSON object")
+        if manifest.get("complete") is False:
+            raise ValueError(
+                f"{mpath}: the dataset is incomplete; finish `safin synthesize` first"
+            )
+        for e in manifest.get("shards", []):
+            if not isinstance(e, dict) or "file" not in e:
+                raise ValueError(f"{mpath}: shard entries need a 'file'")
+            entries.append({k: e[k] for k in ("file", "rows", "sha256") if k in e})
+    if not entries:
+        for p in sorted(data_dir.glob("*.parquet")):
+            entries.append(
+                {"file": p.name, "rows": pq.ParquetFile(p).metadata.num_rows}
+            )
+    if not entries:
         raise ValueError(f"{data_dir}: no Parquet shards found")
-    h = hashlib.sha256()
-    for p in paths:
-        h.update(
-            f"{p.name}:{p.stat().st_size}:{pq.ParquetFile(p).metadata.num_rows};".encode()
-        )
-    return paths, h.hexdigest()
+    blob = json.dumps(entries, sort_keys=True).encode()
+    return [data_dir / e["file"] for e in entries], hashlib.sha256(blob).hexdigest()
 
 
 def planner_features(cols: dict[str, np.ndarray]) -> np.ndarray:
@@ -179,21 +188,34 @@ def planner_features(cols: dict[str, np.ndarray]) -> np.ndarray:
     ).astype(np.float64)
 
 
-def load_planner_data(
-    data_dir: str | Path, max_rows: int | None = None
-) -> tuple[np.ndarray, np.ndarray, str]:
+class PlannerData(NamedTuple):
+    """Planner training data in memory.
+
+    Attributes:
+        X: (N, 7) float32 features (:data:`PLANNER_FEATURES`).
+        Y: (N, 2) float32 targets (a_x, a_y) [m/s^2].
+        groups: (N,) int64 simulation ids (column ``sim``) or None; rows of one
+            simulation go to the same side of the validation split.
+        fingerprint: SHA-256 of the shard list.
+    """
+
+    X: np.ndarray
+    Y: np.ndarray
+    groups: np.ndarray | None
+    fingerprint: str
+
+
+def load_planner_data(data_dir: str | Path, max_rows: int | None = None) -> PlannerData:
     """Load planner data as float32 features and targets, shard by shard.
 
     Args:
-        data_dir: Directory of Parquet shards with columns :data:`PLANNER_COLUMNS`.
+        data_dir: Directory of Parquet shards with columns :data:`PLANNER_COLUMNS`
+            (more columns are allowed; ``sim``, if present, gives the split groups).
         max_rows: Read at most this many rows (None: all).
 
-    Returns:
-        X: (N, 7) float32 features (:data:`PLANNER_FEATURES`); Y: (N, 2) float32
-        targets (a_x, a_y) [m/s^2]; the data fingerprint.
-
     Raises:
-        ValueError: No shards, a missing column or a non-finite value (names the file).
+        ValueError: No shards, a missing column, a row count that disagrees with the
+            manifest, or a non-finite value (names the file).
     """
     import pyarrow.parquet as pq
 
@@ -202,22 +224,31 @@ def load_planner_data(
         raise ValueError(f"{d}: data directory not found")
     paths, fingerprint = _shard_paths(d)
     counts = []
+    has_sim = True
     for p in paths:
         try:
-            counts.append(pq.ParquetFile(p).metadata.num_rows)
+            meta = pq.ParquetFile(p)
         except Exception as exc:  # pyarrow raises several error types
             raise ValueError(f"{p}: cannot read Parquet shard ({exc})") from exc
+        counts.append(meta.metadata.num_rows)
+        names = meta.schema_arrow.names
+        missing = [c for c in PLANNER_COLUMNS if c not in names]
+        if missing:
+            raise ValueError(f"{p}: missing columns {', '.join(missing)}")
+        has_sim = has_sim and "sim" in names
     total = sum(counts) if max_rows is None else min(sum(counts), max_rows)
     X = np.empty((total, len(PLANNER_FEATURES)), dtype=np.float32)
     Y = np.empty((total, 2), dtype=np.float32)
+    groups = np.empty(total, dtype=np.int64) if has_sim else None
+    wanted = [*PLANNER_COLUMNS, "sim"] if has_sim else list(PLANNER_COLUMNS)
     row = 0
     for p, count in zip(paths, counts, strict=True):
         if row >= total:
             break
-        table = pq.read_table(p)
-        missing = [c for c in PLANNER_COLUMNS if c not in table.column_names]
-        if missing:
-            raise ValueError(f"{p}: missing columns {', '.join(missing)}")
+        try:
+            table = pq.read_table(p, columns=wanted)
+        except Exception as exc:  # pyarrow raises several error types
+            raise ValueError(f"{p}: cannot read Parquet shard ({exc})") from exc
         take = min(count, total - row)
         cols = {
             c: table.column(c).to_numpy()[:take].astype(np.float64)
@@ -229,8 +260,10 @@ def load_planner_data(
             raise ValueError(f"{p}: contains non-finite values")
         X[row : row + take] = feats
         Y[row : row + take] = targets
+        if groups is not None:
+            groups[row : row + take] = table.column("sim").to_numpy()[:take]
         row += take
-    return X, Y, fingerprint
+    return PlannerData(X, Y, groups, fingerprint)
 
 
 # ------------------------------------------------------------------------------------
@@ -264,13 +297,29 @@ def _make_model(n_in: int, hidden: Sequence[int], n_out: int) -> Any:
     return TorchMLP()
 
 
-def _split(n: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
-    """A seeded random train/validation split of row indices (sorted)."""
-    perm = np.random.default_rng([cfg.seed, 0x5A1F]).permutation(n)
-    n_val = max(1, round(n * cfg.val_fraction))
-    if n - n_val < 1:
+def _split(
+    n: int, cfg: TrainConfig, groups: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """A seeded random train/validation split of row indices (each sorted).
+
+    With ``groups`` (e.g. simulation ids), a fraction ``val_fraction`` of the groups
+    is held out whole, so that no trajectory has steps on both sides.
+    """
+    rng = np.random.default_rng([cfg.seed, 0x5A1F])
+    if groups is None:
+        perm = rng.permutation(n)
+        n_val = max(1, round(n * cfg.val_fraction))
+        val = np.sort(perm[:n_val])
+        train = np.sort(perm[n_val:])
+    else:
+        ids = np.unique(groups)
+        n_val = max(1, round(ids.size * cfg.val_fraction))
+        val_mask = np.isin(groups, rng.permutation(ids)[:n_val])
+        val = np.flatnonzero(val_mask)
+        train = np.flatnonzero(~val_mask)
+    if train.size < 1 or val.size < 1:
         raise ValueError(f"data: {n} rows are too few for a validation split")
-    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+    return train, val
 
 
 def _stats(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -309,6 +358,7 @@ def _train_models(
     *,
     X: np.ndarray,
     Y: np.ndarray,
+    groups: np.ndarray | None,
     heads: Sequence[tuple[str, Sequence[int]]],
     out_dir: Path,
     cfg: TrainConfig,
@@ -323,6 +373,7 @@ def _train_models(
     Args:
         X: (N, n_in) float32 inputs in physical units.
         Y: (N, n_y) float32 targets in physical units.
+        groups: (N,) split groups (simulation ids) or None for a row split.
         heads: (file stem, target column indices into Y) per model.
         out_dir: Where checkpoint, weights and JSON go.
         cfg: Hyper-parameters.
@@ -346,7 +397,7 @@ def _train_models(
     t_start = time.perf_counter()
 
     # --- data: split, standardise (training-split statistics) ------------------------
-    train_rows, val_rows = _split(X.shape[0], cfg)
+    train_rows, val_rows = _split(X.shape[0], cfg, groups)
     x_mean, x_std = _stats(X[train_rows])
     y_mean, y_std = _stats(Y[train_rows])
     Xs = X  # standardised in place (X is ours: built by the loader)
@@ -512,6 +563,7 @@ def _train_models(
                 "rows": int(X.shape[0]),
                 "train_rows": int(train_rows.size),
                 "val_rows": int(val_rows.size),
+                "split": "by row" if groups is None else "by simulation (column sim)",
             },
             "metrics": metrics,
             "training_time_s": round(elapsed, 2),
@@ -557,14 +609,15 @@ def train_planners(
     Returns:
         The JSON metadata by file stem; empty if stopped before the end.
     """
-    X, Y, fingerprint = load_planner_data(data_dir, cfg.max_rows)
+    data = load_planner_data(data_dir, cfg.max_rows)
     return _train_models(
-        X=X,
-        Y=Y,
+        X=data.X,
+        Y=data.Y,
+        groups=data.groups,
         heads=[(Path(PLANNER_X_FILE).stem, [0]), (Path(PLANNER_Y_FILE).stem, [1])],
         out_dir=Path(out_dir),
         cfg=cfg,
-        fingerprint=fingerprint,
+        fingerprint=data.fingerprint,
         input_names=PLANNER_FEATURES,
         output_names=("a_x", "a_y"),
         stop_after=stop_after,
@@ -597,7 +650,7 @@ def train_assessor(
 
     d = Path(data_dir)
     cols, _ = load_assessor_data(d, (*FEATURE_COLUMNS, *TARGET_COLUMNS, "a1", "a0"))
-    fingerprint = hashlib.sha256((d / "manifest.json").read_bytes()).hexdigest()
+    _, fingerprint = _shard_paths(d)
     n = cols[FEATURE_COLUMNS[0]].shape[0]
     if cfg.max_rows is not None:
         n = min(n, cfg.max_rows)
@@ -612,6 +665,7 @@ def train_assessor(
     meta = _train_models(
         X=X,
         Y=Y,
+        groups=None,
         heads=[(Path(ASSESSOR_FILE).stem, [0, 1])],
         out_dir=Path(out_dir),
         cfg=cfg,

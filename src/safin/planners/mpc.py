@@ -98,7 +98,9 @@ def fuel_rate(v: FloatB, a: FloatB) -> FloatB:
     b0, b1, b2, b3 = KAMAL_B
     c0, c1, c2 = KAMAL_C
     return np.asarray(
-        b0 + v * (b1 + v * (b2 + v * b3)) + np.maximum(a, 0.0) * (c0 + v * (c1 + v * c2)),
+        b0
+        + v * (b1 + v * (b2 + v * b3))
+        + np.maximum(a, 0.0) * (c0 + v * (c1 + v * c2)),
         dtype=np.float64,
     )
 
@@ -146,7 +148,9 @@ class MPCConfig:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and 2 <= self.horizon <= 200):
-            raise ValueError(f"mpc.horizon: expected an int in [2, 200], got {self.horizon!r}")
+            raise ValueError(
+                f"mpc.horizon: expected an int in [2, 200], got {self.horizon!r}"
+            )
         for name in ("w_f", "w_y", "w_v", "w_slack", "w_slack2", "viol_tol"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -265,7 +269,9 @@ class MPCPlanner:
         self._a_prev = np.zeros((batch, 2))  # previously applied (a_x, a_y) [m/s^2]
         self._v_init = np.full(batch, np.nan)
         self._warm: dict[str, tuple[FloatB, FloatB] | None] = {
-            "lat": None, "lon": None, "wait": None
+            "lat": None,
+            "lon": None,
+            "wait": None,
         }
         self._waited = np.zeros(batch, bool)
         del N
@@ -368,18 +374,33 @@ class MPCPlanner:
         jl, ju = self._jerk_bounds(self._a_prev[:, 0])
         inf = np.full((B, N), np.inf)
         l = np.concatenate(
-            [np.full((B, N), -p.a_x_d), jl, -np.repeat(v0[:, None], N, 1),
-             np.where(occupied, lo_s - x_free, -np.inf)], axis=1,
+            [
+                np.full((B, N), -p.a_x_d),
+                jl,
+                -np.repeat(v0[:, None], N, 1),
+                np.where(occupied, lo_s - x_free, -np.inf),
+            ],
+            axis=1,
         )
         u = np.concatenate(
-            [np.full((B, N), p.a_x_a), ju, inf, np.where(occupied, hi_s - x_free, np.inf)],
+            [
+                np.full((B, N), p.a_x_a),
+                ju,
+                inf,
+                np.where(occupied, hi_s - x_free, np.inf),
+            ],
             axis=1,
         )
         return MPCProblems(q, l, u, h), lo, hi
 
     # ------------------------------------------------------------------- step
-    def _solve(self, key: str, solver: BatchADMM, pr: MPCProblems,
-               sel: npt.NDArray[np.intp] | None = None) -> QPResult:
+    def _solve(
+        self,
+        key: str,
+        solver: BatchADMM,
+        pr: MPCProblems,
+        sel: npt.NDArray[np.intp] | None = None,
+    ) -> QPResult:
         N = self.cfg.horizon
         warm = self._warm[key]
         x0 = y0 = None
@@ -396,8 +417,13 @@ class MPCPlanner:
         del N
         return res
 
-    def _store(self, key: str, res: QPResult, sel: npt.NDArray[np.intp] | None = None,
-               B: int = 0) -> None:
+    def _store(
+        self,
+        key: str,
+        res: QPResult,
+        sel: npt.NDArray[np.intp] | None = None,
+        B: int = 0,
+    ) -> None:
         N = self.cfg.horizon
         xs = shift_blocks(res.x, N)
         ys = shift_blocks(res.y, N)
@@ -453,7 +479,10 @@ class MPCPlanner:
             sel = np.flatnonzero(wait)
             if sel.size:
                 obs_w = Observation(
-                    state=s.take(sel), t=obs.t, af=obs.af[sel], al=obs.al[sel],
+                    state=s.take(sel),
+                    t=obs.t,
+                    af=obs.af[sel],
+                    al=obs.al[sel],
                     f_mode=obs.f_mode[sel],
                 )
                 a_prev_all = self._a_prev
@@ -489,12 +518,17 @@ class MPCPlanner:
         J = c.jerk
         axp, ayp = self._a_prev[:, 0], self._a_prev[:, 1]
         ax = np.clip(ax, np.maximum(axp - J, -p.a_x_d), np.minimum(axp + J, p.a_x_a))
-        ay = np.clip(ay, np.maximum(ayp - J, -p.a_y_plan), np.minimum(ayp + J, p.a_y_plan))
+        ay = np.clip(
+            ay, np.maximum(ayp - J, -p.a_y_plan), np.minimum(ayp + J, p.a_y_plan)
+        )
         failed = (status == STATUS_FAILED) | ~np.isfinite(ax) | ~np.isfinite(ay)
         if np.any(failed):
             ax_fb = np.maximum(axp - J, -p.a_x_d)
-            ay_fb = np.clip(-s.vy / dt, np.maximum(ayp - J, -p.a_y_plan),
-                            np.minimum(ayp + J, p.a_y_plan))
+            ay_fb = np.clip(
+                -s.vy / dt,
+                np.maximum(ayp - J, -p.a_y_plan),
+                np.minimum(ayp + J, p.a_y_plan),
+            )
             ax = np.where(failed, ax_fb, ax)
             ay = np.where(failed, ay_fb, ay)
             status = np.where(failed, STATUS_FAILED, status).astype(np.int8)

@@ -90,7 +90,9 @@ class QPStructure:
     def __post_init__(self) -> None:
         n = self.P.shape[0]
         if self.P.shape != (n, n) or not np.allclose(self.P, self.P.T):
-            raise ValueError(f"P: expected a symmetric (n, n) matrix, got {self.P.shape}")
+            raise ValueError(
+                f"P: expected a symmetric (n, n) matrix, got {self.P.shape}"
+            )
         if self.A.ndim != 2 or self.A.shape[1] != n:
             raise ValueError(f"A: expected (m, {n}), got {self.A.shape}")
         if self.m_hinge < 0 or self.m_box < 0 or self.m_hinge + self.m_box > self.m:
@@ -136,7 +138,9 @@ def objective(
     val = 0.5 * np.einsum("bi,ij,bj->b", x, s.P, x) + np.einsum("bi,bi->b", q, x)
     mh, ms = s.m_hinge, s.m_soft
     if mh and h is not None:
-        val += np.sum(np.broadcast_to(h, (x.shape[0], mh)) * np.maximum(r[:, :mh], 0), 1)
+        val += np.sum(
+            np.broadcast_to(h, (x.shape[0], mh)) * np.maximum(r[:, :mh], 0), 1
+        )
     if ms:
         rs, lo, hi = r[:, -ms:], l[:, -ms:], u[:, -ms:]
         d = np.maximum(lo - rs, 0.0) + np.maximum(rs - hi, 0.0)
@@ -174,7 +178,9 @@ def _openblas_funcs() -> tuple[Any, Any] | None:
     """The set/get-num-threads functions of the OpenBLAS numpy links, if found."""
     try:
         with open("/proc/self/maps") as fh:
-            libs = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln}
+            libs = {
+                ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln
+            }
     except OSError:
         return None
     names = [
@@ -284,7 +290,9 @@ class ADMMSettings:
         if self.scaling_iters < 0:
             raise ValueError(f"scaling_iters: must be >= 0, got {self.scaling_iters!r}")
         if self.dtype not in ("float32", "float64"):
-            raise ValueError(f"dtype: expected 'float32' or 'float64', got {self.dtype!r}")
+            raise ValueError(
+                f"dtype: expected 'float32' or 'float64', got {self.dtype!r}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -381,7 +389,9 @@ class BatchADMM:
         dt = np.dtype(cfg.dtype)
         self._dt = dt
         # x̃ = c0 + w Kᵀ with w = z − u, K = M Āᵀ R ; ζ = x̃ Āᵀ.
-        self._KT = np.ascontiguousarray((M @ (Ab.T * rho[None, :])).T, dtype=dt)  # (m, n)
+        self._KT = np.ascontiguousarray(
+            (M @ (Ab.T * rho[None, :])).T, dtype=dt
+        )  # (m, n)
         self._AT = np.ascontiguousarray(Ab.T, dtype=dt)  # (n, m)
         self._MT = np.ascontiguousarray(M.T, dtype=dt)  # (n, n)
         self._sigM = np.ascontiguousarray((cfg.sigma * M).T, dtype=dt)
@@ -443,8 +453,10 @@ class BatchADMM:
             eh = E[: s.m_hinge]
             rh = self.rho[: s.m_hinge]
             th_h = np.ascontiguousarray(
-                np.broadcast_to(c * np.asarray(h, dtype=np.float64) / eh / rh,
-                                (q.shape[0], s.m_hinge)),
+                np.broadcast_to(
+                    c * np.asarray(h, dtype=np.float64) / eh / rh,
+                    (q.shape[0], s.m_hinge),
+                ),
                 dtype=dt,
             )
         return qb, lb, ub, th_h
@@ -486,8 +498,14 @@ class BatchADMM:
             return self._solve(q, l, u, h, x0, z0, y0)
 
     def _solve(
-        self, q: F64, l: F64, u: F64, h: F64 | None,
-        x0: F64 | None, z0: F64 | None, y0: F64 | None,
+        self,
+        q: F64,
+        l: F64,
+        u: F64,
+        h: F64 | None,
+        x0: F64 | None,
+        z0: F64 | None,
+        y0: F64 | None,
     ) -> QPResult:
         s, cfg, dt = self.s, self.cfg, self._dt
         B, n, m = q.shape[0], s.n, s.m
@@ -558,13 +576,18 @@ class BatchADMM:
             eps_p = cfg.eps_abs + cfg.eps_rel * np.maximum(
                 np.abs(ax).max(axis=1), np.abs(zz).max(axis=1)
             )
-            eps_d = cfg.eps_abs + cfg.eps_rel * np.maximum.reduce(
-                [
-                    np.abs(px / D).max(axis=1),
-                    np.abs(aty / D).max(axis=1),
-                    np.abs(qb[idx] / D).max(axis=1),
-                ]
-            ) / c
+            eps_d = (
+                cfg.eps_abs
+                + cfg.eps_rel
+                * np.maximum.reduce(
+                    [
+                        np.abs(px / D).max(axis=1),
+                        np.abs(aty / D).max(axis=1),
+                        np.abs(qb[idx] / D).max(axis=1),
+                    ]
+                )
+                / c
+            )
             finite = np.isfinite(pr) & np.isfinite(dr)
             done = ((pr <= eps_p) & (dr <= eps_d)) | ~finite | (it >= cfg.max_iter)
             if np.any(done):
@@ -644,7 +667,8 @@ class OSQPReference:
         self.ne = n + mh + 2 * ms
         Z = sp.csc_matrix
         P = sp.block_diag(
-            [sp.csc_matrix(s.P), Z((mh, mh)), sp.diags(s.w2), sp.diags(s.w2)], format="csc"
+            [sp.csc_matrix(s.P), Z((mh, mh)), sp.diags(s.w2), sp.diags(s.w2)],
+            format="csc",
         )
         I_h, I_s = sp.identity(mh), sp.identity(ms)
         rows = [
@@ -664,27 +688,52 @@ class OSQPReference:
         q0 = np.zeros(self.ne)
         l0, u0 = self._bounds(np.zeros(s.m), np.zeros(s.m))
         self._solver.setup(
-            sp.triu(P, format="csc"), q0, A, l0, u0,
-            eps_abs=eps, eps_rel=eps, polishing=polish, max_iter=max_iter,
-            verbose=False, warm_starting=warm_starting, polish_refine_iter=10,
+            sp.triu(P, format="csc"),
+            q0,
+            A,
+            l0,
+            u0,
+            eps_abs=eps,
+            eps_rel=eps,
+            polishing=polish,
+            max_iter=max_iter,
+            verbose=False,
+            warm_starting=warm_starting,
+            polish_refine_iter=10,
         )
         self.last_y = np.zeros(s.m)  # compact duals of the last solve_one
-        self._ok = {int(osqp.SolverStatus.OSQP_SOLVED),
-                    int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)}
+        self._ok = {
+            int(osqp.SolverStatus.OSQP_SOLVED),
+            int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE),
+        }
 
     def _bounds(self, l: F64, u: F64) -> tuple[F64, F64]:
         s, inf = self.s, self._inf
         mh, mb, ms = s.m_hinge, s.m_box, s.m_soft
         l = np.clip(l, -inf, inf)
         u = np.clip(u, -inf, inf)
-        lo = np.concatenate([
-            l[:mh], np.zeros(mh), np.zeros(mh), l[mh : mh + mb],
-            l[mh + mb :], np.full(ms, -inf), np.zeros(2 * ms),
-        ])
-        hi = np.concatenate([
-            u[:mh], np.full(mh, inf), np.full(mh, inf), u[mh : mh + mb],
-            np.full(ms, inf), u[mh + mb :], np.full(2 * ms, inf),
-        ])
+        lo = np.concatenate(
+            [
+                l[:mh],
+                np.zeros(mh),
+                np.zeros(mh),
+                l[mh : mh + mb],
+                l[mh + mb :],
+                np.full(ms, -inf),
+                np.zeros(2 * ms),
+            ]
+        )
+        hi = np.concatenate(
+            [
+                u[:mh],
+                np.full(mh, inf),
+                np.full(mh, inf),
+                u[mh : mh + mb],
+                np.full(ms, inf),
+                u[mh + mb :],
+                np.full(2 * ms, inf),
+            ]
+        )
         return lo, hi
 
     def _q(self, q: F64, h: F64 | None) -> F64:
@@ -717,11 +766,13 @@ class OSQPReference:
         s = self.s
         mh, mb, ms = s.m_hinge, s.m_box, s.m_soft
         o = np.cumsum([0, mh, mh, mh, mb, ms, ms])
-        return np.concatenate([
-            ye[o[0] : o[1]] - ye[o[1] : o[2]],
-            ye[o[3] : o[4]],
-            ye[o[4] : o[5]] + ye[o[5] : o[6]],
-        ])
+        return np.concatenate(
+            [
+                ye[o[0] : o[1]] - ye[o[1] : o[2]],
+                ye[o[3] : o[4]],
+                ye[o[4] : o[5]] + ye[o[5] : o[6]],
+            ]
+        )
 
     def solve_batch(
         self, q: F64, l: F64, u: F64, h: F64 | None = None
@@ -736,5 +787,7 @@ class OSQPReference:
         ok = np.zeros(B, bool)
         hh = None if h is None else np.broadcast_to(h, (B, np.shape(h)[1]))
         for b in range(B):
-            x[b], ok[b] = self.solve_one(q[b], l[b], u[b], None if hh is None else hh[b])
+            x[b], ok[b] = self.solve_one(
+                q[b], l[b], u[b], None if hh is None else hh[b]
+            )
         return x, ok

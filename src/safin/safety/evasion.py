@@ -35,6 +35,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.sim.state import TrafficState
+from safin.sim.dynamics import integrate, integrate_clipped
 from safin.types import BoolB, EgoCommand, FloatB
 
 __all__ = [
@@ -50,10 +51,13 @@ __all__ = [
     "lateral_end_time",
     "lateral_times",
     "leader_min_gap",
+    "predict_worst",
     "leader_worst_position",
     "safe_evasion",
     "safe_evasion_fast_scalar",
     "safe_evasion_vectorized",
+    "step_check_needed",
+    "step_min_gap",
     "t2_star",
 ]
 
@@ -586,8 +590,16 @@ def _exit_root_scalar(c0: float, c1: float, c2: float) -> float:
 
 
 def safe_evasion_fast_scalar(
-    x: float, y: float, vx: float, vy: float, xl: float, vxl: float, xf: float,
-    vxf: float, aggressive: bool, phys: Physics,
+    x: float,
+    y: float,
+    vx: float,
+    vy: float,
+    xl: float,
+    vxl: float,
+    xf: float,
+    vxf: float,
+    aggressive: bool,
+    phys: Physics,
 ) -> tuple[bool, float, float, float, float, float, float, int]:
     """:func:`safe_evasion_vectorized` for one state on Python floats (same algebra).
 
@@ -631,14 +643,34 @@ def safe_evasion_fast_scalar(
     lo_m = max(tau_lo, 0.0)
     pieces = (
         (0.0, min(tau_lo, t_yf), p_l_lo - stop_shift - m, -k * v, -0.5 * k * aa),
-        (lo_m, t_lo, p_l_lo - (p + t_lo * (v - 0.5 * dd * t_lo)) - m, -ad * t_lo,
-         0.5 * ad),
-        (lo_m, min(tau(min(t_ls, t_yf)), t_yf), pl - p - m + v * (vl - v) / dd,
-         k * (vl - 2.0 * v), -0.5 * k * (dd + 2.0 * aa)),
-        (max(tau(max(t_lo, t_ls)), 0.0), min(tau_yf, t_yf),
-         pl + vl * vl / (2.0 * dd) - stop_shift - m, -k * v, -0.5 * k * aa),
-        (max(tau_yf, 0.0), t_yf, p_l(t_yf) - (p + t_yf * (v - 0.5 * dd * t_yf)) - m,
-         -ad * t_yf, 0.5 * ad),
+        (
+            lo_m,
+            t_lo,
+            p_l_lo - (p + t_lo * (v - 0.5 * dd * t_lo)) - m,
+            -ad * t_lo,
+            0.5 * ad,
+        ),
+        (
+            lo_m,
+            min(tau(min(t_ls, t_yf)), t_yf),
+            pl - p - m + v * (vl - v) / dd,
+            k * (vl - 2.0 * v),
+            -0.5 * k * (dd + 2.0 * aa),
+        ),
+        (
+            max(tau(max(t_lo, t_ls)), 0.0),
+            min(tau_yf, t_yf),
+            pl + vl * vl / (2.0 * dd) - stop_shift - m,
+            -k * v,
+            -0.5 * k * aa,
+        ),
+        (
+            max(tau_yf, 0.0),
+            t_yf,
+            p_l(t_yf) - (p + t_yf * (v - 0.5 * dd * t_yf)) - m,
+            -ad * t_yf,
+            0.5 * ad,
+        ),
     )
     ex = math.inf
     feasible = True
@@ -684,8 +716,15 @@ def safe_evasion_fast_scalar(
         if df == dd:
             cands = [0.0 if v >= vf else (t_star if t_star <= t2 else t_fs)]
         else:
-            cands = [t_lo, t_yf, t2, t2 + v2 / dd, t_fs, t_star,
-                     (vf - v - (aa + dd) * t2) / (df - dd)]
+            cands = [
+                t_lo,
+                t_yf,
+                t2,
+                t2 + v2 / dd,
+                t_fs,
+                t_star,
+                (vf - v - (aa + dd) * t2) / (df - dd),
+            ]
     g_f = min(p_e(tt) - p_f(tt) for tt in (min(max(c, t_lo), t_yf) for c in cands))
     f_ok = g_f >= m
     safe = feasible and f_ok
@@ -693,7 +732,13 @@ def safe_evasion_fast_scalar(
         0 if f_ok else int(Violation.FOLLOWER)
     )
     return (
-        safe, t1, t_yf, t_lo, t2 if safe else math.nan, t2, min(g_l, g_f) - phys.p_m,
+        safe,
+        t1,
+        t_yf,
+        t_lo,
+        t2 if safe else math.nan,
+        t2,
+        min(g_l, g_f) - phys.p_m,
         reason,
     )
 
@@ -706,8 +751,16 @@ def _safe_evasion_small(
     rows = [
         safe_evasion_fast_scalar(*row, ag, phys)
         for *row, ag in zip(
-            s.x.tolist(), s.y.tolist(), s.vx.tolist(), s.vy.tolist(), s.xl.tolist(),
-            s.vxl.tolist(), s.xf.tolist(), s.vxf.tolist(), aggr, strict=True,
+            s.x.tolist(),
+            s.y.tolist(),
+            s.vx.tolist(),
+            s.vy.tolist(),
+            s.xl.tolist(),
+            s.vxl.tolist(),
+            s.xf.tolist(),
+            s.vxf.tolist(),
+            aggr,
+            strict=True,
         )
     ]
     cols: list[tuple[object, ...]] = (
@@ -834,3 +887,161 @@ def evasion_command(
     ty[:, 1] = np.minimum(t_e, dt)
     ty[:, 2] = dt
     return EgoCommand(ax=ax, tx=tx, ay=ay, ty=ty)
+
+
+# ------------------------------------------------- inside one planner step (SPEC 6)
+
+
+def _overlap_window(
+    y: FloatB, vy: FloatB, ay: FloatB, dt: float, phys: Physics
+) -> tuple[FloatB, FloatB]:
+    """Hull [s_a, s_b] of {s ∈ [0, dt] : p_y(s) > y_s} for p_y(s) = y + v_y s + a_y s²/2.
+
+    Empty where s_a > s_b.
+    """
+    c = y - phys.y_s
+    q_dt = c + dt * (vy + 0.5 * ay * dt)
+    in0, in1 = c > 0.0, q_dt > 0.0
+    # Roots of c + v_y s + a_y s²/2 (linear where a_y == 0).
+    sq = np.sqrt(np.maximum(vy * vy - 2.0 * ay * c, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lin = np.where(vy != 0.0, -c / vy, np.nan)
+        r1 = np.where(ay != 0.0, (-vy - sq) / ay, lin)
+        r2 = np.where(ay != 0.0, (-vy + sq) / ay, lin)
+    real = vy * vy - 2.0 * ay * c >= 0.0
+    ok1 = real & (r1 >= 0.0) & (r1 <= dt)
+    ok2 = real & (r2 >= 0.0) & (r2 <= dt)
+    first = np.minimum(np.where(ok1, r1, _INF), np.where(ok2, r2, _INF))
+    last = np.maximum(np.where(ok1, r1, -_INF), np.where(ok2, r2, -_INF))
+    s_a = np.where(in0, 0.0, first)
+    s_b = np.where(in1, dt, last)
+    return np.asarray(s_a, dtype=np.float64), np.asarray(s_b, dtype=np.float64)
+
+
+def step_min_gap(
+    state: TrafficState,
+    ax: FloatB,
+    ay: FloatB,
+    aggressive: BoolB | bool,
+    dt: float,
+    phys: Physics,
+) -> FloatB:
+    """Smallest worst-case gap minus p_m inside one step of held (a_x, a_y) [m].
+
+    The continuous-time complement of SPEC 6's check on the predicted next state:
+    over the part of [0, dt] in which the ego overlaps the target lane (the hull of
+    {p_y(s) > y_s}), with the ego holding (a_x, a_y) (speed clipped at 0), L braking
+    at D and F at its mode's worst case (SPEC 5.2). Each gap is piecewise quadratic
+    with a continuous derivative (the relative speed, piecewise linear), so its
+    minimum lies at the window ends, at a stop, or where the relative speed crosses
+    0; all are evaluated.
+
+    Args:
+        state: (B,) states at the start of the step.
+        ax: (B,) held ego longitudinal acceleration [m/s^2].
+        ay: (B,) held ego lateral acceleration [m/s^2].
+        aggressive: (B,) or scalar F mode.
+        dt: Step [s].
+        phys: Constants.
+
+    Returns:
+        (B,) smallest gap − p_m over the overlap [m]; +inf where the ego stays out of
+        the target lane during the step.
+    """
+    s = state
+    aggr = aggressive_mask(aggressive, s.batch)
+    d = phys.a_x_d
+    s_a, s_b = _overlap_window(s.y, s.vy, ay, dt, phys)
+    empty = s_a > s_b
+    s_a = np.where(empty, 0.0, s_a)
+    s_b = np.where(empty, 0.0, s_b)
+    acc_f = np.where(aggr, phys.a_x_f_a, -phys.a_x_f_d)  # (B,) F's worst case
+
+    def pos(p: FloatB, v: FloatB, a: FloatB | float, t: FloatB) -> FloatB:
+        # Constant a, the speed held at 0 once it reaches it.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_s = np.where(np.asarray(a) < 0.0, v / -np.asarray(a), _INF)
+        h = np.minimum(t, t_s)
+        return np.asarray(p + h * (v + 0.5 * a * h), dtype=np.float64)
+
+    def clip(t: FloatB) -> FloatB:
+        t = np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0)
+        return np.asarray(np.minimum(np.maximum(t, s_a), s_b), dtype=np.float64)
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_es = np.where(ax < 0.0, s.vx / -ax, _INF)  # ego stop
+        t_ls = s.vxl / d  # L stop
+        t_fs = np.where(acc_f < 0.0, s.vxf / -acc_f, _INF)  # F stop
+        w_l = (s.vxl - s.vx) / (ax + d)  # v_L = v_E while both move
+        w_f = (s.vxf - s.vx) / (ax - acc_f)  # v_E = v_F while both move
+    cands = [s_a, s_b, clip(t_es), clip(t_ls), clip(t_fs), clip(w_l), clip(w_f)]
+    g = np.full(s.batch, _INF)
+    for t in cands:
+        p_e = pos(s.x, s.vx, ax, t)
+        p_l = pos(s.xl, s.vxl, -d, t)
+        p_f = pos(s.xf, s.vxf, acc_f, t)
+        g = np.minimum(g, np.minimum(p_l - p_e, p_e - p_f))
+    return np.asarray(np.where(empty, _INF, g - phys.p_m), dtype=np.float64)
+
+
+def step_check_needed(
+    state: TrafficState,
+    nxt: TrafficState,
+    ay: FloatB,
+    aggressive: BoolB,
+    dt: float,
+    phys: Physics,
+) -> BoolB:
+    """Rows whose in-step minimum gap may lie below the two verified ends (SPEC 6).
+
+    At s = 0 (if overlapping) the gaps are those of the current, already verified
+    state; at s = dt (if overlapping) :func:`safe_evasion` of the predicted state
+    checks them. A gap can be smaller in between only if its derivative (the
+    relative speed, continuous and piecewise linear; see :func:`step_min_gap`) turns
+    from negative to non-negative inside the step, or if the overlap begins or ends
+    inside the step. Only these rows need :func:`step_min_gap`.
+
+    Args:
+        state: (B,) states at the start of the step.
+        nxt: (B,) worst-case predicted states at its end (L braking at D, F at its
+            mode's worst case, the ego with the candidate).
+        ay: (B,) held lateral acceleration [m/s^2].
+        aggressive: (B,) F mode (unused: ``nxt`` already holds F's worst case).
+        dt: Step [s].
+        phys: Constants.
+    """
+    del aggressive
+    ys = phys.y_s
+    in0, in1 = state.y > ys, nxt.y > ys
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_top = np.where(ay < 0.0, -state.vy / ay, -1.0)
+    bump = (s_top > 0.0) & (s_top < dt) & (
+        state.y - state.vy * state.vy / (2.0 * np.where(ay < 0.0, ay, -1.0)) > ys
+    )
+    boundary = (in0 != in1) | (~in0 & ~in1 & bump)
+    turn_l = (state.vxl - state.vx < 0.0) & (nxt.vxl - nxt.vx >= 0.0)
+    turn_f = (state.vx - state.vxf < 0.0) & (nxt.vx - nxt.vxf >= 0.0)
+    return np.asarray(boundary | ((in0 | in1) & (turn_l | turn_f)), dtype=bool)
+
+
+def predict_worst(
+    state: TrafficState,
+    ax: FloatB,
+    ay: FloatB,
+    aggressive: BoolB,
+    dt: float,
+    phys: Physics,
+) -> TrafficState:
+    """The state after dt with the ego holding (a_x, a_y) and L, F at their worst (SPEC 6).
+
+    L brakes at D (clipped at stop); F accelerates at a_{x,f,a} (aggressive) or brakes
+    at a_{x,f,d} (cautious, clipped at stop). The ego's longitudinal speed is clipped
+    at 0 (SPEC 2.1).
+    """
+    s = state
+    x, vx = integrate_clipped(s.x, s.vx, ax, dt)
+    y, vy = integrate(s.y, s.vy, ay, dt)
+    xl, vxl = integrate_clipped(s.xl, s.vxl, np.full(s.batch, -phys.a_x_d), dt)
+    acc_f = np.where(aggressive, phys.a_x_f_a, -phys.a_x_f_d)
+    xf, vxf = integrate_clipped(s.xf, s.vxf, acc_f, dt)
+    return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)

@@ -122,9 +122,7 @@ def oracle_safe(
         The :class:`OracleResult`.
     """
     b = state.batch
-    out = {
-        k: np.empty(b) for k in ("ma", "mc", "ta", "tc")
-    }
+    out = {k: np.empty(b) for k in ("ma", "mc", "ta", "tc")}
     for start in range(0, b, chunk):
         sl = slice(start, min(start + chunk, b))
         extras = [np.asarray(e, dtype=np.float64)[sl] for e in extra_t2]

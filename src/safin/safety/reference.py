@@ -61,7 +61,9 @@ class ScalarEvasion:
 # ----------------------------------------------------------------------- kinematics
 
 
-def lateral_times_scalar(y: float, vy: float, phys: Physics) -> tuple[float, float, float]:
+def lateral_times_scalar(
+    y: float, vy: float, phys: Physics
+) -> tuple[float, float, float]:
     """(t_1, t_yf, t_in) of SPEC 5.1 for one state, by cases [s]."""
     a = phys.a_y_evasion
     d = y - phys.y_s
@@ -137,7 +139,13 @@ def _min_gap(
 
 
 def leader_min_gap_scalar(
-    p: float, v: float, pl: float, vl: float, t_lo: float, t_hi: float, t2: float,
+    p: float,
+    v: float,
+    pl: float,
+    vl: float,
+    t_lo: float,
+    t_hi: float,
+    t2: float,
     phys: Physics,
 ) -> float:
     """Smallest p_L − p_E over [t_lo, t_hi] along the evasion with t_2 (generic) [m]."""
@@ -149,8 +157,15 @@ def leader_min_gap_scalar(
 
 
 def _follower_min_gap_scalar(
-    p: float, v: float, pf: float, vf: float, t_lo: float, t_hi: float, t2: float,
-    aggressive: bool, phys: Physics,
+    p: float,
+    v: float,
+    pf: float,
+    vf: float,
+    t_lo: float,
+    t_hi: float,
+    t2: float,
+    aggressive: bool,
+    phys: Physics,
 ) -> float:
     t_es = t2 + (v + phys.a_x_a * t2) / phys.a_x_d
     if aggressive:
@@ -165,8 +180,16 @@ def _follower_min_gap_scalar(
 
 
 def safe_evasion_scalar(
-    x: float, y: float, vx: float, vy: float, xl: float, vxl: float, xf: float,
-    vxf: float, aggressive: bool, phys: Physics,
+    x: float,
+    y: float,
+    vx: float,
+    vy: float,
+    xl: float,
+    vxl: float,
+    xf: float,
+    vxf: float,
+    aggressive: bool,
+    phys: Physics,
 ) -> ScalarEvasion:
     """The exact analysis of SPEC 5 for one state, by bisection over t_2 (SPEC 5.4).
 
@@ -207,7 +230,13 @@ def safe_evasion_scalar(
     )
     safe = feasible and f_ok
     return ScalarEvasion(
-        safe, t1, t_yf, t_in, t2 if safe else math.nan, t2, min(g_l, g_f) - phys.p_m,
+        safe,
+        t1,
+        t_yf,
+        t_in,
+        t2 if safe else math.nan,
+        t2,
+        min(g_l, g_f) - phys.p_m,
         reason,
     )
 
@@ -216,8 +245,16 @@ def safe_evasion_scalar(
 
 
 def paper_safe_evasion_scalar(
-    x: float, y: float, vx: float, vy: float, xl: float, vxl: float, xf: float,
-    vxf: float, aggressive: bool, phys: Physics,
+    x: float,
+    y: float,
+    vx: float,
+    vy: float,
+    xl: float,
+    vxl: float,
+    xf: float,
+    vxf: float,
+    aggressive: bool,
+    phys: Physics,
 ) -> ScalarEvasion:
     """The paper-faithful analysis of SPEC 9 for one state (known unsound if cautious).
 
@@ -334,4 +371,3 @@ def paper_safe_evasion(
 ) -> EvasionResult:
     """:func:`paper_safe_evasion_scalar` over a batch."""
     return _loop(paper_safe_evasion_scalar, state, aggressive, phys)
-

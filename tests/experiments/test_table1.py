@@ -1,0 +1,119 @@
+"""Table 1 runner: same numbers serial, parallel, resumed and on Ray; table files."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safin.experiments import table1 as t1
+from safin.experiments.table1 import Table1Config, aggregate, run_table1, wilson
+
+CFG = Table1Config(
+    n=2500, classes=(1, 4), methods=("feedback", "lane-keep"), chunk=1000, jobs=1
+)
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with (path / "table1.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+KEYS = (
+    "class",
+    "method",
+    "n",
+    "lane_change_time",
+    "final_y",
+    "success_rate",
+    "collision_rate",
+)
+
+
+def test_columns_and_values(tmp_path: Path) -> None:
+    rows = run_table1(CFG, tmp_path, progress=False)
+    assert len(rows) == 4
+    got = _rows(tmp_path)
+    assert list(got[0])[:7] == list(KEYS)
+    fb = [r for r in rows if r["method"] == "feedback"]
+    lk = [r for r in rows if r["method"] == "lane-keep"]
+    assert all(r["n"] == 2500 for r in rows)
+    # MPC-free baselines: success + collision = 1 (SPEC 7), lane keeping never collides.
+    for r in fb:
+        assert r["success_rate"] + r["collision_rate"] == pytest.approx(1.0)
+    assert all(r["collision_rate"] == 0 and r["success_rate"] == 0 for r in lk)
+    # The harder class collides more (SPEC 8.1 calibration).
+    assert fb[1]["collision_rate"] > fb[0]["collision_rate"]
+    md = (tmp_path / "table1.md").read_text()
+    assert "| 1 |" in md and "(1.90)" not in md  # no paper cell for these methods
+
+
+def test_resume_and_parallel_give_identical_numbers(tmp_path: Path) -> None:
+    a = run_table1(CFG, tmp_path / "a", progress=False)
+
+    # Stop after the first (class, method), then resume.
+    class Stop(Exception):
+        pass
+
+    def stop(row: dict[str, object]) -> None:
+        raise Stop
+
+    with pytest.raises(Stop):
+        run_table1(CFG, tmp_path / "b", progress=False, on_row=stop)
+    # Delete one chunk of a finished job to simulate a kill mid-job.
+    chunk = next((tmp_path / "b" / "parts").rglob("chunk00001.npz"))
+    chunk.unlink()
+    b = run_table1(CFG, tmp_path / "b", progress=False)
+    c = run_table1(dataclasses.replace(CFG, jobs=2), tmp_path / "c", progress=False)
+    for ra, rb, rc in zip(a, b, c, strict=True):
+        for k in KEYS:
+            assert ra[k] == rb[k] == rc[k] or (
+                np.isnan(ra[k]) and np.isnan(rb[k]) and np.isnan(rc[k])
+            )
+
+
+def test_ray_backend_equals_local(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    cfg = Table1Config(n=2000, classes=(3,), methods=("feedback",), chunk=1000, jobs=2)
+    local = run_table1(cfg, tmp_path / "local", progress=False)
+    ray_rows = run_table1(cfg, tmp_path / "ray", progress=False, backend="ray")
+    for k in KEYS:
+        assert local[0][k] == ray_rows[0][k]
+
+
+def test_other_seed_refused(tmp_path: Path) -> None:
+    run_table1(CFG, tmp_path, progress=False)
+    with pytest.raises(ValueError, match="another seed"):
+        run_table1(dataclasses.replace(CFG, seed=3), tmp_path, progress=False)
+
+
+def test_wilson_and_aggregate() -> None:
+    lo, hi = wilson(0, 200_000)
+    assert lo == 0 and 0 < hi < 2e-5
+    lo, hi = wilson(50, 100)
+    assert lo < 0.5 < hi
+    parts = [
+        {
+            "collided": np.array([True, False, False, False]),
+            "collided_with": np.array([2, 0, 0, 0], dtype=np.int8),
+            "success": np.array([False, True, True, False]),
+            "lane_change_time": np.array([np.nan, 1.9, 2.1, np.nan], dtype=np.float32),
+            "final_y": np.array([2.0, 3.5, 3.3, 0.5], dtype=np.float32),
+            "occupancy_violation": np.array([True, False, False, False]),
+            "f_aggressive": np.array([True, True, False, False]),
+            "count_decision": np.array(
+                [[5, 0, 0], [9, 1, 0], [10, 0, 0], [2, 3, 5]], dtype=np.int16
+            ),
+        }
+    ]
+    r = aggregate(parts)
+    assert r["collision_rate"] == 0.25 and r["success_rate"] == 0.5
+    assert r["lane_change_time"] == pytest.approx(2.0)
+    assert r["final_y"] == pytest.approx((3.5 + 3.3 + 0.5) / 3)
+    assert r["abort_frac"] == pytest.approx(5 / 35)
+    assert r["runs_with_abort"] == 0.25
+    assert r["collision_rate_f_aggressive"] == 0.5
+    assert t1.PAPER_TABLE1[(4, "safin")][2] == 38.76
