@@ -309,14 +309,15 @@ def map_offset(scenario: RoadScenario) -> float:
     drive right of centre in every file), enough to shift crossing times by about
     half a second; :func:`recording_from_commonroad` can move the lanelets by it.
     """
-    d_all = []
-    for tr in scenario.tracks:
-        pts = np.stack([tr.x, tr.y], axis=1)
-        ids = assign_lanelets(scenario.lanelets, pts)
-        for ll in scenario.lanelets:
-            m = ids == ll.id
-            if np.any(m):
-                d_all.append(project_onto_polyline(ll.center, pts[m])[1])
+    if not scenario.tracks:
+        return 0.0
+    pts = np.concatenate([np.stack([tr.x, tr.y], axis=1) for tr in scenario.tracks])
+    ids = assign_lanelets(scenario.lanelets, pts)
+    d_all = [
+        project_onto_polyline(ll.center, pts[ids == ll.id])[1]
+        for ll in scenario.lanelets
+        if np.any(ids == ll.id)
+    ]
     return float(np.median(np.concatenate(d_all))) if d_all else 0.0
 
 
@@ -359,12 +360,15 @@ def recording_from_commonroad(
                 neighbours[lane_of[ll.id]].add(lane_of[adj])
                 neighbours[lane_of[adj]].add(lane_of[ll.id])
     tracks = []
-    for tr in scenario.tracks:
-        lanelet_ids = assign_lanelets(scenario.lanelets, np.stack([tr.x, tr.y], axis=1))
-        lane = np.asarray(
+    if scenario.tracks:
+        pts = np.concatenate([np.stack([tr.x, tr.y], axis=1) for tr in scenario.tracks])
+        lanelet_ids = assign_lanelets(scenario.lanelets, pts)
+        lane_all = np.asarray(
             [lane_of.get(int(i), OFF_ROAD) for i in lanelet_ids], dtype=np.int64
         )
-        tracks.append(_with_lane(tr, lane))
+        bounds = np.cumsum([0] + [len(tr) for tr in scenario.tracks])
+        for tr, a, b in zip(scenario.tracks, bounds[:-1], bounds[1:], strict=True):
+            tracks.append(_with_lane(tr, lane_all[a:b]))
     return Recording(
         name=scenario.name,
         source=scenario.source,
