@@ -134,6 +134,26 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
         run_table1(cfg, out, progress=not a.quiet, backend=a.backend, address=a.address)
         print(f"wrote {out / 'table1.csv'} and {out / 'table1.md'}")
         return 0
+    if a.what == "realworld":
+        from safin.experiments.realworld_replay import (
+            REALWORLD_METHODS,
+            reproduce_realworld,
+        )
+
+        if a.data is None:
+            raise UsageError(
+                "reproduce realworld: --data DIR is required (CommonRoad NGSIM files)"
+            )
+        meta = reproduce_realworld(
+            Path(a.data), out, methods=a.methods or tuple(REALWORLD_METHODS)
+        )
+        for s in meta["summary"]:
+            print(
+                f"{s['label']}: {s['collisions']} collisions, {s['successes']} successes "
+                f"in {s['events']} events"
+            )
+        print(f"wrote {out / 'realworld.csv'}, {out / 'realworld.md'} and figures")
+        return 0
     raise UsageError(f"reproduce {a.what}: not available in this build")
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from safin.experiments.realworld import (
     ExtractionRules,
+    LaneChangeEvent,
     assign_lanelets,
     deduplicate,
     event_to_scenario_dict,
@@ -293,6 +294,22 @@ def test_event_to_scenario_dict_is_a_valid_spec_scenario(make_road):
     scenario.parse_scenario(d2)
 
 
+def test_state0_and_summary(make_road):
+    (ev,) = _events(make_road(lc_start=-0.55))  # window starts mid-manoeuvre
+    st = ev.state0()
+    assert st == pytest.approx(
+        {"x": 0.0, "y": 0.0, "vx": 15.0, "vy": 0.0, "xl": 20.0, "vxl": 15.0,
+         "xf": -20.0, "vxf": 14.0}
+    )  # fmt: skip
+    rec = ev.state0("recorded")
+    assert rec["y"] == pytest.approx(ev.ego_y[0]) and rec["y"] > 0.1
+    assert rec["vy"] == pytest.approx(ev.ego_vy[0]) and rec["vy"] > 0.1
+    row = ev.summary()
+    assert row["gap_leader"] == pytest.approx(15.5)
+    assert row["gap_follower"] == pytest.approx(15.5)
+    assert (row["before"], row["direction"]) == (pytest.approx(1.5), "left")
+
+
 def test_event_to_scenario_dict_rejects_bad_options(make_road):
     (ev,) = _events(make_road())
     with pytest.raises(ValueError, match="lane_width"):
@@ -314,13 +331,19 @@ US101_EVENTS = {
 }
 
 
-def test_real_files_events(ngsim_dir: Path):
-    events = extract_events(ngsim_dir)
+@pytest.fixture(scope="module")
+def real_events(ngsim_dir: Path) -> list[LaneChangeEvent]:
+    """Events of the real files before de-duplication (extracted once: ~3 s)."""
+    return extract_events(ngsim_dir, dedup=False)
+
+
+def test_real_files_events(real_events):
+    events = deduplicate(real_events)
     counts: dict[str, int] = {}
     for ev in events:
         counts[ev.source] = counts.get(ev.source, 0) + 1
     assert counts == US101_EVENTS
-    assert len(extract_events(ngsim_dir, dedup=False)) == len(events) == 9
+    assert len(real_events) == len(events) == 9
     rules = ExtractionRules()
     for ev in events:
         ctx = ev.name
@@ -344,9 +367,9 @@ def test_real_files_events(ngsim_dir: Path):
             assert np.mean(np.abs(np.diff(x) / 0.1 - 0.5 * (v[1:] + v[:-1]))) < 0.5, ctx
 
 
-def test_real_events_become_valid_scenarios(ngsim_dir: Path):
+def test_real_events_become_valid_scenarios(real_events):
     scenario = pytest.importorskip("safin.sim.scenario")
-    for ev in extract_events(ngsim_dir):
+    for ev in real_events:
         d = event_to_scenario_dict(ev)
         batch = scenario.parse_scenario(d)
         assert batch.cfg.physics.w_l == pytest.approx(ev.lane_width, abs=0.005)

@@ -80,7 +80,7 @@ def test_split_keeps_simulations_whole():
     train, val = _split(groups.size, TINY, groups)
     assert np.intersect1d(groups[train], groups[val]).size == 0
     assert train.size + val.size == groups.size and val.size == 5 * 7
-    t2, v2 = _split(groups.size, TINY, groups)
+    _, v2 = _split(groups.size, TINY, groups)
     np.testing.assert_array_equal(v2, val)  # seeded
 
 

@@ -12,6 +12,7 @@ from safin.config import IDMConfig, Physics
 from safin.planners import neural
 from safin.planners.neural import (
     ASSESSOR_FILE,
+    ASSESSOR_WIDE_FILE,
     MLP,
     AssessorNet,
     NNPlanner,
@@ -210,13 +211,21 @@ def test_assessor_features_order(rng):
     np.testing.assert_array_equal(f[:, 2:], np.stack([s.vx, s.vxl, s.vxf], 1))
 
 
-def test_shipped_assessor_matches_idm_mean(rng):
+@pytest.mark.parametrize(
+    ("filename", "dp", "v", "tol"),
+    [
+        (ASSESSOR_FILE, (5, 40), (20, 40), 0.05),
+        (ASSESSOR_WIDE_FILE, (0, 120), (0, 50), 0.15),
+        (ASSESSOR_WIDE_FILE, (5, 40), (20, 40), 0.12),
+    ],
+)
+def test_shipped_assessor_matches_idm_mean(rng, filename, dp, v, tol):
     """The shipped weights reproduce the mean over (h_s, t_g) of IDM behind E and L."""
-    net = shipped_assessor()
+    net = shipped_assessor(filename)
     assert net.mlp.sizes == (5, 64, 64, 2)
     n = 2000
-    dp_l, dp_f = rng.uniform(5, 40, (2, n))
-    v_x, v_xl, v_xf = rng.uniform(20, 40, (3, n))
+    dp_l, dp_f = rng.uniform(*dp, (2, n))
+    v_x, v_xl, v_xf = rng.uniform(*v, (3, n))
     k = 16
     g = (np.arange(k) + 0.5) / k
     hh, tt = (a.ravel() for a in np.meshgrid(5 + 3 * g, 1 + g, indexing="ij"))
@@ -226,7 +235,33 @@ def test_shipped_assessor_matches_idm_mean(rng):
     a0 = idm_accel(
         col(dp_l + dp_f) - l_v, col(v_xf), col(v_xl), col(v_xl), hh, tt, cfg
     ).mean(1)
-    p1, p0 = net(np.stack([dp_l, dp_f, v_x, v_xl, v_xf], 1))
-    assert np.sqrt(np.mean((p1 - a1) ** 2)) < 0.05
-    assert np.sqrt(np.mean((p0 - a0) ** 2)) < 0.05
-    assert (neural.shipped_path(ASSESSOR_FILE).with_suffix(".json")).is_file()
+    feats = np.stack([dp_l, dp_f, v_x, v_xl, v_xf], 1)
+    p1, p0 = net(feats)
+    # the folded float32 pass agrees with the plain float64 definition
+    np.testing.assert_allclose(
+        np.stack([p1, p0], 1), net.mlp.reference_forward(feats), atol=1e-4
+    )
+    assert np.sqrt(np.mean((p1 - a1) ** 2)) < tol
+    assert np.sqrt(np.mean((p0 - a0) ** 2)) < tol
+    assert (neural.shipped_path(filename).with_suffix(".json")).is_file()
+
+
+def test_assessor_clip_and_threads_env(rng, monkeypatch):
+    w = np.zeros((2, 5))
+    w[0, 0] = 1.0  # a_1 = Δp_l, a_0 = −Δp_l (far outside IDM's range)
+    w[1, 0] = -1.0
+    m = MLP([w], [np.zeros(2)], np.zeros(5), np.ones(5), np.zeros(2), np.ones(2))
+    f = np.array([[30.0, 10, 25, 25, 25], [-1.0, 10, 25, 25, 25]])
+    a1, a0 = AssessorNet(m)(f)
+    np.testing.assert_allclose(a1, [30.0, -1.0])
+    a1, a0 = AssessorNet(m, clip=(-6.0, 4.0))(f)
+    np.testing.assert_allclose(a1, [4.0, -1.0])
+    np.testing.assert_allclose(a0, [-6.0, 1.0])
+    with pytest.raises(ValueError, match="clip"):
+        AssessorNet(m, clip=(4.0, -6.0))
+    monkeypatch.setenv("SAFIN_NN_THREADS", "two")
+    with pytest.raises(ValueError, match="SAFIN_NN_THREADS"):
+        m(f)
+    monkeypatch.setenv("SAFIN_NN_THREADS", "1")
+    big = rng.standard_normal((5 * 2048, 5)).astype(np.float32)
+    np.testing.assert_array_equal(m(big), m(big, threads=2))

@@ -104,10 +104,7 @@ def plot_fig4(runs: dict[str, RolloutResult], phys: Physics, path: Path) -> None
         color, ls = styles.get(name, ("tab:gray", "--"))
         k = len(tr.t)
         if res.outcome.collided[0]:
-            k = (
-                round(float(res.outcome.collision_time[0]) / (tr.t[1] - tr.t[0]))
-                + 1
-            )
+            k = round(float(res.outcome.collision_time[0]) / (tr.t[1] - tr.t[0])) + 1
         ay.plot(tr.t[:k], tr.states["y"][:k, 0], color=color, ls=ls, label=name)
         av.plot(tr.t[:k], tr.states["vx"][:k, 0], color=color, ls=ls, label=name)
         if res.outcome.collided[0]:

@@ -22,6 +22,13 @@ along their successors into *lanes* (a lane's id is its first lanelet's id); two
 are adjacent when any of their lanelets are same-direction neighbours. NGSIM: the
 recorded Lane_ID, with a straight centre line at the lane's median lateral position.
 
+**Map registration.** In every US-101 file the vehicles drive 0.3-0.7 m (median)
+right of the OpenStreetMap lanelet centres. Left as it is, that offset makes vehicles
+that keep their lane near a marking flicker between lanes (60 "crossings" instead of
+33) and shifts crossing times by about half a second. :func:`recording_from_commonroad`
+therefore moves all lanelets of a file sideways by the median offset
+(:func:`map_offset`) before assigning lanes; ``register=False`` turns this off.
+
 **The paper frame of an event.** The reference line is the centre line of E's
 original lane. Every vehicle is projected onto it: x is the arc length of the
 projection minus E's at the window start (so E starts at x = 0), y the signed
@@ -38,17 +45,26 @@ its docstring): E is in the original lane for a while and then in the adjacent t
 lane; L and F are the nearest vehicles ahead of and behind E in the target lane at the
 window start, both with positive bumper gaps, both observed and in the target lane
 through the whole window, and still E's neighbours at the crossing; the window covers
-at least ``min_before`` before and ``min_after`` after the crossing.
+at least ``min_before`` before and ``min_after`` after the crossing, and starts with E
+within ``max_start_offset`` of its lane centre. On the nine files the defaults give 9
+events (files 11: 1, 13: 4, 2: 2, 28: 1, 3: 1), none duplicated.
 
-**Duplicates.** The nine CommonRoad files are windows of the same NGSIM period; some
-overlap in time (e.g. files 13, 14 and 23 share vehicles) and each file has its own
-shifted coordinate frame. Two events are the same lane change when E has the same
-size and E's speed traces agree (mean |Δv| below a tolerance) once the two crossings
-are aligned (:func:`deduplicate`); the event with the longer window is kept.
+**Duplicates.** The nine CommonRoad files are windows of one NGSIM period and keep
+what look like the NGSIM vehicle ids (a shared id has the same size in every file).
+Some overlap in time (file 23 starts 1.5 s before file 13 and 5.6 s after file 14;
+file 28 continues file 3), and each file has its own shifted coordinate frame, so
+positions and times cannot be compared across files. Two events are taken to be the
+same lane change when E, L and F have the same sizes and E's speed traces agree
+(mean |Δv| below a tolerance) once the two crossings are aligned
+(:func:`deduplicate`); the event with the longer window is kept. Two crossings of
+files 13 and 23 (vehicles 90 and 118) match exactly this way, but neither becomes an
+event in both files (L or F lies outside one of them), so on these files the
+de-duplication removes nothing.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Iterable, Sequence
@@ -142,16 +158,16 @@ def project_onto_polyline(
     ab = np.diff(line, axis=0)  # (S, 2)
     seg_len2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)  # (S,)
     ap = points[:, None, :] - a[None, :, :]  # (N, S, 2)
-    u = np.sum(ap * ab[None], axis=2) / seg_len2[None]  # (N, S) segment parameter
+    u = (ap[..., 0] * ab[None, :, 0] + ap[..., 1] * ab[None, :, 1]) / seg_len2[None]
     lo = np.zeros_like(u)
     hi = np.ones_like(u)
     if extrapolate:
         lo[:, 0] = -np.inf
         hi[:, -1] = np.inf
     uc = np.clip(u, lo, hi)
-    foot = a[None] + uc[..., None] * ab[None]  # (N, S, 2)
-    dist = np.linalg.norm(points[:, None, :] - foot, axis=2)  # (N, S)
-    k = np.argmin(dist, axis=1)  # (N,) segment index
+    ex = ap[..., 0] - uc * ab[None, :, 0]  # (N, S) point minus its foot
+    ey = ap[..., 1] - uc * ab[None, :, 1]
+    k = np.argmin(ex * ex + ey * ey, axis=1)  # (N,) nearest segment
     rows = np.arange(points.shape[0])
     seg_len = np.sqrt(seg_len2)
     s = _cumlen(line)[k] + uc[rows, k] * seg_len[k]
@@ -474,11 +490,16 @@ def recording_from_tracks(
 class ExtractionRules:
     """Which lane changes become events. Times in seconds, gaps in metres.
 
-    The defaults were chosen on the nine US-101 CommonRoad files (counts in the
-    module tests and the report): of the lane changes with a leader and follower at
-    the window start, most windows have 1.0-1.9 s before the crossing (the files
-    are short windows that all start at t = 0 and that vehicles only leave), so
-    ``min_before = 1.0`` keeps about twice as many events as 2.0 would.
+    The defaults were chosen on the nine US-101 CommonRoad files. They hold 33
+    crossings into an adjacent lane (after map registration); 22 have both L and F
+    at the window start, 18 of them with positive bumper gaps, 15 of those keep the
+    same L and F at the crossing and 12 start with E within 1 m of its lane centre.
+    Of these 12, the time observed after the crossing is 0.0, 0.4, 0.6 s or at
+    least 3.4 s, so any ``min_after`` from 0.7 to 3.4 s keeps the same 9; 2 s is
+    taken. The time before the crossing (capped at ``max_before`` = 3 s) is 1.0,
+    1.5, 1.7 s for three of those 9 and at least 2.1 s for the rest: ``min_before``
+    = 1 s keeps 9 events, 2 s would keep 6 (the files are 7-14 s windows that all
+    start at t = 0, so early lane changes are seen only briefly).
 
     Attributes:
         min_before: E must be observed in its original lane at least this long before
@@ -503,7 +524,7 @@ class ExtractionRules:
 
     min_before: float = 1.0  # [s]
     max_before: float = 3.0  # [s]
-    min_after: float = 1.0  # [s]
+    min_after: float = 2.0  # [s]
     max_window: float = 10.0  # [s]
     min_gap: float = 0.0  # [m]
     same_gap: bool = True
@@ -890,6 +911,56 @@ class LaneChangeEvent:
         """Window time after the crossing [s]."""
         return float(self.t[-1] - self.t_cross)
 
+    def state0(
+        self, ego_lateral: Literal["centre", "recorded"] = "centre"
+    ) -> dict[str, float]:
+        """The SPEC 1 state at the window start, keyed like ``TrafficState`` fields.
+
+        ``TrafficState.from_arrays(**event.state0())`` builds a one-row state.
+
+        Args:
+            ego_lateral: ``"centre"``: E at y = 0 with v_y = 0 (the paper's start);
+                ``"recorded"``: E's recorded y and v_y.
+        """
+        recorded = ego_lateral == "recorded"
+        return {
+            "x": float(self.ego_x[0]),
+            "y": float(self.ego_y[0]) if recorded else 0.0,
+            "vx": max(float(self.ego_vx[0]), 0.0),
+            "vy": float(self.ego_vy[0]) if recorded else 0.0,
+            "xl": float(self.leader_x[0]),
+            "vxl": max(float(self.leader_vx[0]), 0.0),
+            "xf": float(self.follower_x[0]),
+            "vxf": max(float(self.follower_vx[0]), 0.0),
+        }
+
+    def summary(self) -> dict[str, Any]:
+        """One row for a table of events: ids, times [s], gaps [m], speeds [m/s]."""
+        le = self.ego_size[0]
+        return {
+            "name": self.name,
+            "source": self.source,
+            "ego": self.ego_id,
+            "leader": self.leader_id,
+            "follower": self.follower_id,
+            "direction": self.direction,
+            "duration": round(self.duration, 3),
+            "before": round(self.before, 3),
+            "after": round(self.after, 3),
+            "lane_width": round(self.lane_width, 3),
+            "gap_leader": round(
+                float(self.leader_x[0]) - 0.5 * (le + self.leader_size[0]), 3
+            ),
+            "gap_follower": round(
+                -float(self.follower_x[0]) - 0.5 * (le + self.follower_size[0]), 3
+            ),
+            "v_ego": round(float(self.ego_vx[0]), 3),
+            "v_leader": round(float(self.leader_vx[0]), 3),
+            "v_follower": round(float(self.follower_vx[0]), 3),
+            "y0": round(float(self.ego_y[0]), 3),
+            "also_in": list(self.also_in),
+        }
+
 
 def _frame(
     ref: FloatN, tr: Track, idx: IntN, sign: float
@@ -1020,15 +1091,9 @@ def deduplicate(
         others = tuple(events[i].source for i in idx if i != best)
         ev = events[best]
         if others:
-            ev = _replace_also_in(ev, others)
+            ev = dataclasses.replace(ev, also_in=ev.also_in + others)
         keep.append((best, ev))
     return [ev for _, ev in sorted(keep, key=lambda p: p[0])]
-
-
-def _replace_also_in(ev: LaneChangeEvent, others: tuple[str, ...]) -> LaneChangeEvent:
-    import dataclasses
-
-    return dataclasses.replace(ev, also_in=ev.also_in + others)
 
 
 def extract_events_from_recordings(
@@ -1139,9 +1204,7 @@ def event_to_scenario_dict(
         )
         reach = math.ceil(reach * 100.0 - 1e-9) / 100.0
         params.update(w_v=round(event.ego_size[1], 2), l_v=reach, p_m=reach)
-    y0, vy0 = 0.0, 0.0
-    if ego_lateral == "recorded":
-        y0, vy0 = float(event.ego_y[0]) * scale, float(event.ego_vy[0]) * scale
+    st = event.state0(ego_lateral)
 
     def traj(x: FloatN, vx: FloatN) -> dict[str, Any]:
         return {
@@ -1156,19 +1219,19 @@ def event_to_scenario_dict(
         "dt": dt,
         "horizon": horizon,
         "ego": {
-            "x": float(event.ego_x[0]),
-            "y": y0,
-            "vx": max(float(event.ego_vx[0]), 0.0),
-            "vy": vy0,
+            "x": st["x"],
+            "y": st["y"] * scale,
+            "vx": st["vx"],
+            "vy": st["vy"] * scale,
         },
         "leader": {
-            "x": float(event.leader_x[0]),
-            "vx": max(float(event.leader_vx[0]), 0.0),
+            "x": st["xl"],
+            "vx": st["vxl"],
             "behavior": traj(event.leader_x, event.leader_vx),
         },
         "follower": {
-            "x": float(event.follower_x[0]),
-            "vx": max(float(event.follower_vx[0]), 0.0),
+            "x": st["xf"],
+            "vx": st["vxf"],
             "behavior": traj(event.follower_x, event.follower_vx),
         },
     }

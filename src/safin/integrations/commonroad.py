@@ -5,11 +5,19 @@ Two readers give the same output, a :class:`RoadScenario` of :class:`Lanelet` an
 
 - :func:`read_commonroad` (``backend="auto"``) uses the field's own reader,
   ``commonroad.common.file_reader.CommonRoadFileReader`` from the optional package
-  ``commonroad-io`` (tested with 2026.1, which reads the 2020a files of the NGSIM US-101
-  conversion), when it is installed, and falls back to the stdlib reader otherwise;
+  ``commonroad-io``, when it is installed, and falls back to the stdlib reader
+  otherwise;
 - :func:`read_commonroad_xml` (``backend="stdlib"``) is a small ``xml.etree`` reader of
-  our own, so the core works without ``commonroad-io`` (which pulls shapely, rtree,
-  lxml, protobuf 3.20 and omegaconf).
+  our own, so the core works without ``commonroad-io``.
+
+``commonroad-io`` 2026.1 (PyPI) reads the 2020a files of the NGSIM US-101 conversion
+and gives exactly the same lanelets and obstacles as the stdlib reader on all nine
+files. It installs in about 20 s and adds about 40 MB beyond numpy/scipy/matplotlib
+(shapely, rtree, lxml, protobuf 3.20, omegaconf, PyYAML, iso3166,
+commonroad-vehicle-models), and it is about 3x slower here (0.1-0.4 s a file against
+0.04-0.16 s), so it is an optional extra that nothing in safin needs. Its API moves
+between releases (the rectangle shape class was renamed in 2026.1), so its objects
+are read by duck typing.
 
 Only what safin needs is read: lanelets (bounds, centre line, same-direction
 adjacency, successors) and dynamic obstacles with a rectangle shape and a trajectory

@@ -83,8 +83,10 @@ class TrainConfig:
     """Relative validation-loss decrease that counts as an improvement."""
     seed: int = 0
     """Seed of torch (initialisation) and numpy (split, shuffling)."""
-    threads: int = 2
-    """torch intra-op threads (the dev machine has 2 cores)."""
+    threads: int = 1
+    """torch intra-op threads. 1 by default: for these small MLPs a second thread
+    gains little, and when another process holds a core, 2 threads ran 16x slower
+    (OpenMP barriers; measured 2.5 s vs 40 s per epoch of 450 k rows)."""
     max_rows: int | None = None
     """Use only the first this many rows (None: all)."""
     eval_batch: int = 65536
@@ -367,6 +369,7 @@ def _train_models(
     output_names: Sequence[str],
     stop_after: int | None,
     extra_metrics: Any = None,
+    data_info: dict[str, Any] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Train one MLP per head on shared mini-batches; export the best of each.
 
@@ -383,6 +386,7 @@ def _train_models(
         stop_after: Stop (as if interrupted) after this many epochs in this call.
         extra_metrics: Optional f(head_index, physical predictions on val rows,
             val rows) -> dict of extra metrics.
+        data_info: Extra entries for the JSON's ``data`` block (e.g. the ranges).
 
     Returns:
         The JSON metadata of each head, by stem.
@@ -564,6 +568,7 @@ def _train_models(
                 "train_rows": int(train_rows.size),
                 "val_rows": int(val_rows.size),
                 "split": "by row" if groups is None else "by simulation (column sim)",
+                **(data_info or {}),
             },
             "metrics": metrics,
             "training_time_s": round(elapsed, 2),
@@ -629,6 +634,7 @@ def train_assessor(
     out_dir: str | Path,
     cfg: TrainConfig = ASSESSOR_TRAIN,
     stop_after: int | None = None,
+    name: str = Path(ASSESSOR_FILE).stem,
 ) -> dict[str, Any]:
     """Train the assessor 5 → 64 → 64 → 2 (SPEC 3.2); write assessor.safetensors/json.
 
@@ -642,6 +648,7 @@ def train_assessor(
         out_dir: Output directory.
         cfg: Hyper-parameters.
         stop_after: As in :func:`train_planners`.
+        name: File stem of the outputs (``<name>.safetensors``, ``<name>.json``).
 
     Returns:
         The JSON metadata; empty if stopped before the end.
@@ -649,7 +656,9 @@ def train_assessor(
     from safin.learning.assessor_data import load_assessor_data
 
     d = Path(data_dir)
-    cols, _ = load_assessor_data(d, (*FEATURE_COLUMNS, *TARGET_COLUMNS, "a1", "a0"))
+    cols, manifest = load_assessor_data(
+        d, (*FEATURE_COLUMNS, *TARGET_COLUMNS, "a1", "a0")
+    )
     _, fingerprint = _shard_paths(d)
     n = cols[FEATURE_COLUMNS[0]].shape[0]
     if cfg.max_rows is not None:
@@ -666,7 +675,7 @@ def train_assessor(
         X=X,
         Y=Y,
         groups=None,
-        heads=[(Path(ASSESSOR_FILE).stem, [0, 1])],
+        heads=[(name, [0, 1])],
         out_dir=Path(out_dir),
         cfg=cfg,
         fingerprint=fingerprint,
@@ -674,5 +683,6 @@ def train_assessor(
         output_names=("a1", "a0"),
         stop_after=stop_after,
         extra_metrics=extra,
+        data_info={"generator_config": manifest.get("config", {})},
     )
-    return meta.get(Path(ASSESSOR_FILE).stem, {})
+    return meta.get(name, {})

@@ -127,6 +127,8 @@ class MPCConfig:
         w_slack2: Quadratic penalty of the same violations [1/m²].
         viol_tol: Largest predicted gap shortfall for which the ego still enters the
             target lane (``lane_decision="feasible"``) [m].
+        tau_position: Time constant of the positioning speed reference used while the
+            gap cannot be reached [s].
         lane_decision: ``"feasible"`` (wait when the gaps cannot be kept) or
             ``"always"`` (always follow the unconstrained lateral plan).
         solver: Settings of the batched ADMM.
@@ -143,6 +145,7 @@ class MPCConfig:
     w_slack: float = 1e3
     w_slack2: float = 1e2
     viol_tol: float = 0.05  # [m]
+    tau_position: float = 3.0  # [s]
     lane_decision: str = "feasible"
     solver: ADMMSettings = field(default_factory=lambda: _DEFAULT_SOLVER)
 
@@ -155,7 +158,7 @@ class MPCConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"mpc.{name}: must be >= 0, got {v!r}")
-        for name in ("w_u", "jerk"):
+        for name in ("w_u", "jerk", "tau_position"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"mpc.{name}: must be > 0, got {v!r}")
@@ -335,7 +338,10 @@ class MPCPlanner:
         return MPCProblems(q, np.concatenate(l, axis=1), np.concatenate(u, axis=1))
 
     def longitudinal_problems(
-        self, obs: Observation, occupied: npt.NDArray[np.bool_]
+        self,
+        obs: Observation,
+        occupied: npt.NDArray[np.bool_],
+        position: npt.NDArray[np.bool_] | None = None,
     ) -> tuple[MPCProblems, FloatB, FloatB]:
         """q, l, u, h of the longitudinal QP.
 
@@ -343,6 +349,11 @@ class MPCPlanner:
             obs: Observation.
             occupied: (B, N) whether the ego is planned to occupy the target lane at
                 t + (k+1)·δt; the safety rows are active there.
+            position: (B,) problems whose gap window cannot be reached (see
+                :meth:`reachable_shortfall`): their safety rows are dropped and the
+                speed reference becomes the positioning reference
+                v_c,k + (c_0 − p_x)/τ, c = (p_{x,l} + p_{x,f})/2 the window centre, which
+                steers the ego towards the gap while it waits.
 
         Returns:
             (problems, lo, hi): the problems for :attr:`s_lon` and the (B, N) gap
@@ -358,14 +369,20 @@ class MPCPlanner:
             v_ref = self.leader_speed(obs)
         else:
             v_ref = np.broadcast_to(self._v_init[:, None], (B, N))
+        x_l, x_f = self.predict_traffic(obs)
+        if position is not None and np.any(position):
+            v_c = 0.5 * (self.leader_speed(obs) + s.vxf[:, None])  # (B, N) [m/s]
+            pull = (0.5 * (s.xl + s.xf) - s.x) / c.tau_position  # (B,) [m/s]
+            v_pos = np.maximum(v_c + pull[:, None], 0.0)
+            v_ref = np.where(position[:, None], v_pos, v_ref)
+            occupied = occupied & ~position[:, None]
         q = 2.0 * c.w_v * (v0[:, None] - v_ref) @ self.Gv
-        b0, b1, b2, b3 = KAMAL_B
+        _, b1, b2, b3 = KAMAL_B
         if c.fuel_idle:
             db = b1 + v0 * (2 * b2 + 3 * b3 * v0)  # (B,) b'(v0) [ml/s per m/s]
             q = q + (c.w_f * dt * db)[:, None] * self._idle_grad[None, :]
         c0, c1, c2 = KAMAL_C
         h = (c.w_f * dt * (c0 + v0 * (c1 + c2 * v0)))[:, None]  # (B, 1) fuel slope
-        x_l, x_f = self.predict_traffic(obs)
         lo, hi = x_f + p.p_m, x_l - p.p_m
         # An empty window: the L1 penalty of the two one-sided rows is constant
         # between the bounds, i.e. the distance to the swapped interval (plus const).
@@ -392,6 +409,45 @@ class MPCPlanner:
             axis=1,
         )
         return MPCProblems(q, l, u, h), lo, hi
+
+    def reachable_shortfall(
+        self, obs: Observation, occupied: npt.NDArray[np.bool_], lo: FloatB, hi: FloatB
+    ) -> FloatB:
+        """A lower bound on the gap shortfall of any plan, from the reachable envelope.
+
+        Every plan that keeps |Δa_x| ≤ jerk, −a_x_d ≤ a_x ≤ a_x_a and v_x ≥ 0 has
+        a_{x,k} between a_min,k = max(a_prev − (k+1)·jerk, −a_x_d) and
+        a_max,k = min(a_prev + (k+1)·jerk, a_x_a), hence speeds between
+        max(0, v_0 + δt·Σ a_min) and v_0 + δt·Σ a_max and (trapezoid rule, exact for
+        piecewise-constant a) positions between x_min,k and x_max,k. The shortfall
+        max(lo_k − x_k, x_k − hi_k) at an occupied step is then at least
+        max(lo_k − x_max,k, x_min,k − hi_k, (lo_k − hi_k)/2).
+
+        Args:
+            obs: Observation.
+            occupied: (B, N) occupied steps.
+            lo: (B, N) lower end of the window [m].
+            hi: (B, N) upper end of the window [m].
+
+        Returns:
+            (B,) lower bound of the largest shortfall over the occupied steps [m]
+            (0 when none is occupied).
+        """
+        c, p, N, dt = self.cfg, self.phys, self.cfg.horizon, self.dt
+        s = obs.state
+        ramp = c.jerk * np.arange(1, N + 1)[None, :]
+        ap = self._a_prev[:, :1]
+        a_min = np.maximum(ap - ramp, -p.a_x_d)
+        a_max = np.minimum(ap + ramp, p.a_x_a)
+        v0 = s.vx[:, None]
+        vlo = np.maximum(v0 + dt * np.cumsum(a_min, axis=1), 0.0)
+        vhi = v0 + dt * np.cumsum(a_max, axis=1)
+        vlo_prev = np.concatenate([v0, vlo[:, :-1]], axis=1)
+        vhi_prev = np.concatenate([v0, vhi[:, :-1]], axis=1)
+        x_min = s.x[:, None] + np.cumsum(0.5 * dt * (vlo_prev + vlo), axis=1)
+        x_max = s.x[:, None] + np.cumsum(0.5 * dt * (vhi_prev + vhi), axis=1)
+        short = np.maximum.reduce([lo - x_max, x_min - hi, 0.5 * (lo - hi)])
+        return np.asarray(np.where(occupied, short, 0.0).max(axis=1, initial=0.0))
 
     # ------------------------------------------------------------------- step
     def _solve(
@@ -463,13 +519,20 @@ class MPCPlanner:
         y_plan = s.y[:, None] + s.vy[:, None] * k1 + r_lat.x @ self.Gp.T
         occupied = y_plan > p.y_s
 
-        # 2. longitudinal plan keeping the gaps where the lateral plan occupies
-        pr_lon, lo, hi = self.longitudinal_problems(obs, occupied)
+        # 2. longitudinal plan keeping the gaps where the lateral plan occupies; a
+        # window that no admissible plan reaches is not solved for (an infeasible
+        # soft-constrained QP is LP-like and slow for ADMM): the ego positions itself.
+        x_l, x_f = self.predict_traffic(obs)
+        lo, hi = x_f + p.p_m, x_l - p.p_m
+        short_pre = self.reachable_shortfall(obs, occupied, lo, hi)
+        position = short_pre > c.viol_tol
+        pr_lon, lo, hi = self.longitudinal_problems(obs, occupied, position)
         r_lon = self._solve("lon", self.solver_lon, pr_lon)
         self._store("lon", r_lon)
         x_plan = s.x[:, None] + s.vx[:, None] * k1 + r_lon.x @ self.Gp.T
         short = np.where(occupied, np.maximum(lo - x_plan, x_plan - hi), 0.0)
         short = np.maximum(short.max(axis=1), 0.0)  # (B,) [m]
+        short = np.where(position, np.maximum(short, short_pre), short)
 
         ay = r_lat.x[:, 0].copy()
         st_lat = r_lat.status.copy()

@@ -47,6 +47,7 @@ from safin.types import FloatB
 __all__ = [
     "ASSESSOR_FEATURES",
     "ASSESSOR_FILE",
+    "ASSESSOR_WIDE_FILE",
     "MLP",
     "PLANNER_FEATURES",
     "PLANNER_X_FILE",
@@ -70,6 +71,10 @@ ASSESSOR_FEATURES = ("dp_l", "dp_f", "v_x", "v_xl", "v_xf")
 """Input columns of the assessor (SPEC 3.2)."""
 
 ASSESSOR_FILE = "assessor.safetensors"
+"""The assessor trained on the SPEC 3.2 ranges (Δp in [5, 40] m, v in [20, 40] m/s)."""
+ASSESSOR_WIDE_FILE = "assessor_wide.safetensors"
+"""The same network trained on wider ranges (Δp in [0, 120] m, v in [0, 50] m/s, 60
+epochs) for closed-loop use, where gaps and speeds leave the SPEC ranges."""
 PLANNER_X_FILE = "planner_x.safetensors"
 PLANNER_Y_FILE = "planner_y.safetensors"
 
@@ -537,12 +542,24 @@ class AssessorNet:
     The network regresses the mean over the IDM parameters h_s ~ U[5, 8] m and
     t_g ~ U[1, 2] s of a_1 = IDM(F, leader E) and a_0 = IDM(F, leader L).
 
+    The raw network output is returned by default, as in the paper. Outside the
+    training ranges (Δp in [5, 40] m, v in [20, 40] m/s for the shipped weights) the
+    network extrapolates and can leave IDM's output range; ``clip`` = (lo, hi), e.g.
+    (−6, 4), bounds the predictions. (Clipping creates exact ties a_1 = a_0 = −6,
+    which the rule of paper Eq. 'behavior' calls uncertain.)
+
     Args:
         weights: The 5 → 2 network as an :class:`MLP` or a safetensors path.
+        clip: Optional (lo, hi) bounds on the predictions [m/s^2].
     """
 
-    def __init__(self, weights: MLP | str | Path) -> None:
+    def __init__(
+        self, weights: MLP | str | Path, clip: tuple[float, float] | None = None
+    ) -> None:
         self.mlp = _as_mlp(weights, len(ASSESSOR_FEATURES), 2)
+        if clip is not None and not (np.isfinite(clip).all() and clip[0] <= clip[1]):
+            raise ValueError(f"clip: need finite lo <= hi, got {clip!r}")
+        self.clip = clip
 
     def __call__(self, features5: npt.ArrayLike) -> tuple[FloatB, FloatB]:
         """Predict (a_1, a_0).
@@ -554,6 +571,8 @@ class AssessorNet:
             a_1, a_0: (B,) float64 predicted accelerations of F [m/s^2].
         """
         y = self.mlp(np.ascontiguousarray(features5, dtype=np.float32))
+        if self.clip is not None:
+            np.clip(y, self.clip[0], self.clip[1], out=y)
         return y[:, 0].astype(np.float64), y[:, 1].astype(np.float64)
 
     def predict_state(self, state: TrafficState) -> tuple[FloatB, FloatB]:
@@ -561,9 +580,17 @@ class AssessorNet:
         return self(assessor_features(state))
 
 
-def shipped_assessor() -> AssessorNet:
-    """The assessor trained by ``safin`` and shipped in ``safin/data``."""
-    return AssessorNet(load_shipped(ASSESSOR_FILE, n_in=5, n_out=2))
+def shipped_assessor(
+    filename: str = ASSESSOR_FILE, clip: tuple[float, float] | None = None
+) -> AssessorNet:
+    """The assessor trained by ``safin`` and shipped in ``safin/data``.
+
+    Args:
+        filename: Which shipped assessor (default :data:`ASSESSOR_FILE`, trained on
+            the SPEC 3.2 ranges).
+        clip: Optional bounds on the predictions, see :class:`AssessorNet`.
+    """
+    return AssessorNet(load_shipped(filename, n_in=5, n_out=2), clip=clip)
 
 
 def shipped_planner() -> NNPlanner:

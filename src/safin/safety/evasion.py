@@ -16,9 +16,13 @@ The gaps are checked on the window [t_in, t_yf] in which the ego overlaps the ta
 lane: t_in = 0 for an ego already in it, t_in > 0 for an ego entering it (the exact
 variant of SPEC 5.1, which the brute force of SPEC 9 agrees with).
 
-Tolerance (SPEC 5.2): every gap must be >= p_m + tol, and the search for the largest
-t_2 aims the leader gap at exactly p_m + tol, so rounding (~1e-12 m) can never bring
-an accepted evasion below p_m.
+Tolerance (SPEC 5.2): the search for the largest t_2 aims the leader gap at exactly
+p_m + tol, and a state is accepted when every gap is >= p_m + tol − ε with the
+rounding guard ε = tol/1000 (:data:`ROUNDING_SLACK`). The guard matters for the
+supervisor's induction: one step into a verified evasion whose acceleration phase
+ends inside the step, the continuation sits exactly on p_m + tol, and without ε
+~1e-15 m of rounding could reject it (SPEC 9: "a state sat on the boundary at
+−2.8e-14"). Every accepted evasion keeps its gaps >= p_m + 0.999 tol > p_m.
 
 Everything here is numpy only, vectorized over a batch (B,), pure. Batches of at most
 :data:`SCALAR_BATCH_MAX` rows take a scalar path (:func:`safe_evasion_fast_scalar`, the
@@ -28,6 +32,7 @@ same closed form on Python floats), which is much faster than numpy on tiny arra
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntFlag
 
@@ -39,13 +44,17 @@ from safin.sim.dynamics import integrate, integrate_clipped
 from safin.types import BoolB, EgoCommand, FloatB
 
 __all__ = [
+    "LATERAL_MARGIN",
+    "ROUNDING_SLACK",
     "SCALAR_BATCH_MAX",
     "EvasionResult",
+    "accept_level",
     "Violation",
     "aggressive_mask",
     "ego_evasion_position",
     "evasion_command",
     "evasion_state",
+    "executed_t1",
     "follower_min_gap",
     "follower_worst_position",
     "lateral_end_time",
@@ -63,6 +72,18 @@ __all__ = [
 
 SCALAR_BATCH_MAX = 4
 """Batches up to this size are analysed by the scalar path (latency, not throughput)."""
+
+ROUNDING_SLACK = 1e-3
+"""ε / tol: accepted gaps are >= p_m + tol − ε with ε = ROUNDING_SLACK · tol."""
+
+LATERAL_MARGIN = 1e-9  # [m]
+"""How far below y_s the *executed* evasion ends (see :func:`evasion_state`) [m]."""
+
+
+def accept_level(phys: Physics) -> float:
+    """Smallest accepted gap p_m + tol − ε (see the module docstring) [m]."""
+    return phys.p_m + phys.tol * (1.0 - ROUNDING_SLACK)
+
 
 _INF = np.inf
 
@@ -96,9 +117,10 @@ class EvasionResult:
             gap (the best one for the F gap too) where one exists, else 0 (brake at
             once); 0 where ``t_yf == 0``.
         margin: Smallest gap minus p_m along the evasion with ``t2_best`` over
-            [t_in, t_yf] [m]: >= tol where safe (up to ~1e-12 m rounding on the
-            L gap, which t_2 aims at p_m + tol), < tol where unsafe (negative unless
-            the state misses only by the tolerance); +inf where ``t_yf == 0``.
+            [t_in, t_yf] [m]: >= 0.999 tol where safe (the L gap of an L-limited
+            evasion is tol, as t_2 aims it at p_m + tol), smaller where unsafe
+            (negative unless the state misses only by the tolerance); +inf where
+            ``t_yf == 0``.
         reason: :class:`Violation` bit flags (uint8); 0 where safe.
     """
 
@@ -164,21 +186,25 @@ def lateral_times(
     out = ((d <= 0.0) & (vy <= 0.0)) | (r < 0.0)  # (B,) cases 1 and 2
     sq = np.sqrt(np.maximum(r, 0.0))  # (B,)
     t1 = (vy + sq) / a
-    t_yf = (vy + 2.0 * sq) / a
-    case3 = (t1 < 0.0) & ~out
+    t_yf = t1 + sq / a
+    case3 = t1 < 0.0
+    case3 &= ~out
     if np.any(case3):
-        disc = np.sqrt(np.maximum(vy * vy - 2.0 * a * d, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cross = 2.0 * d / (disc - vy)  # stable smaller root of a t²/2 + v_y t + d
-        t_yf = np.where(case3, cross, t_yf)
-        t1 = np.where(case3, 0.0, t1)
-    entering = (d < 0.0) & ~out
+        i = np.flatnonzero(case3)
+        di, vi = d[i], vy[i]
+        # Stable smaller root of a t²/2 + v_y t + d = 0 (v_y < 0 < d here).
+        t_yf[i] = 2.0 * di / (np.sqrt(np.maximum(vi * vi - 2.0 * a * di, 0.0)) - vi)
+        t1[i] = 0.0
     t_in = np.zeros_like(y)
+    entering = d < 0.0
+    entering &= ~out
     if np.any(entering):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_in = np.where(entering, -2.0 * d / (vy + np.sqrt(2.0 * r)), 0.0)
-    t1 = np.where(out, np.maximum(vy, 0.0) / a, t1)
-    t_yf = np.where(out, 0.0, t_yf)
+        i = np.flatnonzero(entering)
+        t_in[i] = -2.0 * d[i] / (vy[i] + np.sqrt(2.0 * r[i]))
+    if np.any(out):
+        i = np.flatnonzero(out)
+        t1[i] = np.maximum(vy[i], 0.0) / a
+        t_yf[i] = 0.0
     return t1, t_yf, t_in
 
 
@@ -300,13 +326,17 @@ def leader_min_gap(
     return np.asarray(np.minimum(g_lo, g_c), dtype=np.float64)
 
 
-def _exit_root(c0: FloatB, c1: FloatB, c2: float) -> FloatB:
+def _exit_root(c0: FloatB, c1: FloatB, c2: float, c1_nonpositive: bool) -> FloatB:
     """The root (−c1 − √Δ)/(2 c2) of c0 + c1 s + c2 s², in a cancellation-free form.
 
     For a concave piece (c2 < 0) it is the larger root, for a convex one the smaller:
     in both cases the one where a function that starts >= 0 first drops below 0.
+    ``c1_nonpositive`` promises c1 <= 0 everywhere (then only 2c0/(√Δ − c1) is used).
     """
     sq = np.sqrt(np.maximum(c1 * c1 - 4.0 * c2 * c0, 0.0))
+    if c1_nonpositive:
+        # √Δ − c1 = 0 only where c1 = 0 and c0 c2 >= 0; the guard keeps it finite.
+        return np.asarray(2.0 * c0 / np.maximum(sq - c1, 1e-300), dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(c1 < 0.0, 2.0 * c0 / (sq - c1), (-c1 - sq) / (2.0 * c2))
     return np.asarray(r, dtype=np.float64)
@@ -347,80 +377,111 @@ def t2_star(
 
     Returns:
         (t2, feasible): t2 (B,) the largest L-safe t_2 [s] (meaningless where not
-        feasible); feasible (B,) whether braking at once (t_2 = 0) keeps the L gap.
+        feasible); feasible (B,) whether braking at once (t_2 = 0) keeps the L gap
+        >= :func:`accept_level` (t2 = 0 where it does so only within the guard ε).
     """
     s = state
     a, d = phys.a_x_a, phys.a_x_d
     m = phys.p_m + phys.tol
+    slack = phys.tol * ROUNDING_SLACK
     k = 1.0 + a / d
     ad = a + d
     p, v, pl, vl = s.x, s.vx, s.xl, s.vxl
+    b = p.shape[0]
     t_es0 = v / d  # (B,) stop time when braking at once [s]
     t_ls = vl / d  # (B,) L's stop time [s]
+    tau_lo = (t_lo - t_es0) / k  # (B,) t_2 at which the ego stops at t_lo
+    tau_yf = (t_yf - t_es0) / k  # (B,) t_2 at which the ego stops at t_yf
 
-    def tau(t: FloatB) -> FloatB:
-        return np.asarray((t - t_es0) / k, dtype=np.float64)
+    r = np.full(b, _INF)  # (B,) first t_2 at which U < m
+    fail0 = np.zeros(b, dtype=bool)  # (B,) U(0) < m − ε
 
-    p_l_lo = leader_worst_position(pl, vl, t_lo, phys)  # (B,)
-    stop_shift = p + v * v / (2.0 * d)  # (B,) ego stop position when braking at once
-    tau_lo = tau(t_lo)
-
-    r = np.full(p.shape, _INF)  # (B,) exit t_2 so far
-    fail0 = np.zeros(p.shape, dtype=bool)  # (B,) U(0) < m
-
-    def piece(lo: FloatB, hi: FloatB, c0: FloatB, c1: FloatB, c2: float) -> None:
-        nonlocal r, fail0
+    def piece(
+        lo: FloatB,
+        hi: FloatB,
+        coef: Callable[[np.ndarray | slice], tuple[FloatB, FloatB]],
+        c2: float,
+        c1_nonpositive: bool,
+    ) -> None:
+        # One quadratic piece c0 + c1 t_2 + c2 t_2² (gap − m) on [lo, hi]: record
+        # its first drop below 0 (lo if it starts below, else the exit root).
         valid = lo <= hi
-        if not np.any(valid):
+        nv = int(np.count_nonzero(valid))
+        if nv == 0:
             return
-        q_lo = c0 + lo * (c1 + lo * c2)
-        q_hi = c0 + hi * (c1 + hi * c2)
-        drop_lo = valid & (q_lo < 0.0)
-        drop_in = valid & (q_hi < 0.0) & ~drop_lo
-        if np.any(drop_in):
-            root = np.clip(_exit_root(c0, c1, c2), lo, hi)
-            r = np.where(drop_in, np.minimum(r, root), r)
-        if np.any(drop_lo):
-            r = np.where(drop_lo, np.minimum(r, lo), r)
-            fail0 |= drop_lo & (lo <= 0.0)
+        sel: np.ndarray | slice = np.flatnonzero(valid) if 4 * nv < b else slice(None)
+        lo_s, hi_s = lo[sel], hi[sel]
+        c0, c1 = coef(sel)
+        q_lo = c0 + lo_s * (c1 + lo_s * c2)
+        q_hi = c0 + hi_s * (c1 + hi_s * c2)
+        below_lo = q_lo < 0.0
+        drops = (below_lo | (q_hi < 0.0)) & valid[sel]
+        if not np.any(drops):
+            return
+        root = _exit_root(c0, c1, c2, c1_nonpositive)
+        first = np.where(below_lo, lo_s, np.clip(root, lo_s, hi_s))
+        r[sel] = np.minimum(r[sel], np.where(drops, first, _INF))
+        fail0[sel] |= drops & below_lo & (lo_s <= 0.0) & (q_lo < -slack)
 
-    zero = np.zeros_like(p)
-    # S0: the ego stops before t_lo.
-    piece(zero, np.minimum(tau_lo, t_yf), p_l_lo - stop_shift - m, -k * v, -0.5 * k * a)
-    # Mlo: the ego is still moving at t_lo (also the current gap when t_lo = 0).
+    def p_l(t: FloatB, sel: np.ndarray | slice) -> FloatB:
+        return leader_worst_position(pl[sel], vl[sel], t[sel], phys)
+
+    def stop_shift(sel: np.ndarray | slice) -> FloatB:
+        # Ego stop position when braking at once, p + v²/(2D).
+        return np.asarray(p[sel] + v[sel] * v[sel] / (2.0 * d), dtype=np.float64)
+
+    def brake_at(t: FloatB, sel: np.ndarray | slice) -> FloatB:
+        # Ego position at t when braking at once, unclipped: p + v t − D t²/2.
+        ts = t[sel]
+        return np.asarray(p[sel] + ts * (v[sel] - 0.5 * d * ts), dtype=np.float64)
+
+    zero = np.zeros(b)
     lo_m = np.maximum(tau_lo, 0.0)
+    # S0: the ego stops before t_lo.
+    piece(
+        zero,
+        np.minimum(tau_lo, t_yf),
+        lambda i: (p_l(t_lo, i) - stop_shift(i) - m, -k * v[i]),
+        -0.5 * k * a,
+        True,
+    )
+    # Mlo: the ego is still moving at t_lo (also the current gap when t_lo = 0).
     piece(
         lo_m,
         t_lo,
-        p_l_lo - (p + t_lo * (v - 0.5 * d * t_lo)) - m,
-        -ad * t_lo,
+        lambda i: (p_l(t_lo, i) - brake_at(t_lo, i) - m, -ad * t_lo[i]),
         0.5 * ad,
+        True,
     )
     # (iii): the ego stops in the window while L is still moving.
     piece(
         lo_m,
-        np.minimum(tau(np.minimum(t_ls, t_yf)), t_yf),
-        pl - p - m + v * (vl - v) / d,
-        k * (vl - 2.0 * v),
+        np.minimum((np.minimum(t_ls, t_yf) - t_es0) / k, t_yf),
+        lambda i: (
+            pl[i] - p[i] - m + v[i] * (vl[i] - v[i]) / d,
+            k * (vl[i] - 2.0 * v[i]),
+        ),
         -0.5 * k * (d + 2.0 * a),
+        False,
     )
     # (ii): the ego stops in the window after L has stopped.
-    tau_yf = tau(t_yf)
     piece(
-        np.maximum(tau(np.maximum(t_lo, t_ls)), 0.0),
+        np.maximum((np.maximum(t_lo, t_ls) - t_es0) / k, 0.0),
         np.minimum(tau_yf, t_yf),
-        pl + vl * vl / (2.0 * d) - stop_shift - m,
-        -k * v,
+        lambda i: (
+            pl[i] + vl[i] * vl[i] / (2.0 * d) - stop_shift(i) - m,
+            -k * v[i],
+        ),
         -0.5 * k * a,
+        True,
     )
     # (i): the ego is still moving at t_yf.
-    p_l_yf = leader_worst_position(pl, vl, t_yf, phys)
     piece(
         np.maximum(tau_yf, 0.0),
         t_yf,
-        p_l_yf - (p + t_yf * (v - 0.5 * d * t_yf)) - m,
-        -ad * t_yf,
+        lambda i: (p_l(t_yf, i) - brake_at(t_yf, i) - m, -ad * t_yf[i]),
         0.5 * ad,
+        True,
     )
     return np.minimum(r, t_yf), ~fail0
 
@@ -517,7 +578,8 @@ def safe_evasion(
     The algorithm of SPEC 5.7 with the exact pieces: lateral times (SPEC 5.1), the
     largest L-safe t_2 in closed form (SPEC 5.3, 5.4), then F's constraint at that
     t_2 (paper Eq. 4 / SPEC 5.5 aggressive, SPEC 5.6 cautious), over the window
-    [t_in, t_yf] in which the ego overlaps the target lane. Gaps must be >= p_m + tol.
+    [t_in, t_yf] in which the ego overlaps the target lane. Gaps must be >= p_m + tol
+    (less the rounding guard of :data:`ROUNDING_SLACK`).
 
     Batches of at most :data:`SCALAR_BATCH_MAX` rows use
     :func:`safe_evasion_fast_scalar` (the same closed form on Python floats), which
@@ -540,33 +602,50 @@ def safe_evasion(
 def safe_evasion_vectorized(
     state: TrafficState, aggressive: BoolB | bool, phys: Physics
 ) -> EvasionResult:
-    """:func:`safe_evasion` without the small-batch scalar path (always numpy)."""
+    """:func:`safe_evasion` without the small-batch scalar path (always numpy).
+
+    Only the rows with t_yf > 0 are analysed (compacted when they are few enough for
+    the gather to pay off); F's two worst cases are evaluated on their own rows.
+    """
     s = state
     b = s.batch
     aggr = aggressive_mask(aggressive, b)
     t1, t_yf, t_in = lateral_times(s.y, s.vy, phys)
     active = t_yf > 0.0  # (B,) the ego overlaps the target lane during the evasion
-
-    t2s, feasible = t2_star(s, t_in, t_yf, phys)
-    t2b = np.where(feasible & active, t2s, 0.0)
-
-    all_aggr, no_aggr = bool(aggr.all()), not bool(aggr.any())
-    if all_aggr or no_aggr:
-        g_f = follower_min_gap(s, t_in, t_yf, t2b, all_aggr, phys)
-    else:
-        g_f = np.where(
-            aggr,
-            follower_min_gap(s, t_in, t_yf, t2b, True, phys),
-            follower_min_gap(s, t_in, t_yf, t2b, False, phys),
-        )
-    g_l = leader_min_gap(s, t_in, t_yf, t2b, phys)
-    m = phys.p_m + phys.tol
-    f_ok = g_f >= m
-    safe = ~active | (feasible & f_ok)
-    reason = (~feasible).astype(np.uint8) * np.uint8(Violation.LEADER)
-    reason |= (~f_ok).astype(np.uint8) * np.uint8(Violation.FOLLOWER)
-    reason = np.where(active, reason, np.uint8(0)).astype(np.uint8)
-    margin = np.where(active, np.minimum(g_l, g_f) - phys.p_m, _INF)
+    n_act = int(np.count_nonzero(active))
+    safe = np.ones(b, dtype=bool)
+    t2b = np.zeros(b)
+    margin = np.full(b, _INF)
+    reason = np.zeros(b, dtype=np.uint8)
+    if n_act:
+        if 5 * n_act < 4 * b:
+            sel: np.ndarray | slice = np.flatnonzero(active)
+            sub = s.take(sel)
+        else:
+            sel, sub = slice(None), s
+        lo, hi, ag = t_in[sel], t_yf[sel], aggr[sel]
+        t2s, feasible = t2_star(sub, lo, hi, phys)
+        t2_sub = np.where(feasible, t2s, 0.0)
+        g_f = np.empty_like(t2_sub)
+        for mode in (True, False):
+            rows = ag if mode else ~ag
+            nr = int(np.count_nonzero(rows))
+            if nr == rows.shape[0]:
+                g_f = follower_min_gap(sub, lo, hi, t2_sub, mode, phys)
+            elif nr:
+                j = np.flatnonzero(rows)
+                g_f[j] = follower_min_gap(sub.take(j), lo[j], hi[j], t2_sub[j], mode, phys)
+        g_l = leader_min_gap(sub, lo, hi, t2_sub, phys)
+        f_ok = g_f >= accept_level(phys)
+        ok = feasible & f_ok
+        if isinstance(sel, slice):
+            ok &= active
+        safe[sel] = ok | ~active[sel]
+        t2b[sel] = np.where(active[sel], t2_sub, 0.0)
+        margin[sel] = np.where(active[sel], np.minimum(g_l, g_f) - phys.p_m, _INF)
+        code = (~feasible).astype(np.uint8) * np.uint8(Violation.LEADER)
+        code |= (~f_ok).astype(np.uint8) * np.uint8(Violation.FOLLOWER)
+        reason[sel] = np.where(active[sel], code, np.uint8(0))
     return EvasionResult(
         safe=safe,
         t1=t1,
@@ -625,6 +704,7 @@ def safe_evasion_fast_scalar(
     # The largest L-safe t_2 (SPEC 5.4): the five pieces of t2_star.
     aa, dd = phys.a_x_a, phys.a_x_d
     m = phys.p_m + phys.tol
+    slack = phys.tol * ROUNDING_SLACK
     k = 1.0 + aa / dd
     ad = aa + dd
     p, v, pl, vl = x, vx, xl, vxl
@@ -677,9 +757,10 @@ def safe_evasion_fast_scalar(
     for lo, hi, c0, c1, c2 in pieces:
         if lo > hi:
             continue
-        if c0 + lo * (c1 + lo * c2) < 0.0:
+        q_lo = c0 + lo * (c1 + lo * c2)
+        if q_lo < 0.0:
             ex = min(ex, lo)
-            if lo <= 0.0:
+            if lo <= 0.0 and q_lo < -slack:
                 feasible = False
         elif c0 + hi * (c1 + hi * c2) < 0.0:
             ex = min(ex, min(max(_exit_root_scalar(c0, c1, c2), lo), hi))
@@ -726,7 +807,7 @@ def safe_evasion_fast_scalar(
                 (vf - v - (aa + dd) * t2) / (df - dd),
             ]
     g_f = min(p_e(tt) - p_f(tt) for tt in (min(max(c, t_lo), t_yf) for c in cands))
-    f_ok = g_f >= m
+    f_ok = g_f >= m - slack
     safe = feasible and f_ok
     reason = (0 if feasible else int(Violation.LEADER)) | (
         0 if f_ok else int(Violation.FOLLOWER)
@@ -781,6 +862,15 @@ def _safe_evasion_small(
 # ------------------------------------------------------ executing the evasion (SPEC 6.4)
 
 
+def executed_t1(t1: FloatB, t_yf: FloatB, phys: Physics) -> FloatB:
+    """End of the executed −a phase: t_1 + √(LATERAL_MARGIN/a) where t_yf > 0, else t_1.
+
+    See :func:`evasion_state`.
+    """
+    delta = math.sqrt(LATERAL_MARGIN / phys.a_y_evasion)
+    return np.asarray(np.where(t_yf > 0.0, t1 + delta, t1), dtype=np.float64)
+
+
 def evasion_state(
     state: TrafficState,
     t: FloatB | float,
@@ -790,12 +880,18 @@ def evasion_state(
     phys: Physics,
     ax_free: FloatB | float = 0.0,
 ) -> tuple[FloatB, FloatB, FloatB, FloatB]:
-    """The exact ego state at time t along the evasion (SPEC 5.1, 5.2, 6.4).
+    """The exact ego state at time t along the executed evasion (SPEC 5.1, 5.2, 6.4).
 
-    Laterally −a on [0, t_1], +a on [t_1, t_e] (t_e of :func:`lateral_end_time`),
-    then 0. Longitudinally, where t_yf > 0, +A on [0, t_2] then −D with the speed
-    held at 0 once stopped; where t_yf == 0 the constant ``ax_free`` (speed clipped
-    at 0), as the abort of SPEC 6.4 keeps the planner's a_x.
+    Laterally −a on [0, t_1'], +a on [t_1', t_e] (t_e of :func:`lateral_end_time`
+    for t_1'), then 0. Where t_yf > 0 the −a phase is the analysed one lengthened by
+    δ = √(:data:`LATERAL_MARGIN`/a), t_1' = t_1 + δ, so that the manoeuvre comes to
+    rest LATERAL_MARGIN below y_s instead of exactly on it (rounding could otherwise
+    leave the ego 1e-16 m inside the target lane); this profile is never higher than
+    the analysed one, so it leaves the target lane no later and the analysis covers
+    it. Where t_yf == 0, t_1' = t_1 (lateral braking to v_y = 0). Longitudinally,
+    where t_yf > 0, +A on [0, t_2] then −D with the speed held at 0 once stopped;
+    where t_yf == 0 the constant ``ax_free`` (speed clipped at 0), as the abort of
+    SPEC 6.4 keeps the planner's a_x.
 
     Args:
         state: (B,) states at the start of the evasion.
@@ -814,6 +910,7 @@ def evasion_state(
     t = np.broadcast_to(np.asarray(t, dtype=np.float64), s.x.shape)
     t2 = np.nan_to_num(t2, nan=0.0)
     # Lateral, unclipped.
+    t1 = executed_t1(t1, t_yf, phys)
     t_e = lateral_end_time(s.vy, t1, phys)
     h1 = np.minimum(t, t1)
     h2 = np.clip(t - t1, 0.0, t_e - t1)
@@ -851,8 +948,8 @@ def evasion_command(
     """One step of the evasion of ``res`` as an exact in-step command (SPEC 6.4).
 
     Longitudinal phases (+A until min(t2_best, dt), then −D; the integrator holds the
-    speed at 0 once stopped), lateral phases (−a until min(t_1, dt), +a until
-    min(t_e, dt), then 0). Where t_yf == 0 the longitudinal command is ``ax_free``
+    speed at 0 once stopped), lateral phases (−a until min(t_1', dt), +a until
+    min(t_e, dt), then 0; t_1' of :func:`executed_t1`). Where t_yf == 0 the longitudinal command is ``ax_free``
     held over the step and the lateral one brakes v_y to 0 at a (SPEC 6.4).
     Integrating it with :func:`safin.sim.dynamics.integrate_command` gives
     :func:`evasion_state` at dt exactly.
@@ -879,11 +976,12 @@ def evasion_command(
     tx = np.empty((b, 2))
     tx[:, 0] = np.where(free, dt, np.minimum(t2, dt))
     tx[:, 1] = dt
-    t_e = lateral_end_time(state.vy, res.t1, phys)
+    t1 = executed_t1(res.t1, res.t_yf, phys)
+    t_e = lateral_end_time(state.vy, t1, phys)
     ay = np.empty((b, 3))
     ay[:, 0], ay[:, 1], ay[:, 2] = -a, a, 0.0
     ty = np.empty((b, 3))
-    ty[:, 0] = np.minimum(res.t1, dt)
+    ty[:, 0] = np.minimum(t1, dt)
     ty[:, 1] = np.minimum(t_e, dt)
     ty[:, 2] = dt
     return EgoCommand(ax=ax, tx=tx, ay=ay, ty=ty)
@@ -1015,8 +1113,10 @@ def step_check_needed(
     in0, in1 = state.y > ys, nxt.y > ys
     with np.errstate(divide="ignore", invalid="ignore"):
         s_top = np.where(ay < 0.0, -state.vy / ay, -1.0)
-    bump = (s_top > 0.0) & (s_top < dt) & (
-        state.y - state.vy * state.vy / (2.0 * np.where(ay < 0.0, ay, -1.0)) > ys
+    bump = (
+        (s_top > 0.0)
+        & (s_top < dt)
+        & (state.y - state.vy * state.vy / (2.0 * np.where(ay < 0.0, ay, -1.0)) > ys)
     )
     boundary = (in0 != in1) | (~in0 & ~in1 & bump)
     turn_l = (state.vxl - state.vx < 0.0) & (nxt.vxl - nxt.vx >= 0.0)

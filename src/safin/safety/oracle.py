@@ -10,8 +10,9 @@ or brakes at a_{x,f,d} until it stops). The oracle shares no algebra with
   then +a until v_y = 0" (the time-optimal return of SPEC 5.1), and the overlap is
   read off p_y(t) > y_s on the time grid;
 * time: a grid over [0, t_end] (t_end: v_y back to 0) with spacing <= ``dt_max``
-  (2 ms by default) per state; the overlap is taken closed (p_y >= y_s − 1e-9 m),
-  which by continuity of the gaps asks the same question and keeps the exit instant;
+  (2 ms by default) per state; the exit instant t_end (where p_y returns to y_s) is
+  counted as overlapping when the grid point before it is (the closure of the
+  overlap, which by continuity of the gaps asks the same question);
 * t_2: a uniform grid of ``n_t2`` values over [0, t_end], plus any candidates the
   caller supplies (e.g. the analysis' own t_2, which the oracle then checks
   independently on its time grid).
@@ -160,10 +161,13 @@ def _oracle_chunk(
         col(s.y) + col(s.vy) * t - 0.5 * a_y * tt,
         col(y1) + col(vy1) * h + 0.5 * a_y * h * h,
     )
-    # (B, N) 0 while overlapping. The closure of {p_y > y_s} (a 1e-9 m allowance) keeps
-    # the exit time t_end itself, where the gap to an aggressive F is often smallest;
-    # by continuity of the gaps this does not change the question.
-    pen = np.where(py > ys - 1e-9, 0.0, np.inf)
+    # (B, N) 0 while overlapping, +inf otherwise. The last grid point is the exit
+    # instant t_end (p_y = y_s, v_y = 0): it belongs to the closure of the overlap if
+    # the point before it overlaps, and the gap to an aggressive F is often smallest
+    # there; by continuity of the gaps this does not change the question.
+    over = py > ys
+    over[:, -1] |= over[:, -2]
+    pen = np.where(over, 0.0, np.inf)
     # Worst-case L and F on the grid.
     t_ls = col(s.vxl / d)
     p_l = np.where(

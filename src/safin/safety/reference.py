@@ -14,7 +14,9 @@ Two analyses, one state at a time, with the ``math`` module and loops only:
   then Eq. 4 for an aggressive F and its naive analogue for a cautious F (the
   constraint evaluated at t_yf only). It is known to be unsound for a cautious F.
 
-Both use the same tolerance as the exact analysis: gaps must be >= p_m + tol.
+Both use the same tolerance as the exact analysis: t_2 aims the L gap at p_m + tol and
+gaps are accepted from :func:`~safin.safety.evasion.accept_level` (p_m + tol less the
+rounding guard).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from safin.config import Physics
-from safin.safety.evasion import EvasionResult, Violation, aggressive_mask
+from safin.safety.evasion import EvasionResult, Violation, accept_level, aggressive_mask
 from safin.sim.state import STATE_FIELDS, TrafficState
 from safin.types import BoolB
 
@@ -202,12 +204,14 @@ def safe_evasion_scalar(
     if t_yf <= 0.0:
         return ScalarEvasion(True, t1, 0.0, 0.0, 0.0, 0.0, math.inf, 0)
     m = phys.p_m + phys.tol
+    m_acc = accept_level(phys)
 
     def u(t2: float) -> float:
         return leader_min_gap_scalar(x, vx, xl, vxl, t_in, t_yf, t2, phys)
 
-    feasible = u(0.0) >= m
-    if not feasible:
+    u0 = u(0.0)
+    feasible = u0 >= m_acc
+    if not feasible or u0 < m:
         t2 = 0.0
     elif u(t_yf) >= m:
         t2 = t_yf
@@ -224,7 +228,7 @@ def safe_evasion_scalar(
         t2 = lo
     g_l = u(t2)
     g_f = _follower_min_gap_scalar(x, vx, xf, vxf, t_in, t_yf, t2, aggressive, phys)
-    f_ok = g_f >= m
+    f_ok = g_f >= m_acc
     reason = (0 if feasible else int(Violation.LEADER)) | (
         0 if f_ok else int(Violation.FOLLOWER)
     )

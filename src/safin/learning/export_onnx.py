@@ -1,0 +1,126 @@
+"""Export safin's planners NN_x, NN_y to one ONNX model (needs ``pip install onnx``).
+
+The graph is built with the ``onnx`` helper API straight from the numpy weights (no
+torch). It follows the convention of :mod:`safin.planners.onnx`: input ``features``
+(B, 7) float32, output ``actions`` (B, 2) float32 = (a_x, a_y) [m/s^2]. Each network
+is a branch:
+
+    x_std = (features − input_mean) / input_std
+    h_k   = relu(h_{k−1} · W_kᵀ + b_k)          (Gemm with transB, then Relu)
+    y     = h_L · W_Lᵀ + b_L                     (no Relu)
+    out   = y · output_std + output_mean
+
+and the two (B, 1) outputs are concatenated. The weights are stored unfolded, as in
+the safetensors files, so the model can be inspected layer by layer.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safin.planners.neural import MLP, NNPlanner
+
+__all__ = ["OPSET", "build_model", "export_onnx"]
+
+OPSET = 17
+"""ONNX opset of the exported model (onnxruntime >= 1.14 runs it)."""
+
+
+def _branch(mlp: MLP, prefix: str, inp: str) -> tuple[list[Any], list[Any], str]:
+    from onnx import helper, numpy_helper
+
+    nodes: list[Any] = []
+    inits: list[Any] = []
+
+    def const(name: str, a: np.ndarray) -> str:
+        full = f"{prefix}.{name}"
+        inits.append(numpy_helper.from_array(np.ascontiguousarray(a, np.float32), full))
+        return full
+
+    mean, std = const("input_mean", mlp.input_mean), const("input_std", mlp.input_std)
+    nodes.append(helper.make_node("Sub", [inp, mean], [f"{prefix}.centred"]))
+    nodes.append(helper.make_node("Div", [f"{prefix}.centred", std], [f"{prefix}.h0"]))
+    h = f"{prefix}.h0"
+    n = len(mlp.weights)
+    for k, (w, b) in enumerate(zip(mlp.weights, mlp.biases, strict=True)):
+        wn, bn = const(f"layers.{k}.weight", w), const(f"layers.{k}.bias", b)
+        z = f"{prefix}.z{k + 1}"
+        nodes.append(helper.make_node("Gemm", [h, wn, bn], [z], transB=1))
+        if k < n - 1:
+            h = f"{prefix}.h{k + 1}"
+            nodes.append(helper.make_node("Relu", [z], [h]))
+        else:
+            h = z
+    ostd, omean = (
+        const("output_std", mlp.output_std),
+        const("output_mean", mlp.output_mean),
+    )
+    nodes.append(helper.make_node("Mul", [h, ostd], [f"{prefix}.scaled"]))
+    out = f"{prefix}.out"
+    nodes.append(helper.make_node("Add", [f"{prefix}.scaled", omean], [out]))
+    return nodes, inits, out
+
+
+def build_model(planner: NNPlanner, doc: str = "") -> Any:
+    """The ONNX ``ModelProto`` of a planner (see the module docstring).
+
+    Raises:
+        ValueError: The networks are not 7 → … → 1.
+    """
+    from onnx import TensorProto, checker, helper
+
+    for nm, mlp in (("nn_x", planner.nn_x), ("nn_y", planner.nn_y)):
+        if mlp.n_in != 7 or mlp.n_out != 1:
+            raise ValueError(
+                f"{mlp.name}: {nm} is {mlp.n_in} -> {mlp.n_out}, expected 7 -> 1"
+            )
+    nx, ix, ox = _branch(planner.nn_x, "nn_x", "features")
+    ny, iy, oy = _branch(planner.nn_y, "nn_y", "features")
+    concat = helper.make_node("Concat", [ox, oy], ["actions"], axis=1)
+    graph = helper.make_graph(
+        [*nx, *ny, concat],
+        "safin_planner",
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["B", 7])],
+        [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["B", 2])],
+        initializer=[*ix, *iy],
+        doc_string=doc
+        or "safin planners NN_x, NN_y (SPEC 3.1): features (B,7) -> actions (B,2) = (a_x, a_y) [m/s^2]",
+    )
+    model = helper.make_model(
+        graph,
+        producer_name="safin",
+        opset_imports=[helper.make_opsetid("", OPSET)],
+    )
+    model.ir_version = 8  # readable by onnxruntime >= 1.14
+    checker.check_model(model)
+    return model
+
+
+def export_onnx(out_path: str | Path, planner: NNPlanner | None = None) -> Path:
+    """Write a planner (default: the shipped NN_x, NN_y) as one ONNX model.
+
+    Args:
+        out_path: Destination ``.onnx`` file (written atomically).
+        planner: The planner to export; :func:`safin.planners.neural.shipped_planner`
+            when None.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: The shipped weights are missing, or the networks are not 7 → 1.
+    """
+    import onnx
+
+    from safin.planners.neural import shipped_planner
+
+    p = planner if planner is not None else shipped_planner()
+    model = build_model(p)
+    out = Path(out_path)
+    tmp = out.with_name(out.name + ".tmp")
+    onnx.save_model(model, str(tmp))
+    tmp.replace(out)
+    return out

@@ -1,0 +1,156 @@
+"""Aggressiveness assessment of the follower F (paper section 3.2, SPEC 3.2).
+
+The paper's threshold rule (Eq. 'behavior') compares F's measured acceleration
+a*_{x,f} with the accelerations a_1 (if F were cautious: it follows E) and a_0 (if it
+were aggressive: it follows L) predicted for the current state. Uncertain cases are
+treated as aggressive, so that the worst case assumed is the conservative one.
+
+An *assessment* is any callable ``assess(obs) -> (B,) bool`` (true: treat F as
+aggressive); :class:`AlwaysAggressive`, :class:`Oracle` and :class:`Learned` are the
+three used by the experiments.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from safin.sim.idm import CAUTIOUS
+from safin.sim.state import Observation
+from safin.types import BoolB, FloatB, IntB
+
+__all__ = [
+    "AlwaysAggressive",
+    "AlwaysCautious",
+    "Assessed",
+    "Assessment",
+    "Learned",
+    "Oracle",
+    "classify",
+    "follower_features",
+]
+
+
+class Assessed(IntEnum):
+    """Codes returned by :func:`classify` (the first two match ``safin.sim.idm``)."""
+
+    CAUTIOUS = 0
+    AGGRESSIVE = 1
+    UNCERTAIN = 2
+
+
+def classify(af: FloatB, a1: FloatB, a0: FloatB, a_th: float | FloatB) -> IntB:
+    """The paper's threshold rule, Eq. 'behavior' (paper section 3.2, SPEC 3.2).
+
+    With d_1 = |a* − a_1| and d_0 = |a* − a_0|: cautious if d_1 < d_0 − a_th,
+    aggressive if d_0 < d_1 − a_th, uncertain otherwise (also where any input is
+    nan).
+
+    Args:
+        af: (B,) F's measured acceleration a*_{x,f} [m/s^2].
+        a1: (B,) predicted acceleration if cautious [m/s^2].
+        a0: (B,) predicted acceleration if aggressive [m/s^2].
+        a_th: Threshold, scalar or (B,), >= 0 [m/s^2].
+
+    Returns:
+        (B,) int8 :class:`Assessed` codes.
+    """
+    if np.any(np.asarray(a_th) < 0):
+        raise ValueError(f"a_th: must be >= 0, got {a_th}")
+    d1 = np.abs(np.asarray(af) - a1)
+    d0 = np.abs(np.asarray(af) - a0)
+    out = np.full(np.broadcast(d1, d0).shape, Assessed.UNCERTAIN, dtype=np.int8)
+    out[d1 < d0 - a_th] = Assessed.CAUTIOUS
+    out[d0 < d1 - a_th] = Assessed.AGGRESSIVE
+    return out
+
+
+def follower_features(obs: Observation) -> FloatB:
+    """The (B, 5) inputs of the F predictor (SPEC 3.2).
+
+    Columns: Δp_l = p_{x,l} − p_x, Δp_f = p_x − p_{x,f}, v_x, v_{x,l}, v_{x,f}.
+    """
+    s = obs.state
+    return np.stack([s.xl - s.x, s.x - s.xf, s.vx, s.vxl, s.vxf], axis=1)
+
+
+@runtime_checkable
+class Assessment(Protocol):
+    """``assess(obs) -> (B,) bool``: true where F is to be treated as aggressive."""
+
+    def __call__(self, obs: Observation, /) -> BoolB:
+        """Per-row verdict."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class AlwaysAggressive:
+    """Treat F as aggressive at every step: the unconditional guarantee (SPEC 6)."""
+
+    def __call__(self, obs: Observation) -> BoolB:
+        """All true."""
+        return np.ones(obs.state.batch, dtype=bool)
+
+
+@dataclass(frozen=True, slots=True)
+class AlwaysCautious:
+    """Treat F as cautious at every step (sound only if F really brakes at a_x_f_d)."""
+
+    def __call__(self, obs: Observation) -> BoolB:
+        """All false."""
+        return np.zeros(obs.state.batch, dtype=bool)
+
+
+@dataclass(frozen=True, slots=True)
+class Oracle:
+    """F's true mode from the simulator (``obs.f_mode``); non-IDM F is aggressive."""
+
+    def __call__(self, obs: Observation) -> BoolB:
+        """True unless F is known to be a cautious IDM driver."""
+        return np.asarray(obs.f_mode) != CAUTIOUS
+
+
+Predictor = Callable[[FloatB], "FloatB | tuple[FloatB, FloatB]"]
+"""Maps the (B, 5) :func:`follower_features` to (a_1, a_0): a (B, 2) array or a pair."""
+
+
+@dataclass(frozen=True, slots=True)
+class Learned:
+    """The paper's assessment: a predictor of (a_1, a_0) and the threshold rule.
+
+    Attributes:
+        predictor: (B, 5) features -> (a_1, a_0), as a (B, 2) array or a pair of (B,).
+        a_th: Threshold of Eq. 'behavior' [m/s^2] (paper 4.3: 0.5).
+    """
+
+    predictor: Predictor
+    a_th: float = 0.5  # [m/s^2]
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.a_th) and self.a_th >= 0):
+            raise ValueError(f"a_th: must be a finite number >= 0, got {self.a_th}")
+
+    def predict(self, obs: Observation) -> tuple[FloatB, FloatB]:
+        """(a_1, a_0), each (B,) [m/s^2]."""
+        out = self.predictor(follower_features(obs))
+        if isinstance(out, tuple):
+            a1, a0 = out
+        else:
+            arr = np.asarray(out, dtype=np.float64)
+            if arr.ndim != 2 or arr.shape[1] != 2:
+                raise ValueError(f"predictor: expected (B, 2) output, got {arr.shape}")
+            a1, a0 = arr[:, 0], arr[:, 1]
+        return np.asarray(a1, dtype=np.float64), np.asarray(a0, dtype=np.float64)
+
+    def codes(self, obs: Observation) -> IntB:
+        """(B,) :class:`Assessed` codes of the threshold rule."""
+        a1, a0 = self.predict(obs)
+        return classify(obs.af, a1, a0, self.a_th)
+
+    def __call__(self, obs: Observation) -> BoolB:
+        """Aggressive unless classified cautious (uncertain -> aggressive)."""
+        return np.asarray(self.codes(obs) != Assessed.CAUTIOUS, dtype=bool)

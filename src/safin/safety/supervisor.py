@@ -1,0 +1,239 @@
+"""Safety-driven behaviour adjustment: proceed / hesitate / abort (SPEC 6, paper 3.3).
+
+:class:`Supervisor` wraps any planner (a callable returning ``(a_x, a_y)`` or a
+:class:`~safin.types.PlanStep`) and is itself a planner. At every step:
+
+1. assess F (any :class:`~safin.safety.assessment.Assessment`; uncertain counts as
+   aggressive);
+2. ask the wrapped planner for (a_x^NN, a_y^NN);
+3. try *proceed* (a_x^NN, a_y^NN), then *hesitate* (a_x^NN, a_y from the paper's
+   Eq. 'evasion', a_y = min(max(−v_y/δt, −a_ym), a_ym)): predict the state after δt
+   with the ego holding the candidate, L braking at D and F at its mode's worst case,
+   and accept the first candidate whose predicted state has a safe evasion
+   (:func:`~safin.safety.evasion.safe_evasion`) and, with ``within_step``, whose
+   gaps also stay >= p_m + tol *during* the step
+   (:func:`~safin.safety.evasion.step_min_gap`);
+4. otherwise *abort*: execute the current state's evasion exactly over δt
+   (:func:`~safin.safety.evasion.evasion_command`): lateral bang-bang, +A until t_2,
+   then −D; where t_yf = 0, lateral braking at a_y_evasion with a_x^NN kept.
+
+Choices (documented in the class): the hesitate limit a_ym is ``phys.a_y_plan`` (it is
+planned, comfortable motion; SPEC 1 keeps a_y_evasion for the evasion and the
+abort); the abort uses the largest t_2 that keeps the L gap where one exists (the best
+one for F as well) and t_2 = 0 (brake at once) otherwise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+
+from safin.config import Physics
+from safin.safety.assessment import AlwaysAggressive, Assessment
+from safin.safety.evasion import (
+    aggressive_mask,
+    evasion_command,
+    predict_worst,
+    safe_evasion,
+    step_check_needed,
+    step_min_gap,
+)
+from safin.sim.dynamics import integrate_command
+from safin.sim.state import Observation, TrafficState
+from safin.types import BoolB, EgoCommand, FloatB, PlanStep
+
+__all__ = ["Decision", "Supervisor", "candidate_safe"]
+
+
+class Decision(IntEnum):
+    """The supervisor's per-step choice (``info["decision"]``)."""
+
+    PROCEED = 0
+    HESITATE = 1
+    ABORT = 2
+
+
+def candidate_safe(
+    state: TrafficState,
+    ax: FloatB,
+    ay: FloatB,
+    aggressive: BoolB,
+    dt: float,
+    phys: Physics,
+    *,
+    within_step: bool = True,
+) -> BoolB:
+    """Whether holding (a_x, a_y) for dt keeps a safe evasion (SPEC 6 step 3).
+
+    The predicted state (:func:`~safin.safety.evasion.predict_worst`) must pass
+    :func:`~safin.safety.evasion.safe_evasion`; with ``within_step`` the worst-case
+    gaps must also stay >= p_m + tol while the ego overlaps the target lane inside
+    the step (checked exactly, on the rows where it can matter:
+    :func:`~safin.safety.evasion.step_check_needed`).
+
+    Args:
+        state: (B,) current states.
+        ax: (B,) candidate longitudinal acceleration [m/s^2].
+        ay: (B,) candidate lateral acceleration [m/s^2].
+        aggressive: (B,) F treated as aggressive.
+        dt: Step [s].
+        phys: Constants.
+        within_step: Also check the gaps inside the step.
+    """
+    nxt = predict_worst(state, ax, ay, aggressive, dt, phys)
+    ok = np.array(safe_evasion(nxt, aggressive, phys).safe, dtype=bool, copy=True)
+    if within_step:
+        idx = np.flatnonzero(
+            ok & step_check_needed(state, nxt, ay, aggressive, dt, phys)
+        )
+        if idx.size:
+            m = step_min_gap(
+                state.take(idx), ax[idx], ay[idx], aggressive[idx], dt, phys
+            )
+            ok[idx] = m >= phys.tol
+    return ok
+
+
+class Supervisor:
+    """The proceed / hesitate / abort supervisor of SPEC 6 around any planner.
+
+    It is a :class:`~safin.types.Planner`: ``reset(batch)`` then ``sup(obs)`` every
+    step, returning a :class:`~safin.types.PlanStep` whose ``info`` holds
+    ``decision`` (int8 :class:`Decision`: 0 proceed, 1 hesitate, 2 abort) and
+    ``mode`` (int8: 1 aggressive, 0 cautious, as assessed). The step's ``command``
+    carries the exact in-step profile of the aborting rows (None when no row
+    aborts); ``ax``, ``ay`` are step means.
+
+    Args:
+        planner: Callable ``planner(obs) -> (a_x, a_y) | PlanStep`` (an inner exact
+            command is not used: its step means are held and checked). Its
+            ``reset(batch)`` is forwarded and its ``info`` kept under
+            ``"planner_<key>"``.
+        phys: Constants.
+        assess: F's assessment; :class:`AlwaysAggressive` (the unconditional
+            guarantee) when None.
+        dt: Planner step [s].
+        hesitate_a_y: Lateral limit a_ym of the hesitate rule [m/s^2];
+            ``phys.a_y_plan`` when None.
+        within_step: Also require the gaps to hold inside the step (continuous-time
+            safety, not only at the 0.1 s instants).
+    """
+
+    def __init__(
+        self,
+        planner: Callable[[Observation], Any],
+        phys: Physics,
+        assess: Assessment | Callable[[Observation], BoolB] | None = None,
+        dt: float = 0.1,
+        *,
+        hesitate_a_y: float | None = None,
+        within_step: bool = True,
+    ) -> None:
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: must be a positive finite number, got {dt!r}")
+        a_h = phys.a_y_plan if hesitate_a_y is None else float(hesitate_a_y)
+        if not (np.isfinite(a_h) and a_h > 0):
+            raise ValueError(f"hesitate_a_y: must be > 0, got {hesitate_a_y!r}")
+        self.planner = planner
+        self.phys = phys
+        self.assess: Callable[[Observation], BoolB] = (
+            AlwaysAggressive() if assess is None else assess
+        )
+        self.dt = float(dt)
+        self.hesitate_a_y = a_h
+        self.within_step = within_step
+
+    def reset(self, batch: int) -> None:
+        """Forward ``reset`` to the wrapped planner (and assessment) if they have one."""
+        for obj in (self.planner, self.assess):
+            reset = getattr(obj, "reset", None)
+            if callable(reset):
+                reset(batch)
+
+    def _plan(self, obs: Observation) -> tuple[FloatB, FloatB, dict[str, np.ndarray]]:
+        b = obs.state.batch
+        out = self.planner(obs)
+        info: dict[str, np.ndarray] = {}
+        if isinstance(out, PlanStep):
+            ax, ay = out.ax, out.ay
+            info = {f"planner_{k}": np.asarray(v) for k, v in out.info.items()}
+        else:
+            ax, ay = out
+        ax = np.broadcast_to(np.asarray(ax, dtype=np.float64), (b,))
+        ay = np.broadcast_to(np.asarray(ay, dtype=np.float64), (b,))
+        if not (np.all(np.isfinite(ax)) and np.all(np.isfinite(ay))):
+            raise ValueError("planner: returned a non-finite action")
+        return ax, ay, info
+
+    def __call__(self, obs: Observation) -> PlanStep:
+        """One supervised step (SPEC 6)."""
+        s, phys, dt = obs.state, self.phys, self.dt
+        b = s.batch
+        aggr = aggressive_mask(self.assess(obs), b)
+        ax_nn, ay_nn, info = self._plan(obs)
+        ax = ax_nn.copy()
+        ay = ay_nn.copy()
+        decision = np.zeros(b, dtype=np.int8)
+
+        ok = candidate_safe(
+            s, ax_nn, ay_nn, aggr, dt, phys, within_step=self.within_step
+        )
+        rest = np.flatnonzero(~ok)
+        command: EgoCommand | None = None
+        if rest.size:
+            sub = s.take(rest)
+            a_h = self.hesitate_a_y
+            ay_h = np.clip(-sub.vy / dt, -a_h, a_h)  # paper Eq. 'evasion'
+            ok_h = candidate_safe(
+                sub,
+                ax_nn[rest],
+                ay_h,
+                aggr[rest],
+                dt,
+                phys,
+                within_step=self.within_step,
+            )
+            hes = rest[ok_h]
+            decision[hes] = Decision.HESITATE
+            ay[hes] = ay_h[ok_h]
+            abort = rest[~ok_h]
+            if abort.size:
+                decision[abort] = Decision.ABORT
+                command = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
+        info["decision"] = decision
+        info["mode"] = aggr.astype(np.int8)
+        return PlanStep(ax=ax, ay=ay, command=command, info=info)
+
+    def _abort_command(
+        self,
+        s: TrafficState,
+        ax: FloatB,
+        ay: FloatB,
+        abort: np.ndarray,
+        aggr: BoolB,
+        ax_nn: FloatB,
+    ) -> EgoCommand:
+        """Hold (ax, ay) on every row but ``abort``, which executes its evasion.
+
+        Writes the aborting rows' step-mean accelerations into ``ax``, ``ay``.
+        """
+        phys, dt = self.phys, self.dt
+        b = s.batch
+        sub = s.take(abort)
+        res = safe_evasion(sub, aggr[abort], phys)
+        cmd_a = evasion_command(sub, res, dt, phys, ax_free=ax_nn[abort])
+        x1, vx1, y1, vy1 = integrate_command(sub.x, sub.vx, sub.y, sub.vy, cmd_a)
+        ax[abort] = (vx1 - sub.vx) / dt
+        ay[abort] = (vy1 - sub.vy) / dt
+        del x1, y1
+        kx, ky = cmd_a.ax.shape[1], cmd_a.ay.shape[1]
+        cax = np.repeat(ax[:, None], kx, axis=1)
+        ctx = np.full((b, kx), dt)
+        cay = np.repeat(ay[:, None], ky, axis=1)
+        cty = np.full((b, ky), dt)
+        cax[abort], ctx[abort] = cmd_a.ax, cmd_a.tx
+        cay[abort], cty[abort] = cmd_a.ay, cmd_a.ty
+        return EgoCommand(ax=cax, tx=ctx, ay=cay, ty=cty)
