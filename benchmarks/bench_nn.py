@@ -11,6 +11,7 @@ networks, float64 outputs) and (b) the networks alone on prepared float32 featur
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -42,6 +43,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args()
+    if args.threads is not None:  # the Observation path reads the default from here
+        os.environ["SAFIN_NN_THREADS"] = str(args.threads)
     rng = np.random.default_rng(0)
     try:
         planner = shipped_planner()

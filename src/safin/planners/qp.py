@@ -238,9 +238,13 @@ class ADMMSettings:
     """Settings of :class:`BatchADMM` (names follow OSQP's where they mean the same).
 
     Attributes:
-        rho: Step size ρ of the augmented Lagrangian, in the scaled problem.
-        rho_soft: ρ of the soft rows relative to ``rho``.
-        sigma: Proximal regularisation σ of x (0 needs P + ρAᵀA positive definite).
+        rho: Step size ρ of the augmented Lagrangian, in the scaled problem (the
+            starting ρ of every problem).
+        rho_soft: ρ of the soft rows relative to the others.
+        adaptive_rho: Adapt ρ per problem (OSQP's rule) along a cached ladder.
+        rho_levels: Rungs of the ladder on each side of ``rho``.
+        rho_step: Ratio between neighbouring rungs.
+        adaptive_rho_tolerance: ρ moves only when the estimate is this factor off.
         alpha: Over-relaxation α in (0, 2).
         eps_abs: Absolute tolerance of the residuals (OSQP's definition).
         eps_rel: Relative tolerance of the residuals.
@@ -259,7 +263,10 @@ class ADMMSettings:
 
     rho: float = 0.1
     rho_soft: float = 1.0
-    sigma: float = 0.0
+    adaptive_rho: bool = True
+    rho_levels: int = 4
+    rho_step: float = 10.0 ** 0.5
+    adaptive_rho_tolerance: float = 3.0
     alpha: float = 1.6
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
@@ -278,8 +285,12 @@ class ADMMSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be a positive number, got {v!r}")
-        if not (math.isfinite(self.sigma) and self.sigma >= 0):
-            raise ValueError(f"sigma: must be >= 0, got {self.sigma!r}")
+        if not (isinstance(self.rho_levels, int) and 0 <= self.rho_levels <= 10):
+            raise ValueError(f"rho_levels: expected an int in [0, 10], got {self.rho_levels!r}")
+        for name in ("rho_step", "adaptive_rho_tolerance"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 1):
+                raise ValueError(f"{name}: must be > 1, got {v!r}")
         if not (0 < self.alpha < 2):
             raise ValueError(f"alpha: must be in (0, 2), got {self.alpha!r}")
         if not (math.isfinite(self.eps_rel) and self.eps_rel >= 0):
@@ -358,12 +369,23 @@ def _ruiz(P: F64, A: F64, iters: int) -> tuple[F64, F64, float]:
 class BatchADMM:
     """OSQP-style ADMM over a batch of QPs sharing P and A (see the module docstring).
 
-    Construction scales the shared matrices and inverts the one linear system; every
-    :meth:`solve` then costs two (B, ·) matrix products per iteration.
+    Construction scales the shared matrices and inverts the linear system of every
+    cached step size ρ (a geometric ladder around ``settings.rho``); every
+    :meth:`solve` then costs two (B, ·) matrix products per iteration. With
+    ``adaptive_rho`` each problem moves along the ladder by OSQP's rule
+    ρ ← ρ·sqrt((r_p/‖·‖) / (r_d/‖·‖)) at every residual check, so a change of ρ never
+    needs a new factorisation; problems are grouped by ρ for the products.
+
+    The iteration (scaled problem, scaled dual u = y/ρ, σ = 0):
+    x̃ = M_ρ(−q̄ + ĀᵀR(z − u)), ζ = Āx̃, t = αζ + (1−α)z + u, z ← prox_{g/ρ}(t),
+    u ← t − z. It needs P + ρAᵀA positive definite (true when P is).
 
     Args:
         structure: The shared P, A, row blocks and soft weights.
         settings: Solver settings.
+
+    Raises:
+        ValueError: If P + ρAᵀA is not positive definite.
     """
 
     def __init__(self, structure: QPStructure, settings: ADMMSettings | None = None):
@@ -378,28 +400,41 @@ class BatchADMM:
         self.D, self.E, self.c = D, E, c
         Pb = c * D[:, None] * s.P * D[None, :]
         Ab = E[:, None] * s.A * D[None, :]
-        rho = np.full(m, float(cfg.rho))
-        rho[s.m_hinge + s.m_box :] *= cfg.rho_soft
-        self.rho = rho  # (m,) per-row ρ of the scaled problem
-        kkt = Pb + cfg.sigma * np.eye(n) + Ab.T @ (rho[:, None] * Ab)
-        M = np.linalg.inv(kkt)  # (n, n) the one factorisation of the batch
-        M = 0.5 * (M + M.T)
-        self.M = M
         self.Pb, self.Ab = Pb, Ab
         dt = np.dtype(cfg.dtype)
         self._dt = dt
-        # x̃ = c0 + w Kᵀ with w = z − u, K = M Āᵀ R ; ζ = x̃ Āᵀ.
-        self._KT = np.ascontiguousarray(
-            (M @ (Ab.T * rho[None, :])).T, dtype=dt
-        )  # (m, n)
+        base = np.ones(m)
+        base[s.m_hinge + s.m_box :] = cfg.rho_soft
+        if cfg.adaptive_rho:
+            k = cfg.rho_levels
+            scales = cfg.rho_step ** np.arange(-k, k + 1)
+        else:
+            scales = np.ones(1)
+        self.n_levels = scales.size
+        self.level0 = self.n_levels // 2
+        self.rho_scalar = cfg.rho * scales  # (L,)
+        rho = self.rho_scalar[:, None] * base[None, :]  # (L, m) per-row ρ of each level
+        self.rho = rho
+        KT, M = [], []
+        for j in range(self.n_levels):
+            kkt = Pb + Ab.T @ (rho[j][:, None] * Ab)
+            try:
+                np.linalg.cholesky(kkt)
+            except np.linalg.LinAlgError as err:
+                raise ValueError("P: P + rho·AᵀA must be positive definite") from err
+            Mj = np.linalg.inv(kkt)  # (n, n) the factorisation of level j
+            Mj = 0.5 * (Mj + Mj.T)
+            M.append(Mj)
+            KT.append(np.ascontiguousarray((Mj @ (Ab.T * rho[j][None, :])).T, dtype=dt))
+        self.M = np.stack(M)  # (L, n, n)
+        self._KT = KT  # L × (m, n): x̃ = c0 + (z − u) Kᵀ
         self._AT = np.ascontiguousarray(Ab.T, dtype=dt)  # (n, m)
-        self._MT = np.ascontiguousarray(M.T, dtype=dt)  # (n, n)
-        self._sigM = np.ascontiguousarray((cfg.sigma * M).T, dtype=dt)
-        es = E[s.m_hinge + s.m_box :]
-        rs = rho[s.m_hinge + s.m_box :]
+        ms0 = s.m_hinge + s.m_box
+        es = E[ms0:]
+        rs = rho[:, ms0:]  # (L, m_soft)
         # Soft rows in scaled units: ḡ(r̄) = c·(w1·d̄/e + ½·w2·d̄²/e²).
-        self._th_soft = (c * s.w1 / es / rs).astype(dt)  # soft-threshold w̄1/ρ
-        self._kap_soft = (rs / (rs + c * s.w2 / es**2)).astype(dt)  # ρ/(ρ + w̄2)
+        self._th_soft = (c * s.w1 / es / rs).astype(dt)  # (L, m_soft) threshold w̄1/ρ
+        self._kap_soft = (rs / (rs + c * s.w2 / es**2)).astype(dt)  # (L, m_soft)
         self._ref: OSQPReference | None = None
 
     # ------------------------------------------------------------------ helpers
@@ -414,7 +449,9 @@ class BatchADMM:
             )
         return self._ref
 
-    def _prox(self, t: Arr, lb: Arr, ub: Arr, th_h: Arr | None, out: Arr) -> None:
+    def _prox(
+        self, t: Arr, lb: Arr, ub: Arr, th_h: Arr | None, th_s: Arr, kap: Arr, out: Arr
+    ) -> None:
         """z = prox_{g/ρ}(t), row block by row block, into ``out`` (all scaled)."""
         s = self.s
         mh, mb = s.m_hinge, s.m_box
@@ -436,30 +473,9 @@ class BatchADMM:
             ts, o = t[:, sl], out[:, sl]
             np.clip(ts, lb[:, sl], ub[:, sl], out=o)  # projection p
             e = ts - o  # (B, m_soft) signed distance beyond the interval
-            th = self._th_soft
-            e -= np.clip(e, -th, th)  # soft threshold by w̄1/ρ
-            e *= self._kap_soft  # shrink by ρ/(ρ + w̄2)
+            e -= np.clip(e, -th_s, th_s)  # soft threshold by w̄1/ρ
+            e *= kap  # shrink by ρ/(ρ + w̄2)
             o += e
-
-    def _scale_in(
-        self, q: F64, l: F64, u: F64, h: F64 | None
-    ) -> tuple[Arr, Arr, Arr, Arr | None]:
-        s, D, E, c, dt = self.s, self.D, self.E, self.c, self._dt
-        qb = (c * D) * q
-        lb = (E * l).astype(dt)
-        ub = (E * u).astype(dt)
-        th_h = None
-        if s.m_hinge and h is not None:
-            eh = E[: s.m_hinge]
-            rh = self.rho[: s.m_hinge]
-            th_h = np.ascontiguousarray(
-                np.broadcast_to(
-                    c * np.asarray(h, dtype=np.float64) / eh / rh,
-                    (q.shape[0], s.m_hinge),
-                ),
-                dtype=dt,
-            )
-        return qb, lb, ub, th_h
 
     # -------------------------------------------------------------------- solve
     def solve(
@@ -480,52 +496,55 @@ class BatchADMM:
             l: (B, m) lower row bounds (−inf allowed).
             u: (B, m) upper row bounds (+inf allowed), l <= u on hard rows.
             h: (B, m_hinge) or (B, 1) hinge slopes >= 0; zero when None.
-            x0: (B, n) warm-start primal; used for z when ``z0`` is None.
+            x0: (B, n) warm-start primal; gives z = A x0 when ``z0`` is None.
             z0: (B, m) warm-start row values.
             y0: (B, m) warm-start duals.
 
         Returns:
             The :class:`QPResult`.
+
+        Raises:
+            ValueError: On inconsistent shapes.
         """
-        s, cfg, dt = self.s, self.cfg, self._dt
+        s = self.s
         B, n, m = q.shape[0], s.n, s.m
         if q.shape != (B, n) or l.shape != (B, m) or u.shape != (B, m):
             raise ValueError(
                 f"q, l, u: expected ({B}, {n}), ({B}, {m}), ({B}, {m}); "
                 f"got {q.shape}, {l.shape}, {u.shape}"
             )
-        with blas_threads(cfg.blas_threads):
+        with blas_threads(self.cfg.blas_threads):
             return self._solve(q, l, u, h, x0, z0, y0)
 
     def _solve(
-        self,
-        q: F64,
-        l: F64,
-        u: F64,
-        h: F64 | None,
-        x0: F64 | None,
-        z0: F64 | None,
-        y0: F64 | None,
+        self, q: F64, l: F64, u: F64, h: F64 | None,
+        x0: F64 | None, z0: F64 | None, y0: F64 | None,
     ) -> QPResult:
         s, cfg, dt = self.s, self.cfg, self._dt
         B, n, m = q.shape[0], s.n, s.m
+        mh = s.m_hinge
         D, E, c = self.D, self.E, self.c
-        qb, lb, ub, th_h = self._scale_in(q, l, u, h)
-        rho = self.rho.astype(dt)
-        c0 = (-(qb @ self.M.T)).astype(dt)  # (B, n) −M q̄, fixed over the iterations
-        sigma = cfg.sigma > 0
-        # Warm start in scaled units: z̄ = E z, ū = ȳ/ρ with ȳ = c·y/E.
+        # ---- scaled data of the working set (rows = problems still iterating)
+        qb = (c * D) * q  # (B, n) float64
+        lb = (E * l).astype(dt)
+        ub = (E * u).astype(dt)
+        hb = None
+        if mh and h is not None:
+            hb = np.ascontiguousarray(
+                np.broadcast_to(c * np.asarray(h, dtype=np.float64), (B, mh)) / E[:mh]
+            )  # (B, mh) scaled hinge slopes h̄
+        lev = np.full(B, self.level0, np.intp)
         if z0 is not None:
             z = (E * z0).astype(dt)
         elif x0 is not None:
             z = ((x0 / D) @ self.Ab.T).astype(dt)
         else:
             z = np.zeros((B, m), dt)
+        rho_w = self.rho[lev]  # (B, m)
         if y0 is not None:
-            uu = ((c / E / self.rho) * y0).astype(dt)
+            uu = ((c / E) * y0 / rho_w).astype(dt)
         else:
             uu = np.zeros((B, m), dt)
-        xs = (x0 / D).astype(dt) if (x0 is not None and sigma) else np.zeros((B, n), dt)
 
         out_x = np.zeros((B, n))
         out_z = np.zeros((B, m))
@@ -536,8 +555,7 @@ class BatchADMM:
         status = np.full(B, STATUS_FAILED, np.int8)
 
         idx = np.arange(B)
-        alpha = dt.type(cfg.alpha)
-        beta = dt.type(1.0 - cfg.alpha)
+        alpha, beta = dt.type(cfg.alpha), dt.type(1.0 - cfg.alpha)
         w = np.empty((B, m), dt)
         t = np.empty((B, m), dt)
         xt = np.empty((B, n), dt)
@@ -546,50 +564,53 @@ class BatchADMM:
         it = 0
         while idx.size and it < cfg.max_iter:
             nb = idx.size
+            # per-problem ρ-dependent data, grouped by level (idx is sorted by level)
+            c0 = np.empty((nb, n), dt)
+            groups: list[tuple[slice, int]] = []
+            bounds = np.flatnonzero(np.diff(lev)) + 1
+            for a_, b_ in zip(np.r_[0, bounds], np.r_[bounds, nb], strict=True):
+                j = int(lev[a_])
+                groups.append((slice(int(a_), int(b_)), j))
+                c0[a_:b_] = -(qb[a_:b_] @ self.M[j])
+            th_s, kap = self._th_soft[lev], self._kap_soft[lev]
+            th_h = None
+            if hb is not None:
+                th_h = (hb / self.rho[lev, :mh]).astype(dt)
             w_, t_, xt_, ze_, tm_ = w[:nb], t[:nb], xt[:nb], zeta[:nb], tmp[:nb]
             for _ in range(min(cfg.check_every, cfg.max_iter - it)):
                 np.subtract(z, uu, out=w_)
-                np.matmul(w_, self._KT, out=xt_)
+                for sl, j in groups:
+                    np.matmul(w_[sl], self._KT[j], out=xt_[sl])
                 xt_ += c0
-                if sigma:
-                    xt_ += xs @ self._sigM
                 np.matmul(xt_, self._AT, out=ze_)
                 # relaxation v = αζ + (1−α)z, then t = v + u
                 np.multiply(ze_, alpha, out=t_)
                 np.multiply(z, beta, out=tm_)
                 t_ += tm_
                 t_ += uu
-                self._prox(t_, lb, ub, th_h, z)
+                self._prox(t_, lb, ub, th_h, th_s, kap, z)
                 np.subtract(t_, z, out=uu)
-                if sigma:
-                    xs = alpha * xt_ + beta * xs
                 it += 1
-            # ---- residuals (unscaled, OSQP's definitions) on the active problems
+            # ---- residuals (unscaled, OSQP's definitions) on the working set
+            rho_w = self.rho[lev]
             x64 = xt_.astype(np.float64)
             ax = ze_.astype(np.float64) / E  # A x
             zz = z.astype(np.float64) / E
-            yb = uu.astype(np.float64) * self.rho  # ȳ
+            yb = uu.astype(np.float64) * rho_w  # ȳ
             pr = np.abs(ax - zz).max(axis=1)
-            px = x64 @ self.Pb.T
-            aty = yb @ self.Ab
-            dr = np.abs((px + qb[idx] + aty) / D).max(axis=1) / c
-            eps_p = cfg.eps_abs + cfg.eps_rel * np.maximum(
-                np.abs(ax).max(axis=1), np.abs(zz).max(axis=1)
-            )
-            eps_d = (
-                cfg.eps_abs
-                + cfg.eps_rel
-                * np.maximum.reduce(
-                    [
-                        np.abs(px / D).max(axis=1),
-                        np.abs(aty / D).max(axis=1),
-                        np.abs(qb[idx] / D).max(axis=1),
-                    ]
-                )
-                / c
-            )
+            px = (x64 @ self.Pb.T) / D
+            aty = (yb @ self.Ab) / D
+            qd = qb / D
+            dr = np.abs(px + qd + aty).max(axis=1) / c
+            n_p = np.maximum(np.abs(ax).max(axis=1), np.abs(zz).max(axis=1))
+            n_d = np.maximum.reduce(
+                [np.abs(px).max(axis=1), np.abs(aty).max(axis=1), np.abs(qd).max(axis=1)]
+            ) / c
+            eps_p = cfg.eps_abs + cfg.eps_rel * n_p
+            eps_d = cfg.eps_abs + cfg.eps_rel * n_d
             finite = np.isfinite(pr) & np.isfinite(dr)
-            done = ((pr <= eps_p) & (dr <= eps_d)) | ~finite | (it >= cfg.max_iter)
+            conv = finite & (pr <= eps_p) & (dr <= eps_d)
+            done = conv | ~finite | (it >= cfg.max_iter)
             if np.any(done):
                 g = idx[done]
                 out_x[g] = x64[done] * D
@@ -598,24 +619,47 @@ class BatchADMM:
                 out_pr[g] = pr[done]
                 out_dr[g] = dr[done]
                 iters[g] = it
-                ok = done & finite & (pr <= eps_p) & (dr <= eps_d)
-                status[idx[ok]] = STATUS_ADMM
-                keep = ~done
-                idx = idx[keep]
-                z, uu, c0 = z[keep], uu[keep], c0[keep]
-                lb, ub = lb[keep], ub[keep]
-                if th_h is not None:
-                    th_h = th_h[keep]
-                if sigma:
-                    xs = xs[keep]
+                status[idx[conv]] = STATUS_ADMM
+            keep = ~done
+            new_lev = lev[keep]
+            if cfg.adaptive_rho and np.any(keep):
+                # OSQP's estimate, ρ·sqrt((r_p/n_p) / (r_d/n_d)), snapped to the ladder
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    ratio = (pr[keep] / np.maximum(n_p[keep], 1e-12)) / np.maximum(
+                        dr[keep] / np.maximum(n_d[keep], 1e-12), 1e-30
+                    )
+                    rho_est = self.rho_scalar[new_lev] * np.sqrt(ratio)
+                change = (rho_est > cfg.adaptive_rho_tolerance * self.rho_scalar[new_lev]) | (
+                    rho_est < self.rho_scalar[new_lev] / cfg.adaptive_rho_tolerance
+                )
+                change &= np.isfinite(rho_est)
+                if np.any(change):
+                    j_est = np.rint(
+                        np.log(rho_est / cfg.rho) / np.log(cfg.rho_step)
+                    ) + self.level0
+                    j_est = np.clip(np.nan_to_num(j_est), 0, self.n_levels - 1).astype(np.intp)
+                    new_lev = np.where(change, j_est, new_lev)
+            if np.any(done) or not np.array_equal(new_lev, lev[keep]):
+                old_rho = self.rho[lev[keep]]
+                order = np.argsort(new_lev, kind="stable")
+                sel = np.flatnonzero(keep)[order]
+                new_lev = new_lev[order]
+                idx = idx[sel]
+                z, lb, ub, qb = z[sel], lb[sel], ub[sel], qb[sel]
+                # keep y = ρ·u when ρ changes
+                uu = (uu[sel] * (old_rho[order] / self.rho[new_lev])).astype(dt)
+                if hb is not None:
+                    hb = hb[sel]
+                lev = new_lev
         # ---- exact re-solve of the unconverged few
         bad = np.flatnonzero(status != STATUS_ADMM)
         if bad.size and cfg.osqp_fallback:
             ref = self.reference()
-            hh = None if h is None else np.broadcast_to(h, (B, max(s.m_hinge, 1)))
+            hh = None if h is None else np.broadcast_to(h, (B, max(mh, 1)))
             for b in bad:
-                hb = None if hh is None else hh[b]
-                xb, ok = ref.solve_one(q[b], l[b], u[b], hb, x0=out_x[b])
+                xb, ok = ref.solve_one(
+                    q[b], l[b], u[b], None if hh is None else hh[b], x0=out_x[b]
+                )
                 if ok:
                     out_x[b] = xb
                     out_z[b] = s.A @ xb
