@@ -2,15 +2,46 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from safin.config import Physics
 from safin.types import Planner
 
-__all__ = ["ASSESS_CHOICES", "PLANNER_CHOICES", "make_planner"]
+if TYPE_CHECKING:
+    from safin.safety.assessment import Assessment
+
+__all__ = ["ASSESS_CHOICES", "PLANNER_CHOICES", "make_assessment", "make_planner"]
 
 PLANNER_CHOICES = ("mpc", "nn", "safin", "lane-keep", "feedback")
 """Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
 ASSESS_CHOICES = ("learned", "aggressive", "oracle")
 """Assessment of F used by the SafIn supervisor."""
+
+
+def make_assessment(name: str, phys: Physics) -> Assessment:
+    """The supervisor's assessment of F called ``name`` (SPEC 3.2, 6).
+
+    ``aggressive``: F always treated as aggressive (the unconditional guarantee);
+    ``oracle``: F's true mode from the simulator; ``learned``: the shipped assessor
+    network and the paper's threshold rule with a_th = ``phys.a_th`` (uncertain counts
+    as aggressive). The learned assessment uses the wide-range assessor, trained on
+    Δp in [0, 120] m and speeds in [0, 50] m/s: the SPEC-range one (Δp in [5, 40] m,
+    speeds in [20, 40] m/s) extrapolates with errors of several m/s² at the low speeds
+    that braking leaders produce in classes 2 and 4 (README, 'Choices').
+    """
+    from safin.safety.assessment import AlwaysAggressive, Learned, Oracle
+
+    if name == "aggressive":
+        return AlwaysAggressive()
+    if name == "oracle":
+        return Oracle()
+    if name == "learned":
+        from safin.planners.neural import ASSESSOR_WIDE_FILE, shipped_assessor
+
+        return Learned(shipped_assessor(ASSESSOR_WIDE_FILE), a_th=phys.a_th)
+    raise ValueError(
+        f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {name!r}"
+    )
 
 
 def make_planner(
@@ -46,11 +77,11 @@ def make_planner(
     if name == "mpc":
         from safin.planners.mpc import MPCConfig, MPCPlanner
 
-        return MPCPlanner(phys, MPCConfig(), dt=dt)  # type: ignore[no-any-return]
+        return MPCPlanner(phys, MPCConfig(), dt=dt)
     if name == "nn":
-        from safin.planners.neural import load_shipped_planner
+        from safin.planners.neural import shipped_planner
 
-        return load_shipped_planner()  # type: ignore[no-any-return]
+        return shipped_planner()
     if name == "safin":
         from safin.planners.neural import load_shipped_planner
         from safin.safety.supervisor import Supervisor, make_assessment
@@ -61,7 +92,7 @@ def make_planner(
     if name.startswith("onnx:"):
         from safin.planners.onnx import OnnxPlanner
 
-        return OnnxPlanner(name[len("onnx:") :])  # type: ignore[no-any-return]
+        return OnnxPlanner(name[len("onnx:") :])
     raise ValueError(
         f"--planner: expected one of {', '.join(PLANNER_CHOICES)} or onnx:PATH, got {name!r}"
     )
