@@ -413,6 +413,57 @@ def _add_falsify(sub: Any) -> None:
     p.set_defaults(handler=_cmd_falsify)
 
 
+# ----------------------------------------------------------------------- check / verify
+
+
+def _cmd_check(a: argparse.Namespace) -> int:
+    from safin.experiments.check import check_file
+
+    out = _out_path(a.out)
+    r = check_file(Path(a.states), a.mode, out, a.params)
+    print(
+        f"{r['states']} states, {r['safe']} with a safe evasion ({a.mode} F); wrote {out}"
+    )
+    return 0
+
+
+def _add_check(sub: Any) -> None:
+    p = sub.add_parser("check", help="safe-evasion verdict for each logged state")
+    p.add_argument(
+        "states", metavar="STATES.csv", help="columns x,y,vx,vy,xl,vxl,xf,vxf"
+    )
+    p.add_argument("--mode", required=True, choices=("aggressive", "cautious"))
+    p.add_argument("--out", required=True, metavar="OUT.csv")
+    p.add_argument(
+        "--params",
+        default=None,
+        help="constants by name, e.g. '{\"a_y_evasion\": 1.0}'",
+    )
+    p.set_defaults(handler=_cmd_check)
+
+
+def _cmd_verify(a: argparse.Namespace) -> int:
+    from safin.experiments.check import parse_params
+    from safin.safety.verify import format_table, verify
+
+    table = verify(a.n, a.seed, parse_params(a.params))
+    print(format_table(table))
+    bad = sum(r.false_safe for r in table.rows if r.analysis == "exact")
+    return 1 if bad else 0
+
+
+def _add_verify(sub: Any) -> None:
+    p = sub.add_parser(
+        "verify", help="check the safe-evasion analysis against brute force"
+    )
+    p.add_argument(
+        "--n", type=_positive_int, default=20_000, help="random states per mode"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--params", default=None, help="constants by name (JSON object)")
+    p.set_defaults(handler=_cmd_verify)
+
+
 def register(sub: Any) -> None:
     """Add every sub-command to the ``safin`` parser."""
     _add_simulate(sub)
@@ -420,3 +471,5 @@ def register(sub: Any) -> None:
     _add_synthesize(sub)
     _add_train(sub)
     _add_falsify(sub)
+    _add_check(sub)
+    _add_verify(sub)
