@@ -18,7 +18,7 @@ def test_check_writes_verdicts(tmp_path: Path) -> None:
     st.write_text(HEADER + "0,1.0,30,0.5,15,30,-15,30\n0,2.5,30,1,6,20,-8,34\n")
     out = tmp_path / "o.csv"
     assert main(["check", str(st), "--mode", "aggressive", "--out", str(out)]) == 0
-    rows = list(csv.DictReader(out.open()))
+    rows = list(csv.DictReader(out.read_text().splitlines()))
     assert [r["safe"] for r in rows] == ["1", "0"]
     assert float(rows[0]["margin"]) > 0 > float(rows[1]["margin"])
     assert rows[1]["t2"] == ""
@@ -26,7 +26,7 @@ def test_check_writes_verdicts(tmp_path: Path) -> None:
     out2 = tmp_path / "o2.csv"
     args = ["check", str(st), "--mode", "aggressive", "--out", str(out2)]
     assert main([*args, "--params", '{"a_y_evasion": 1.0}']) == 0
-    rows2 = list(csv.DictReader(out2.open()))
+    rows2 = list(csv.DictReader(out2.read_text().splitlines()))
     assert float(rows2[0]["t_yf"]) > float(rows[0]["t_yf"])
 
 
