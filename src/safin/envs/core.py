@@ -33,7 +33,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -131,13 +131,14 @@ def lane_change_reward(
     """
     progress = (np.abs(phys.w_l - y0) - np.abs(phys.w_l - y1)) / phys.w_l
     comfort = (ax / phys.a_x_d) ** 2 + (ay / phys.a_y_plan) ** 2
-    return (
+    r: FloatB = (
         w.progress * progress
         + w.success_bonus * success
         - w.collision_penalty * failed
         - w.comfort * comfort
         - w.intervention * intervened
     )
+    return r
 
 
 def load_scenarios(scenarios: ScenarioBatch | str | Path) -> ScenarioBatch:
@@ -420,7 +421,7 @@ class LaneChangeCore:
         # Rows at different times with time-dependent drivers: advance per time.
         if isinstance(out, PlanStep):
             raise NotImplementedError("unreachable: the shield returns (ax, ay) here")
-        ax_, ay_ = out  # type: ignore[misc]
+        ax_, ay_ = cast("tuple[FloatB, FloatB]", out)
         m = np.empty((self.b, 8))
         ax, ay = np.empty(self.b), np.empty(self.b)
         for tk in np.unique(t_next):
@@ -449,7 +450,7 @@ class LaneChangeCore:
             raise ValueError("action: contains non-finite values")
         a = np.clip(a, self.low.astype(np.float64), self.high.astype(np.float64))
         s, dt, phys = self._state(), self.cfg.dt, self.phys
-        t = self.k * dt
+        t: FloatB = (self.k * dt).astype(np.float64)
         al, af = self._accels(t)
         info: dict[str, np.ndarray] = {}
         out: object = (a[:, 0], a[:, 1])
@@ -461,7 +462,8 @@ class LaneChangeCore:
             out = plan
             if self._time_dep and not np.all(t == t[0]):
                 out = (plan.ax, plan.ay)  # step means (SPEC 2.1 tolerance)
-        new, ax, ay = self._advance(out, al, af, t + dt)
+        t_next: FloatB = t + dt
+        new, ax, ay = self._advance(out, al, af, t_next)
         hit_l, hit_f = overlap(new, phys)
         collided = hit_l | hit_f
         success = ~collided & (new.y >= phys.w_l - phys.y_s)

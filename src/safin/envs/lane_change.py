@@ -68,7 +68,8 @@ def _to_physical(core: LaneChangeCore, a: np.ndarray, normalize: bool) -> np.nda
     if not normalize:
         return a
     lo, hi = core.low.astype(np.float64), core.high.astype(np.float64)
-    return lo + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (hi - lo)
+    out: np.ndarray = lo + (np.clip(a, -1.0, 1.0) + 1.0) * 0.5 * (hi - lo)
+    return out
 
 
 class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):

@@ -21,8 +21,8 @@ from safin.types import BoolB, FloatB, PlanStep
 
 __all__ = ["ASSESSMENTS", "AgentAction", "Shield", "make_assessment"]
 
-ASSESSMENTS = ("learned", "aggressive", "oracle")
-"""Names accepted by :func:`make_assessment` (as ``--assess`` of the CLI)."""
+ASSESSMENTS = ("learned", "aggressive", "oracle", "cautious")
+"""Names accepted by :func:`make_assessment`."""
 
 
 class AgentAction:
@@ -53,33 +53,14 @@ class AgentAction:
 
 
 def make_assessment(name: str, phys: Physics) -> Callable[[Observation], BoolB]:
-    """F's assessment by name: ``learned`` (shipped assessor), ``aggressive``, ``oracle``.
-
-    Uses :func:`safin.safety.supervisor.make_assessment` when the package has it.
+    """F's assessment by name (:func:`safin.safety.supervisor.make_assessment`).
 
     Raises:
         ValueError: Unknown name.
     """
-    if name not in ASSESSMENTS:
-        raise ValueError(
-            f"assess: expected one of {', '.join(ASSESSMENTS)}, got {name!r}"
-        )
-    try:
-        from safin.safety.supervisor import make_assessment as _make  # type: ignore[attr-defined]
-    except ImportError:
-        _make = None
-    if _make is not None:
-        return _make(name, phys)  # type: ignore[no-any-return]
-    from safin.safety.assessment import AlwaysAggressive, Learned, Oracle
+    from safin.safety.supervisor import make_assessment as _make
 
-    if name == "aggressive":
-        return AlwaysAggressive()
-    if name == "oracle":
-        return Oracle()
-    from safin.planners.neural import shipped_assessor
-
-    net = shipped_assessor()
-    return Learned(net, a_th=phys.a_th)
+    return _make(name, phys)
 
 
 class Shield:

@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -188,6 +187,9 @@ class LaneChangeVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 term[pending] = False
                 trunc[pending] = False
                 info["scenario_class"] = core.scenarios.cls.copy()
+                info["t"] = core.k * core.cfg.dt
+                info["_scenario_class"] = np.ones(self.num_envs, dtype=bool)
+                info["_t"] = np.ones(self.num_envs, dtype=bool)
             self._autoreset = done & ~pending
         elif mode == AutoresetMode.SAME_STEP:
             if done.any():
@@ -199,6 +201,8 @@ class LaneChangeVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                     final_info[i] = info_row(r.info, int(i))
                 core.reset_rows(rows, self.np_random)
                 obs = core.observe()
+                info["scenario_class"] = core.scenarios.cls.copy()
+                info["t"] = core.k * core.cfg.dt
                 info["final_obs"], info["_final_obs"] = final_obs, done.copy()
                 info["final_info"], info["_final_info"] = final_info, done.copy()
         else:  # DISABLED: finished rows keep stepping until reset by the caller

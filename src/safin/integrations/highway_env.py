@@ -168,12 +168,15 @@ class HighwayBridge:
     accel_range: tuple[float, float] = (-6.0, 4.0)
     steer_range: tuple[float, float] = (-math.pi / 4, math.pi / 4)
 
-    def to_highway(self, ax: float, ay: float, v: float, psi: float) -> tuple[float, float]:
+    def to_highway(
+        self, ax: float, ay: float, v: float, psi: float
+    ) -> tuple[float, float]:
         """(a_x, a_y) in the road frame → (acceleration, steering δ), unclipped.
 
         Args:
             ax: Longitudinal acceleration [m/s^2].
-            ay: Lateral acceleration in highway-env's y direction [m/s^2].
+            ay: Lateral acceleration [m/s^2], in the frame ``psi`` is measured in
+                (the mirror y → −y flips ψ and δ alike).
             v: Speed [m/s].
             psi: Heading relative to the road [rad].
         """
@@ -184,7 +187,9 @@ class HighwayBridge:
         beta = 0.5 * math.asin(min(1.0, max(-1.0, arg)))
         return a, math.atan(2.0 * math.tan(beta))
 
-    def from_highway(self, a: float, delta: float, v: float, psi: float) -> tuple[float, float]:
+    def from_highway(
+        self, a: float, delta: float, v: float, psi: float
+    ) -> tuple[float, float]:
         """(acceleration, steering δ) → (a_x, a_y) in the road frame (forward model)."""
         beta = math.atan(0.5 * math.tan(delta))
         ay = (v * v / self.length) * math.sin(2 * beta) * math.cos(psi) + a * math.cos(
@@ -205,7 +210,9 @@ class HighwayBridge:
         u = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         lo_a, hi_a = self.accel_range
         lo_d, hi_d = self.steer_range
-        return lo_a + (u[0] + 1) * 0.5 * (hi_a - lo_a), lo_d + (u[1] + 1) * 0.5 * (hi_d - lo_d)
+        return lo_a + (u[0] + 1) * 0.5 * (hi_a - lo_a), lo_d + (u[1] + 1) * 0.5 * (
+            hi_d - lo_d
+        )
 
 
 class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
@@ -226,9 +233,10 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
             normalised (acceleration, steering), mapped through the bicycle model.
         phys: Constants for the supervisor; :func:`highway_physics` of the env when
             None.
-        own_lane_guard: Cap a_x by an IDM towards the ego's leader in the original lane
-            while the ego's centre is there (not SafIn; keeps the comparison about
-            the lane change).
+        own_lane_guard: Cap a_x, before and after the supervisor, by an IDM (h_s = 5
+            m, t_g = 1.5 s, as highway-env's) towards the ego's leader in the
+            original lane while the ego's centre is there (not SafIn, which assumes
+            that lane empty; keeps the comparison about the lane change).
         insert_ego: At reset, move the ego into the middle of the traffic (highway-env
             spawns it behind every other vehicle, where a target-lane follower never
             exists).
@@ -259,14 +267,16 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
         from highway_env.envs.common.action import ContinuousAction
         from highway_env.vehicle.kinematics import Vehicle
 
-        u = env.unwrapped
+        u: Any = env.unwrapped
         at = getattr(u, "action_type", None)
         if not isinstance(at, ContinuousAction) or not (at.lateral and at.longitudinal):
             raise ValueError(
                 "env: the highway-env action must be ContinuousAction with acceleration and steering"
             )
         if action_mode not in ("safin", "highway"):
-            raise ValueError(f"action_mode: expected 'safin' or 'highway', got {action_mode!r}")
+            raise ValueError(
+                f"action_mode: expected 'safin' or 'highway', got {action_mode!r}"
+            )
         if side not in (1, -1):
             raise ValueError(f"side: expected 1 or -1, got {side!r}")
         self.dt = 1.0 / float(u.config["policy_frequency"])
@@ -275,8 +285,11 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
             accel_range=tuple(at.acceleration_range),
             steer_range=tuple(at.steering_range),
         )
+        self._veh_w = float(Vehicle.WIDTH)
         self._phys_given = phys
-        self.phys = phys or highway_physics(vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH)
+        self.phys = phys or highway_physics(
+            vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH
+        )
         self.shield_on = shield
         self.assess = assess
         self.action_mode = action_mode
@@ -297,6 +310,12 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
                 dtype=np.float32,
             )
         self._idm = IDMConfig()
+        self.guard_h_s = (
+            5.0  # [m] standstill gap of the own-lane cap (highway-env's d0 − l)
+        )
+        self.guard_t_g = (
+            1.5  # [s] time gap of the own-lane cap (highway-env's TIME_WANTED)
+        )
         self._t = 0.0
         self._lanes: tuple[Any, Any] | None = None
 
@@ -305,7 +324,7 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         """Reset highway-env, place the ego, and pick the target lane."""
         obs, info = self.env.reset(**kwargs)
-        u = self.env.unwrapped
+        u: Any = self.env.unwrapped
         if self.insert_ego:
             self._insert_ego(u)
             obs = u.observation_type.observe()
@@ -361,11 +380,16 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
         lo = self._lanes[0]
         s, r = lo.local_coordinates(v.position)
         psi = v.heading - lo.heading_at(s)
-        return s, self._sign * r, v.speed * math.cos(psi), self._sign * v.speed * math.sin(psi)
+        return (
+            s,
+            self._sign * r,
+            v.speed * math.cos(psi),
+            self._sign * v.speed * math.sin(psi),
+        )
 
     def _measure(self) -> tuple[TrafficState, float, float, Any, Any]:
-        """safin state (B = 1), a_l, a_f, and the L and F vehicles (or None)."""
-        u = self.env.unwrapped
+        """Safin state (B = 1), a_l, a_f, and the L and F vehicles (or None)."""
+        u: Any = self.env.unwrapped
         ego = u.vehicle
         x, y, vx, vy = self._coords(ego)
         front, rear = u.road.neighbour_vehicles(ego, self._target_index)
@@ -380,13 +404,20 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
         else:
             xf, vxf, af = x - _FAR, vx, 0.0
         state = TrafficState.from_arrays(
-            x=x, y=y, vx=max(vx, 0.0), vy=vy, xl=xl, vxl=max(vxl, 0.0), xf=xf, vxf=max(vxf, 0.0)
+            x=x,
+            y=y,
+            vx=max(vx, 0.0),
+            vy=vy,
+            xl=xl,
+            vxl=max(vxl, 0.0),
+            xf=xf,
+            vxf=max(vxf, 0.0),
         )
         return state, al, af, front, rear
 
     def _own_lane_cap(self, state: TrafficState) -> float:
         """IDM acceleration towards the ego's leader in the original lane [m/s^2]."""
-        u = self.env.unwrapped
+        u: Any = self.env.unwrapped
         front, _ = u.road.neighbour_vehicles(u.vehicle, self._orig_index)
         if front is None:
             return math.inf
@@ -398,8 +429,8 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
             np.array([v]),
             np.array([vo]),
             np.array([max(v, vo) + 5.0]),
-            np.array([2.0]),
-            np.array([1.0]),
+            np.array([self.guard_h_s]),
+            np.array([self.guard_t_g]),
             self._idm,
         )
         return float(a[0])
@@ -408,7 +439,7 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
 
     def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """Filter the action through the supervisor and step highway-env."""
-        u = self.env.unwrapped
+        u: Any = self.env.unwrapped
         ego = u.vehicle
         state, al, af, front, rear = self._measure()
         psi = float(math.atan2(state.vy[0], max(state.vx[0], 1e-9)))  # safin frame
@@ -423,8 +454,9 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
             ax = float(np.clip(a[0], -self.phys.a_x_d, self.phys.a_x_a))
             ay = float(np.clip(a[1], -self.phys.a_y_evasion, self.phys.a_y_evasion))
         agent = (ax, ay)
-        if self.own_lane_guard and float(state.y[0]) < self._w_l / 2:
-            ax = min(ax, self._own_lane_cap(state))
+        in_own_lane = self.own_lane_guard and float(state.y[0]) < self._w_l / 2
+        cap = self._own_lane_cap(state) if in_own_lane else math.inf
+        ax = min(ax, cap)
         extra: dict[str, Any] = {}
         if self._shield is not None:
             obs = Observation(
@@ -438,6 +470,10 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
             ax, ay = float(plan.ax[0]), float(plan.ay[0])
             extra["decision"] = int(plan.info["decision"][0])
             extra["mode"] = int(plan.info["mode"][0])
+            # The abort's "+A until t_2" assumes an empty original lane (SPEC 1):
+            # the own-lane cap keeps priority there (it only brakes harder, which
+            # keeps the gap to L and may cost gap to F: a documented trade-off).
+            ax = min(ax, cap)
         acc, delta = self.bridge.to_highway(ax, ay, v, psi)
         native = self.bridge.normalize(acc, self._sign * delta)
         obs_, reward, terminated, truncated, info = self.env.step(native)
@@ -448,7 +484,9 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
         if crashed:
             hit = [w for w in (front, rear) if w is not None and w.crashed]
             kind = "target" if hit else "other"
-        success = not crashed and float(new.y[0]) >= self._w_l - (self._w_l - 2.0) / 2
+        success = (
+            not crashed and float(new.y[0]) >= self._w_l - (self._w_l - self._veh_w) / 2
+        )
         if success and self.terminate_on_success:
             terminated = True
         info = dict(info)

@@ -1,0 +1,127 @@
+"""Collision rate of lane-changing agents on highway-env, with and without SafIn.
+
+Real highway-env traffic (IDM / MOBIL vehicles, kinematic bicycles, two lanes). The
+ego is put in the middle of the traffic and told to change into the adjacent lane;
+each episode ends at a crash, when the ego is entirely in the target lane, or after
+``--duration`` seconds. Agents (both act in safin's (a_x, a_y) frame):
+
+* ``aggressive``: a traffic-blind, time-optimal lane change (bang-bang a_y at 1 m/s²
+  towards the target lane centre) while matching the target-lane leader's speed;
+* ``random``: a_x ~ U[−3, 3], a_y ~ U[−1, 2] m/s², independently every step.
+
+Usage::
+
+    python examples/highway_shield.py --episodes 300 --agent aggressive random
+
+Both arms use the same seeds (same traffic at reset) and the same own-lane guard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Any
+
+import numpy as np
+
+from safin.integrations.highway_env import SafinHighwayShield, make_highway_env
+
+
+def agent_action(
+    kind: str, info: dict[str, Any], w_l: float, rng: np.random.Generator
+) -> np.ndarray:
+    """The agent's (a_x, a_y) [m/s^2] from the safin state in ``info``."""
+    _x, y, vx, vy, _xl, vxl, _xf, _vxf = info["safin_state"]
+    if kind == "random":
+        return np.array([rng.uniform(-3.0, 3.0), rng.uniform(-1.0, 2.0)])
+    a = 1.0
+    rem = w_l - y
+    stop = vy * abs(vy) / (2 * a)
+    ay = a if rem - stop > 1e-3 else -a
+    return np.array([np.clip(0.5 * (vxl - vx), -3.0, 3.0), ay])
+
+
+def run_arm(
+    agent: str, shield: bool, episodes: int, seed: int, density: float, duration: float
+) -> dict[str, Any]:
+    """Run ``episodes`` episodes; return the counts."""
+    env = SafinHighwayShield(
+        make_highway_env(density=density, duration=duration), shield=shield
+    )
+    rng = np.random.default_rng(seed)
+    c = {
+        "episodes": 0,
+        "crashed": 0,
+        "crash_target": 0,
+        "crash_other": 0,
+        "success": 0,
+        "steps": 0,
+        "hesitate": 0,
+        "abort": 0,
+    }
+    t0 = time.perf_counter()
+    for ep in range(episodes):
+        _, info = env.reset(seed=seed + ep)
+        while True:
+            a = agent_action(agent, info, env.phys.w_l, rng)
+            _, _, term, trunc, info = env.step(a)
+            c["steps"] += 1
+            c["hesitate"] += info.get("decision", 0) == 1
+            c["abort"] += info.get("decision", 0) == 2
+            if term or trunc:
+                break
+        c["episodes"] += 1
+        c["crashed"] += bool(info["crashed"])
+        c["crash_target"] += info["crash_kind"] == "target"
+        c["crash_other"] += info["crash_kind"] == "other"
+        c["success"] += bool(info["success"])
+    c["wall_s"] = time.perf_counter() - t0
+    env.close()
+    return c
+
+
+def main() -> None:
+    """Run the comparison and print a table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=300)
+    ap.add_argument(
+        "--agent",
+        nargs="+",
+        default=["aggressive", "random"],
+        choices=["aggressive", "random"],
+    )
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--density", type=float, default=2.0)
+    ap.add_argument("--duration", type=float, default=8.0)
+    ap.add_argument("--json", default=None, help="also write the results here")
+    args = ap.parse_args()
+    rows = []
+    for agent in args.agent:
+        for shield in (False, True):
+            c = run_arm(
+                agent, shield, args.episodes, args.seed, args.density, args.duration
+            )
+            c.update(agent=agent, shield=shield)
+            rows.append(c)
+            print(json.dumps(c), flush=True)
+    print()
+    print(
+        "| agent | shield | episodes | collisions | with target-lane L/F | other | success | hesitate / abort steps | wall [s] |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for c in rows:
+        n = c["episodes"]
+        print(
+            f"| {c['agent']} | {'SafIn' if c['shield'] else 'none'} | {n} | "
+            f"{c['crashed']} ({100 * c['crashed'] / n:.1f} %) | {c['crash_target']} | "
+            f"{c['crash_other']} | {c['success']} ({100 * c['success'] / n:.1f} %) | "
+            f"{c['hesitate']} / {c['abort']} of {c['steps']} | {c['wall_s']:.0f} |"
+        )
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(rows, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
