@@ -12,7 +12,7 @@ if TYPE_CHECKING:
 
 __all__ = ["ASSESS_CHOICES", "PLANNER_CHOICES", "make_assessment", "make_planner"]
 
-PLANNER_CHOICES = ("mpc", "nn", "safin", "lane-keep", "feedback")
+PLANNER_CHOICES = ("mpc", "mpc-wait", "nn", "safin", "lane-keep", "feedback")
 """Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
 ASSESS_CHOICES = ("learned", "aggressive", "oracle")
 """Assessment of F used by the SafIn supervisor."""
@@ -74,10 +74,14 @@ def make_planner(
         from safin.planners.basic import FeedbackLaneChange
 
         return FeedbackLaneChange(phys)
-    if name == "mpc":
+    if name in ("mpc", "mpc-wait"):
         from safin.planners.mpc import MPCConfig, MPCPlanner
 
-        return MPCPlanner(phys, MPCConfig(), dt=dt)
+        # 'mpc' is the paper's baseline: it always attempts the lane change, so that
+        # success + collision = 100 % (SPEC 7). 'mpc-wait' also decides whether the gap
+        # is reachable and otherwise waits at the edge of its own lane.
+        decision = "always" if name == "mpc" else "feasible"
+        return MPCPlanner(phys, MPCConfig(lane_decision=decision), dt=dt)
     if name == "nn":
         from safin.planners.neural import shipped_planner
 

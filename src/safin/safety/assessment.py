@@ -30,6 +30,7 @@ __all__ = [
     "Assessment",
     "Learned",
     "Oracle",
+    "Predictor",
     "classify",
     "follower_features",
 ]
@@ -111,7 +112,7 @@ class Oracle:
 
     def __call__(self, obs: Observation) -> BoolB:
         """True unless F is known to be a cautious IDM driver."""
-        return np.asarray(obs.f_mode) != CAUTIOUS
+        return np.asarray(np.asarray(obs.f_mode) != CAUTIOUS, dtype=bool)
 
 
 Predictor = Callable[[FloatB], "FloatB | tuple[FloatB, FloatB]"]

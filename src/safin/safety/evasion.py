@@ -24,6 +24,12 @@ ends inside the step, the continuation sits exactly on p_m + tol, and without ε
 ~1e-15 m of rounding could reject it (SPEC 9: "a state sat on the boundary at
 −2.8e-14"). Every accepted evasion keeps its gaps >= p_m + 0.999 tol > p_m.
 
+Also here: executing the evasion exactly (:func:`evasion_state`,
+:func:`evasion_command`; the executed lateral profile ends :data:`LATERAL_MARGIN`
+below y_s), the worst-case one-step prediction and the in-step gap check used by the
+supervisor (:func:`predict_worst`, :func:`step_min_gap`, :func:`step_check_needed`),
+and a robustness measure (:func:`robust_margin`).
+
 Everything here is numpy only, vectorized over a batch (B,), pure. Batches of at most
 :data:`SCALAR_BATCH_MAX` rows take a scalar path (:func:`safe_evasion_fast_scalar`, the
 same closed form on Python floats), which is much faster than numpy on tiny arrays.
@@ -32,15 +38,14 @@ same closed form on Python floats), which is much faster than numpy on tiny arra
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntFlag
 
 import numpy as np
 
 from safin.config import Physics
-from safin.sim.state import TrafficState
 from safin.sim.dynamics import integrate, integrate_clipped
+from safin.sim.state import TrafficState
 from safin.types import BoolB, EgoCommand, FloatB
 
 __all__ = [
@@ -48,11 +53,12 @@ __all__ = [
     "ROUNDING_SLACK",
     "SCALAR_BATCH_MAX",
     "EvasionResult",
-    "accept_level",
     "Violation",
+    "accept_level",
     "aggressive_mask",
     "ego_evasion_position",
     "evasion_command",
+    "evasion_gaps",
     "evasion_state",
     "executed_t1",
     "follower_min_gap",
@@ -60,8 +66,9 @@ __all__ = [
     "lateral_end_time",
     "lateral_times",
     "leader_min_gap",
-    "predict_worst",
     "leader_worst_position",
+    "predict_worst",
+    "robust_margin",
     "safe_evasion",
     "safe_evasion_fast_scalar",
     "safe_evasion_vectorized",
@@ -120,8 +127,12 @@ class EvasionResult:
             [t_in, t_yf] [m]: >= 0.999 tol where safe (the L gap of an L-limited
             evasion is tol, as t_2 aims it at p_m + tol), smaller where unsafe
             (negative unless the state misses only by the tolerance); +inf where
-            ``t_yf == 0``.
+            ``t_yf == 0``. It is min(margin_leader, margin_follower). For how far
+            a state is from unsafe, use :func:`robust_margin`.
         reason: :class:`Violation` bit flags (uint8); 0 where safe.
+        margin_leader: The L part of ``margin`` [m] (tol where t_2 is limited by
+            L, as t_2 aims the L gap at p_m + tol).
+        margin_follower: The F part of ``margin`` [m].
     """
 
     safe: BoolB
@@ -132,6 +143,8 @@ class EvasionResult:
     t2_best: FloatB
     margin: FloatB
     reason: np.ndarray
+    margin_leader: FloatB
+    margin_follower: FloatB
 
     @property
     def batch(self) -> int:
@@ -149,6 +162,8 @@ class EvasionResult:
             self.t2_best[idx],
             self.margin[idx],
             self.reason[idx],
+            self.margin_leader[idx],
+            self.margin_follower[idx],
         )
 
 
@@ -337,7 +352,7 @@ def _exit_root(c0: FloatB, c1: FloatB, c2: float, c1_nonpositive: bool) -> Float
     if c1_nonpositive:
         # √Δ − c1 = 0 only where c1 = 0 and c0 c2 >= 0; the guard keeps it finite.
         return np.asarray(2.0 * c0 / np.maximum(sq - c1, 1e-300), dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(all="ignore"):
         r = np.where(c1 < 0.0, 2.0 * c0 / (sq - c1), (-c1 - sq) / (2.0 * c2))
     return np.asarray(r, dtype=np.float64)
 
@@ -350,15 +365,14 @@ def t2_star(
     U(t_2) = min over [t_lo, t_yf] of g_L is non-increasing in t_2 (accelerating
     longer puts the ego further ahead at every time), so the safe t_2 form [0, t_2*]
     with t_2* = inf{t_2 : U(t_2) < p_m + tol}. With the reduction of SPEC 5.3,
-    U = min(g_L(t_lo), g_L(t_c)) and {U < m} is the union of the exits of five
+    U = min(g_L(t_lo), g_L(t_c)) and {U < m} is the union of the exits of the
     quadratic pieces in t_2 (k = 1 + A/D, τ(t) = (t − v/D)/k the t_2 at which the
-    ego stops at time t, t_Ls = v_l/D, m = p_m + tol):
+    ego stops at time t, m = p_m + tol):
 
+    * the current gap p_l − p − m where t_lo = 0;
     * S0, ego stopped before t_lo (t_2 <= τ(t_lo)): p_L(t_lo) − p_stop(t_2);
-    * Mlo, ego moving at t_lo (τ(t_lo) <= t_2 <= t_lo):
+    * Mlo, ego moving at t_lo > 0 (τ(t_lo) <= t_2 <= t_lo):
       p_L(t_lo) − p_brake(t_lo) − (A+D) t_2 (t_lo − t_2/2);
-    * (iii) ego stops in the window while L still moves:
-      G0 + k (v_l − 2v) t_2 − (k/2)(D + 2A) t_2², G0 = p_l − p − m + v(v_l − v)/D;
     * (ii) ego stops in the window after L stopped: p_l + v_l²/(2D) − p_stop(t_2)
       (the paper's −C_2 regime);
     * (i) ego still moving at t_yf (t_2 >= τ(t_yf)):
@@ -368,6 +382,13 @@ def t2_star(
     p + v t − D t²/2. On its t_2-interval each piece is concave or convex decreasing,
     so its first drop below m is one root of a quadratic (SPEC 5.4's closed forms,
     generalised to t_lo > 0). No bisection is needed.
+
+    SPEC 5.4's regime (iii), the ego stopping in the window while L still moves
+    (G0 + k (v_l − 2v) t_2 − (k/2)(D + 2A) t_2² = 0), never binds and is not
+    evaluated: there g_L' = v_L − v_E is non-increasing up to the ego's stop and
+    still v_L > 0 at it, so g_L increases on [t_lo, t_Es] and g_L(t_Es) > g_L(t_lo),
+    the piece above that always drops first. (What makes the paper's C_2 optimistic
+    there is the gap at the *start* of the window, which this keeps.)
 
     Args:
         state: (B,) states.
@@ -386,103 +407,102 @@ def t2_star(
     slack = phys.tol * ROUNDING_SLACK
     k = 1.0 + a / d
     ad = a + d
-    p, v, pl, vl = s.x, s.vx, s.xl, s.vxl
-    b = p.shape[0]
-    t_es0 = v / d  # (B,) stop time when braking at once [s]
-    t_ls = vl / d  # (B,) L's stop time [s]
-    tau_lo = (t_lo - t_es0) / k  # (B,) t_2 at which the ego stops at t_lo
-    tau_yf = (t_yf - t_es0) / k  # (B,) t_2 at which the ego stops at t_yf
+    b = s.batch
 
-    r = np.full(b, _INF)  # (B,) first t_2 at which U < m
-    fail0 = np.zeros(b, dtype=bool)  # (B,) U(0) < m − ε
+    # r: first t_2 at which U < m; fail0: U(0) < m − ε. Start with the current gap,
+    # the whole of g_L(t_lo) where t_lo = 0 (piece Mlo degenerates to it).
+    q0 = s.xl - s.x - m  # (B,)
+    below0 = (q0 < 0.0) & (t_lo <= 0.0)
+    r = np.where(below0, 0.0, _INF)  # (B,)
+    fail0 = below0 & (q0 < -slack)  # (B,)
 
     def piece(
+        rows: np.ndarray | slice,
         lo: FloatB,
         hi: FloatB,
-        coef: Callable[[np.ndarray | slice], tuple[FloatB, FloatB]],
+        c0: FloatB,
+        c1: FloatB,
         c2: float,
         c1_nonpositive: bool,
     ) -> None:
-        # One quadratic piece c0 + c1 t_2 + c2 t_2² (gap − m) on [lo, hi]: record
-        # its first drop below 0 (lo if it starts below, else the exit root).
-        valid = lo <= hi
-        nv = int(np.count_nonzero(valid))
-        if nv == 0:
-            return
-        sel: np.ndarray | slice = np.flatnonzero(valid) if 4 * nv < b else slice(None)
-        lo_s, hi_s = lo[sel], hi[sel]
-        c0, c1 = coef(sel)
-        q_lo = c0 + lo_s * (c1 + lo_s * c2)
-        q_hi = c0 + hi_s * (c1 + hi_s * c2)
+        # One quadratic piece c0 + c1 t_2 + c2 t_2² (gap − m) on [lo, hi] of the given
+        # rows: record its first drop below 0 (lo if it starts below, else the exit
+        # root). Concave, or convex and decreasing, on [lo, hi]: one exit at most.
+        q_lo = c0 + lo * (c1 + lo * c2)
+        q_hi = c0 + hi * (c1 + hi * c2)
         below_lo = q_lo < 0.0
-        drops = (below_lo | (q_hi < 0.0)) & valid[sel]
+        drops = (below_lo | (q_hi < 0.0)) & (lo <= hi)
         if not np.any(drops):
             return
         root = _exit_root(c0, c1, c2, c1_nonpositive)
-        first = np.where(below_lo, lo_s, np.clip(root, lo_s, hi_s))
-        r[sel] = np.minimum(r[sel], np.where(drops, first, _INF))
-        fail0[sel] |= drops & below_lo & (lo_s <= 0.0) & (q_lo < -slack)
+        first = np.where(below_lo, lo, np.clip(root, lo, hi))
+        r[rows] = np.minimum(r[rows], np.where(drops, first, _INF))
+        fail0[rows] |= drops & below_lo & (lo <= 0.0) & (q_lo < -slack)
 
-    def p_l(t: FloatB, sel: np.ndarray | slice) -> FloatB:
-        return leader_worst_position(pl[sel], vl[sel], t[sel], phys)
+    def rows_where(mask: BoolB) -> np.ndarray | slice | None:
+        n = int(np.count_nonzero(mask))
+        if n == 0:
+            return None
+        return slice(None) if n == b else np.flatnonzero(mask)
 
-    def stop_shift(sel: np.ndarray | slice) -> FloatB:
-        # Ego stop position when braking at once, p + v²/(2D).
-        return np.asarray(p[sel] + v[sel] * v[sel] / (2.0 * d), dtype=np.float64)
-
-    def brake_at(t: FloatB, sel: np.ndarray | slice) -> FloatB:
-        # Ego position at t when braking at once, unclipped: p + v t − D t²/2.
-        ts = t[sel]
-        return np.asarray(p[sel] + ts * (v[sel] - 0.5 * d * ts), dtype=np.float64)
-
-    zero = np.zeros(b)
-    lo_m = np.maximum(tau_lo, 0.0)
-    # S0: the ego stops before t_lo.
+    p, v, pl, vl = s.x, s.vx, s.xl, s.vxl
+    # (i): the ego is still moving at t_yf (all rows).
+    t_es0 = v / d  # (B,) stop time when braking at once [s]
+    tau_yf = (t_yf - t_es0) / k  # (B,) t_2 at which the ego stops exactly at t_yf
     piece(
-        zero,
-        np.minimum(tau_lo, t_yf),
-        lambda i: (p_l(t_lo, i) - stop_shift(i) - m, -k * v[i]),
-        -0.5 * k * a,
-        True,
-    )
-    # Mlo: the ego is still moving at t_lo (also the current gap when t_lo = 0).
-    piece(
-        lo_m,
-        t_lo,
-        lambda i: (p_l(t_lo, i) - brake_at(t_lo, i) - m, -ad * t_lo[i]),
-        0.5 * ad,
-        True,
-    )
-    # (iii): the ego stops in the window while L is still moving.
-    piece(
-        lo_m,
-        np.minimum((np.minimum(t_ls, t_yf) - t_es0) / k, t_yf),
-        lambda i: (
-            pl[i] - p[i] - m + v[i] * (vl[i] - v[i]) / d,
-            k * (vl[i] - 2.0 * v[i]),
-        ),
-        -0.5 * k * (d + 2.0 * a),
-        False,
-    )
-    # (ii): the ego stops in the window after L has stopped.
-    piece(
-        np.maximum((np.maximum(t_lo, t_ls) - t_es0) / k, 0.0),
-        np.minimum(tau_yf, t_yf),
-        lambda i: (
-            pl[i] + vl[i] * vl[i] / (2.0 * d) - stop_shift(i) - m,
-            -k * v[i],
-        ),
-        -0.5 * k * a,
-        True,
-    )
-    # (i): the ego is still moving at t_yf.
-    piece(
+        slice(None),
         np.maximum(tau_yf, 0.0),
         t_yf,
-        lambda i: (p_l(t_yf, i) - brake_at(t_yf, i) - m, -ad * t_yf[i]),
+        leader_worst_position(pl, vl, t_yf, phys)
+        - (p + t_yf * (v - 0.5 * d * t_yf))
+        - m,
+        -ad * t_yf,
         0.5 * ad,
         True,
     )
+    # Mlo: the ego is still moving at t_lo > 0 (entering rows).
+    ent = rows_where(t_lo > 0.0)
+    if ent is not None:
+        pe, ve, tl = p[ent], v[ent], t_lo[ent]
+        piece(
+            ent,
+            np.maximum((tl - ve / d) / k, 0.0),
+            tl,
+            leader_worst_position(pl[ent], vl[ent], tl, phys)
+            - (pe + tl * (ve - 0.5 * d * tl))
+            - m,
+            -ad * tl,
+            0.5 * ad,
+            True,
+        )
+    # S0, (ii): the ego can stop inside the window (v/D <= t_yf).
+    stp = rows_where(t_es0 <= t_yf)
+    if stp is not None:
+        ps, vs, pls, vls = p[stp], v[stp], pl[stp], vl[stp]
+        tl, ty, te0 = t_lo[stp], t_yf[stp], t_es0[stp]
+        tls = vls / d  # L's stop time [s]
+        tau_lo = (tl - te0) / k
+        shift = ps + vs * vs / (2.0 * d)  # ego stop position when braking at once
+        # S0: the ego stops before t_lo.
+        piece(
+            stp,
+            np.zeros_like(ps),
+            np.minimum(tau_lo, ty),
+            leader_worst_position(pls, vls, tl, phys) - shift - m,
+            -k * vs,
+            -0.5 * k * a,
+            True,
+        )
+        # (ii): the ego stops in the window after L has stopped.
+        piece(
+            stp,
+            np.maximum((np.maximum(tl, tls) - te0) / k, 0.0),
+            np.minimum((ty - te0) / k, ty),
+            pls + vls * vls / (2.0 * d) - shift - m,
+            -k * vs,
+            -0.5 * k * a,
+            True,
+        )
     return np.minimum(r, t_yf), ~fail0
 
 
@@ -548,7 +568,7 @@ def follower_min_gap(
         return gap(in_window(t_min))
     t_es = t2 + (s.vx + a * t2) / d
     cands = [t_lo, t_yf, t2, t_es, t_fs, t_star]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(all="ignore"):
         cands.append((s.vxf - s.vx - (a + d) * t2) / (df - d))
     g = np.full(s.x.shape, _INF)
     for t in cands:
@@ -558,6 +578,82 @@ def follower_min_gap(
 
 
 # ----------------------------------------------------------------- the test (SPEC 5.7)
+
+
+def evasion_gaps(
+    state: TrafficState,
+    t_lo: FloatB,
+    t_yf: FloatB,
+    t2: FloatB,
+    aggressive: BoolB,
+    phys: Physics,
+) -> tuple[FloatB, FloatB]:
+    """(:func:`leader_min_gap`, :func:`follower_min_gap`) in one pass (SPEC 5.3-5.6).
+
+    The same reductions, sharing the ego positions between the two constraints and
+    handling a batch of mixed F modes without gathering rows; the general-limit
+    cases (a_{x,f,a} < A or a_{x,f,d} != D) fall back to :func:`follower_min_gap`.
+
+    Args:
+        state: (B,) states.
+        t_lo: (B,) start of the window [s].
+        t_yf: (B,) end of the window [s].
+        t2: (B,) end of the +A phase [s].
+        aggressive: (B,) F modes.
+        phys: Constants.
+
+    Returns:
+        (g_l, g_f): smallest L and F centre gaps over the window, each (B,) [m].
+    """
+    s = state
+    a, d = phys.a_x_a, phys.a_x_d
+    any_aggr = bool(aggressive.any())
+    all_aggr = bool(aggressive.all())
+    if (any_aggr and phys.a_x_f_a < a) or (not all_aggr and phys.a_x_f_d != d):
+        g_l = leader_min_gap(s, t_lo, t_yf, t2, phys)
+        g_f = np.empty_like(g_l)
+        for mode in (True, False):
+            rows = aggressive if mode else ~aggressive
+            if rows.all():
+                g_f = follower_min_gap(s, t_lo, t_yf, t2, mode, phys)
+            elif rows.any():
+                j = np.flatnonzero(rows)
+                g_f[j] = follower_min_gap(
+                    s.take(j), t_lo[j], t_yf[j], t2[j], mode, phys
+                )
+        return g_l, g_f
+
+    def p_e(t: FloatB) -> FloatB:
+        return ego_evasion_position(s.x, s.vx, t, t2, phys)
+
+    entering = bool(np.any(t_lo > 0.0))
+    pe_lo = p_e(t_lo) if entering else s.x
+    pl_lo = leader_worst_position(s.xl, s.vxl, t_lo, phys) if entering else s.xl
+    t_es = t2 + (s.vx + a * t2) / d
+    t_c = np.clip(t_es, t_lo, t_yf)
+    pe_c = p_e(t_c)
+    g_l = np.minimum(
+        pl_lo - pe_lo, leader_worst_position(s.xl, s.vxl, t_c, phys) - pe_c
+    )
+    g_a: FloatB | None = None
+    if any_aggr:
+        # Aggressive (a_{x,f,a} >= A): concave gap, minimum at t_lo or t_yf.
+        pe_yf = pe_c if bool(np.all(t_es >= t_yf)) else p_e(t_yf)
+        g_a = np.minimum(
+            pe_lo - follower_worst_position(s.xf, s.vxf, t_lo, True, phys),
+            pe_yf - follower_worst_position(s.xf, s.vxf, t_yf, True, phys),
+        )
+        if all_aggr:
+            return g_l, g_a
+    # Cautious (a_{x,f,d} = D): unimodal gap, minimum at the clipped t_min.
+    df = phys.a_x_f_d
+    t_star = (s.vxf - s.vx) / (a + df)
+    t_min = np.where(s.vx >= s.vxf, 0.0, np.where(t_star <= t2, t_star, s.vxf / df))
+    t_m = np.minimum(np.maximum(t_min, t_lo), t_yf)
+    g_c = p_e(t_m) - follower_worst_position(s.xf, s.vxf, t_m, False, phys)
+    if g_a is None:
+        return g_l, g_c
+    return g_l, np.where(aggressive, g_a, g_c)
 
 
 def aggressive_mask(aggressive: BoolB | bool | np.ndarray, batch: int) -> BoolB:
@@ -604,8 +700,8 @@ def safe_evasion_vectorized(
 ) -> EvasionResult:
     """:func:`safe_evasion` without the small-batch scalar path (always numpy).
 
-    Only the rows with t_yf > 0 are analysed (compacted when they are few enough for
-    the gather to pay off); F's two worst cases are evaluated on their own rows.
+    Only the rows with t_yf > 0 matter (they are gathered when they are few enough
+    for that to pay off); the gaps come from :func:`evasion_gaps`.
     """
     s = state
     b = s.batch
@@ -615,10 +711,11 @@ def safe_evasion_vectorized(
     n_act = int(np.count_nonzero(active))
     safe = np.ones(b, dtype=bool)
     t2b = np.zeros(b)
-    margin = np.full(b, _INF)
+    margin_l = np.full(b, _INF)
+    margin_f = np.full(b, _INF)
     reason = np.zeros(b, dtype=np.uint8)
     if n_act:
-        if 5 * n_act < 4 * b:
+        if 2 * n_act < b:
             sel: np.ndarray | slice = np.flatnonzero(active)
             sub = s.take(sel)
         else:
@@ -626,26 +723,22 @@ def safe_evasion_vectorized(
         lo, hi, ag = t_in[sel], t_yf[sel], aggr[sel]
         t2s, feasible = t2_star(sub, lo, hi, phys)
         t2_sub = np.where(feasible, t2s, 0.0)
-        g_f = np.empty_like(t2_sub)
-        for mode in (True, False):
-            rows = ag if mode else ~ag
-            nr = int(np.count_nonzero(rows))
-            if nr == rows.shape[0]:
-                g_f = follower_min_gap(sub, lo, hi, t2_sub, mode, phys)
-            elif nr:
-                j = np.flatnonzero(rows)
-                g_f[j] = follower_min_gap(sub.take(j), lo[j], hi[j], t2_sub[j], mode, phys)
-        g_l = leader_min_gap(sub, lo, hi, t2_sub, phys)
+        g_l, g_f = evasion_gaps(sub, lo, hi, t2_sub, ag, phys)
         f_ok = g_f >= accept_level(phys)
-        ok = feasible & f_ok
-        if isinstance(sel, slice):
-            ok &= active
-        safe[sel] = ok | ~active[sel]
-        t2b[sel] = np.where(active[sel], t2_sub, 0.0)
-        margin[sel] = np.where(active[sel], np.minimum(g_l, g_f) - phys.p_m, _INF)
         code = (~feasible).astype(np.uint8) * np.uint8(Violation.LEADER)
         code |= (~f_ok).astype(np.uint8) * np.uint8(Violation.FOLLOWER)
-        reason[sel] = np.where(active[sel], code, np.uint8(0))
+        if isinstance(sel, slice) and n_act < b:  # inactive rows inside: mask them
+            safe = (feasible & f_ok) | ~active
+            t2b = np.where(active, t2_sub, 0.0)
+            margin_l = np.where(active, g_l - phys.p_m, _INF)
+            margin_f = np.where(active, g_f - phys.p_m, _INF)
+            reason = np.where(active, code, np.uint8(0)).astype(np.uint8)
+        else:
+            safe[sel] = feasible & f_ok
+            t2b[sel] = t2_sub
+            margin_l[sel] = g_l - phys.p_m
+            margin_f[sel] = g_f - phys.p_m
+            reason[sel] = code
     return EvasionResult(
         safe=safe,
         t1=t1,
@@ -653,9 +746,58 @@ def safe_evasion_vectorized(
         t_in=t_in,
         t2=np.where(safe, t2b, np.nan),
         t2_best=t2b,
-        margin=margin,
+        margin=np.minimum(margin_l, margin_f),
         reason=reason,
+        margin_leader=margin_l,
+        margin_follower=margin_f,
     )
+
+
+def robust_margin(
+    state: TrafficState,
+    aggressive: BoolB | bool,
+    phys: Physics,
+    iters: int = 60,
+) -> FloatB:
+    """Max over t_2 ∈ [0, t_yf] of (the smaller gap − p_m) along the evasion [m].
+
+    A robustness measure (SPEC 9's brute force reports the same quantity): by how much
+    the best-balanced evasion clears p_m. The L gap is non-increasing and the F gap
+    non-decreasing in t_2 (SPEC 5.4), so the maximum of their minimum is at t_2 = 0,
+    at t_2 = t_yf, or where they cross, found by bisection; each gap is the exact
+    reduction of :func:`evasion_gaps`. Not used by the supervisor (it is ~20x the
+    cost of :func:`safe_evasion`).
+
+    Args:
+        state: (B,) states.
+        aggressive: (B,) or scalar F mode.
+        phys: Constants.
+        iters: Bisection steps on t_2.
+
+    Returns:
+        (B,) margin [m]; +inf where t_yf == 0. A state is safe iff it is >= tol
+        (up to the rounding guard).
+    """
+    s = state
+    aggr = aggressive_mask(aggressive, s.batch)
+    _, t_yf, t_in = lateral_times(s.y, s.vy, phys)
+
+    def gaps(t2: FloatB) -> tuple[FloatB, FloatB]:
+        return evasion_gaps(s, t_in, t_yf, t2, aggr, phys)
+
+    lo = np.zeros(s.batch)
+    hi = t_yf.copy()
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        g_l, g_f = gaps(mid)
+        l_more = g_l >= g_f  # the crossing is at or after mid
+        lo = np.where(l_more, mid, lo)
+        hi = np.where(l_more, hi, mid)
+    best = np.full(s.batch, -_INF)
+    for t2 in (np.zeros(s.batch), t_yf, lo, hi):
+        g_l, g_f = gaps(t2)
+        best = np.maximum(best, np.minimum(g_l, g_f))
+    return np.asarray(np.where(t_yf > 0.0, best - phys.p_m, _INF), dtype=np.float64)
 
 
 # ------------------------------------------------- the same closed form, one row at a time
@@ -679,19 +821,30 @@ def safe_evasion_fast_scalar(
     vxf: float,
     aggressive: bool,
     phys: Physics,
-) -> tuple[bool, float, float, float, float, float, float, int]:
+) -> tuple[bool, float, float, float, float, float, float, int, float, float]:
     """:func:`safe_evasion_vectorized` for one state on Python floats (same algebra).
 
     Returns:
-        (safe, t1, t_yf, t_in, t2, t2_best, margin, reason), as in
-        :class:`EvasionResult`.
+        (safe, t1, t_yf, t_in, t2, t2_best, margin, reason, margin_leader,
+        margin_follower), as in :class:`EvasionResult`.
     """
     a = phys.a_y_evasion
     # Lateral times (SPEC 5.1).
     d = y - phys.y_s
     r = 0.5 * vy * vy + a * d
     if (d <= 0.0 and vy <= 0.0) or r < 0.0:
-        return True, max(vy, 0.0) / a, 0.0, 0.0, 0.0, 0.0, math.inf, 0
+        return (
+            True,
+            max(vy, 0.0) / a,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            math.inf,
+            0,
+            math.inf,
+            math.inf,
+        )
     sq = math.sqrt(r)
     t1 = (vy + sq) / a
     t_yf = (vy + 2.0 * sq) / a
@@ -729,13 +882,6 @@ def safe_evasion_fast_scalar(
             p_l_lo - (p + t_lo * (v - 0.5 * dd * t_lo)) - m,
             -ad * t_lo,
             0.5 * ad,
-        ),
-        (
-            lo_m,
-            min(tau(min(t_ls, t_yf)), t_yf),
-            pl - p - m + v * (vl - v) / dd,
-            k * (vl - 2.0 * v),
-            -0.5 * k * (dd + 2.0 * aa),
         ),
         (
             max(tau(max(t_lo, t_ls)), 0.0),
@@ -821,6 +967,8 @@ def safe_evasion_fast_scalar(
         t2,
         min(g_l, g_f) - phys.p_m,
         reason,
+        g_l - phys.p_m,
+        g_f - phys.p_m,
     )
 
 
@@ -829,23 +977,24 @@ def _safe_evasion_small(
 ) -> EvasionResult:
     aggr = aggressive_mask(aggressive, state.batch).tolist()
     s = state
+    cols_in = zip(
+        s.x.tolist(),
+        s.y.tolist(),
+        s.vx.tolist(),
+        s.vy.tolist(),
+        s.xl.tolist(),
+        s.vxl.tolist(),
+        s.xf.tolist(),
+        s.vxf.tolist(),
+        aggr,
+        strict=True,
+    )
     rows = [
-        safe_evasion_fast_scalar(*row, ag, phys)
-        for *row, ag in zip(
-            s.x.tolist(),
-            s.y.tolist(),
-            s.vx.tolist(),
-            s.vy.tolist(),
-            s.xl.tolist(),
-            s.vxl.tolist(),
-            s.xf.tolist(),
-            s.vxf.tolist(),
-            aggr,
-            strict=True,
-        )
+        safe_evasion_fast_scalar(x, y, vx, vy, xl, vxl, xf, vxf, bool(ag), phys)
+        for x, y, vx, vy, xl, vxl, xf, vxf, ag in cols_in
     ]
     cols: list[tuple[object, ...]] = (
-        list(zip(*rows, strict=True)) if rows else [() for _ in range(8)]
+        list(zip(*rows, strict=True)) if rows else [() for _ in range(10)]
     )
     return EvasionResult(
         safe=np.array(cols[0], dtype=bool),
@@ -856,18 +1005,32 @@ def _safe_evasion_small(
         t2_best=np.array(cols[5], dtype=np.float64),
         margin=np.array(cols[6], dtype=np.float64),
         reason=np.array(cols[7], dtype=np.uint8),
+        margin_leader=np.array(cols[8], dtype=np.float64),
+        margin_follower=np.array(cols[9], dtype=np.float64),
     )
 
 
 # ------------------------------------------------------ executing the evasion (SPEC 6.4)
 
 
-def executed_t1(t1: FloatB, t_yf: FloatB, phys: Physics) -> FloatB:
-    """End of the executed −a phase: t_1 + √(LATERAL_MARGIN/a) where t_yf > 0, else t_1.
+def executed_t1(vy: FloatB, t1: FloatB, t_yf: FloatB, phys: Physics) -> FloatB:
+    """End of the executed −a phase (see :func:`evasion_state`) [s].
 
-    See :func:`evasion_state`.
+    The lateral return "−a until t_1, then +a until v_y = 0" comes to rest at
+    h(t_1) = p_y + v_y²/(2a) − a u² with u = t_1 − v_y/a >= 0. Lengthening the −a
+    phase by δ = (ε/a)/(√(u² + ε/a) + u) lowers the rest height by exactly
+    ε = :data:`LATERAL_MARGIN`, so the executed evasion stops at y_s − ε instead of
+    on y_s. Rows with t_yf == 0 (lateral braking) are unchanged.
+
+    Args:
+        vy: (B,) lateral speed at the start [m/s].
+        t1: (B,) analysed end of the −a phase [s].
+        t_yf: (B,) lateral exit time [s].
+        phys: Constants (a = a_y_evasion).
     """
-    delta = math.sqrt(LATERAL_MARGIN / phys.a_y_evasion)
+    a, eps = phys.a_y_evasion, LATERAL_MARGIN
+    u = np.maximum(t1 - vy / a, 0.0)
+    delta = (eps / a) / (np.sqrt(u * u + eps / a) + u)
     return np.asarray(np.where(t_yf > 0.0, t1 + delta, t1), dtype=np.float64)
 
 
@@ -884,8 +1047,8 @@ def evasion_state(
 
     Laterally −a on [0, t_1'], +a on [t_1', t_e] (t_e of :func:`lateral_end_time`
     for t_1'), then 0. Where t_yf > 0 the −a phase is the analysed one lengthened by
-    δ = √(:data:`LATERAL_MARGIN`/a), t_1' = t_1 + δ, so that the manoeuvre comes to
-    rest LATERAL_MARGIN below y_s instead of exactly on it (rounding could otherwise
+    a tiny δ (:func:`executed_t1`, ~1e-9 s), so that the manoeuvre comes to rest
+    :data:`LATERAL_MARGIN` below y_s instead of exactly on it (rounding could otherwise
     leave the ego 1e-16 m inside the target lane); this profile is never higher than
     the analysed one, so it leaves the target lane no later and the analysis covers
     it. Where t_yf == 0, t_1' = t_1 (lateral braking to v_y = 0). Longitudinally,
@@ -910,7 +1073,7 @@ def evasion_state(
     t = np.broadcast_to(np.asarray(t, dtype=np.float64), s.x.shape)
     t2 = np.nan_to_num(t2, nan=0.0)
     # Lateral, unclipped.
-    t1 = executed_t1(t1, t_yf, phys)
+    t1 = executed_t1(s.vy, t1, t_yf, phys)
     t_e = lateral_end_time(s.vy, t1, phys)
     h1 = np.minimum(t, t1)
     h2 = np.clip(t - t1, 0.0, t_e - t1)
@@ -924,7 +1087,7 @@ def evasion_state(
     vx_ev = np.where(t <= t2, s.vx + aa * t, np.maximum(v2 - d * (t - t2), 0.0))
     # Longitudinal where t_yf == 0: constant ax_free, clipped at stop.
     af = np.broadcast_to(np.asarray(ax_free, dtype=np.float64), s.x.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(all="ignore"):
         t_stop = np.where(af < 0.0, s.vx / -af, _INF)
     h = np.minimum(t, t_stop)
     x_free = s.x + h * (s.vx + 0.5 * af * h)
@@ -976,7 +1139,7 @@ def evasion_command(
     tx = np.empty((b, 2))
     tx[:, 0] = np.where(free, dt, np.minimum(t2, dt))
     tx[:, 1] = dt
-    t1 = executed_t1(res.t1, res.t_yf, phys)
+    t1 = executed_t1(state.vy, res.t1, res.t_yf, phys)
     t_e = lateral_end_time(state.vy, t1, phys)
     ay = np.empty((b, 3))
     ay[:, 0], ay[:, 1], ay[:, 2] = -a, a, 0.0
@@ -993,20 +1156,22 @@ def evasion_command(
 def _overlap_window(
     y: FloatB, vy: FloatB, ay: FloatB, dt: float, phys: Physics
 ) -> tuple[FloatB, FloatB]:
-    """Hull [s_a, s_b] of {s ∈ [0, dt] : p_y(s) > y_s} for p_y(s) = y + v_y s + a_y s²/2.
+    """Hull [s_a, s_b] of the closure of {s ∈ [0, dt] : p_y(s) > y_s}.
 
-    Empty where s_a > s_b.
+    For p_y(s) = y + v_y s + a_y s²/2. Empty where s_a > s_b. Taking the closure (an
+    end on y_s counts) is conservative.
     """
     c = y - phys.y_s
     q_dt = c + dt * (vy + 0.5 * ay * dt)
-    in0, in1 = c > 0.0, q_dt > 0.0
-    # Roots of c + v_y s + a_y s²/2 (linear where a_y == 0).
-    sq = np.sqrt(np.maximum(vy * vy - 2.0 * ay * c, 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lin = np.where(vy != 0.0, -c / vy, np.nan)
-        r1 = np.where(ay != 0.0, (-vy - sq) / ay, lin)
-        r2 = np.where(ay != 0.0, (-vy + sq) / ay, lin)
-    real = vy * vy - 2.0 * ay * c >= 0.0
+    in0, in1 = c >= 0.0, q_dt >= 0.0
+    # Roots of a_y/2 s² + v_y s + c, in the cancellation-free form q/A and c/q with
+    # q = −(v_y + sign(v_y) √disc)/2 (also right for a_y == 0: q/A = ±inf).
+    disc = vy * vy - 2.0 * ay * c
+    real = disc >= 0.0
+    q = -0.5 * (vy + np.copysign(np.sqrt(np.maximum(disc, 0.0)), vy))
+    with np.errstate(all="ignore"):
+        r1 = q / (0.5 * ay)
+        r2 = c / q
     ok1 = real & (r1 >= 0.0) & (r1 <= dt)
     ok2 = real & (r2 >= 0.0) & (r2 <= dt)
     first = np.minimum(np.where(ok1, r1, _INF), np.where(ok2, r2, _INF))
@@ -1057,7 +1222,7 @@ def step_min_gap(
 
     def pos(p: FloatB, v: FloatB, a: FloatB | float, t: FloatB) -> FloatB:
         # Constant a, the speed held at 0 once it reaches it.
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(all="ignore"):
             t_s = np.where(np.asarray(a) < 0.0, v / -np.asarray(a), _INF)
         h = np.minimum(t, t_s)
         return np.asarray(p + h * (v + 0.5 * a * h), dtype=np.float64)
@@ -1066,7 +1231,7 @@ def step_min_gap(
         t = np.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0)
         return np.asarray(np.minimum(np.maximum(t, s_a), s_b), dtype=np.float64)
 
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(all="ignore"):
         t_es = np.where(ax < 0.0, s.vx / -ax, _INF)  # ego stop
         t_ls = s.vxl / d  # L stop
         t_fs = np.where(acc_f < 0.0, s.vxf / -acc_f, _INF)  # F stop
@@ -1111,13 +1276,10 @@ def step_check_needed(
     del aggressive
     ys = phys.y_s
     in0, in1 = state.y > ys, nxt.y > ys
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_top = np.where(ay < 0.0, -state.vy / ay, -1.0)
-    bump = (
-        (s_top > 0.0)
-        & (s_top < dt)
-        & (state.y - state.vy * state.vy / (2.0 * np.where(ay < 0.0, ay, -1.0)) > ys)
-    )
+    with np.errstate(all="ignore"):
+        s_top = np.where(ay < 0.0, -state.vy / ay, -1.0)  # time of the highest p_y
+        y_top = state.y - state.vy * state.vy / (2.0 * np.where(ay < 0.0, ay, -1.0))
+    bump = (s_top > 0.0) & (s_top < dt) & (y_top > ys)
     boundary = (in0 != in1) | (~in0 & ~in1 & bump)
     turn_l = (state.vxl - state.vx < 0.0) & (nxt.vxl - nxt.vx >= 0.0)
     turn_f = (state.vx - state.vxf < 0.0) & (nxt.vx - nxt.vxf >= 0.0)

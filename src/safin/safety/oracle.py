@@ -7,12 +7,13 @@ or brakes at a_{x,f,d} until it stops). The oracle shares no algebra with
 :mod:`safin.safety.evasion`:
 
 * lateral: t_1 is found by bisection on the final height of the profile "−a until t_1,
-  then +a until v_y = 0" (the time-optimal return of SPEC 5.1), and the overlap is
-  read off p_y(t) > y_s on the time grid;
-* time: a grid over [0, t_end] (t_end: v_y back to 0) with spacing <= ``dt_max``
-  (2 ms by default) per state; the exit instant t_end (where p_y returns to y_s) is
-  counted as overlapping when the grid point before it is (the closure of the
-  overlap, which by continuity of the gaps asks the same question);
+  then +a until v_y = 0 at t_end" (the time-optimal return of SPEC 5.1), and the
+  ends t_a, t_b of the overlap {p_y(t) > y_s} (one interval: the profile rises, then
+  falls) by bisection on p_y(t) − y_s;
+* time: a grid over the closed overlap [t_a, t_b] with spacing <= ``dt_max`` (2 ms by
+  default) per state (the closure asks the same question, the gaps being
+  continuous, and puts the entry and exit instants, where minima often lie, on the
+  grid);
 * t_2: a uniform grid of ``n_t2`` values over [0, t_end], plus any candidates the
   caller supplies (e.g. the analysis' own t_2, which the oracle then checks
   independently on its time grid).
@@ -22,7 +23,7 @@ No tolerance is added: the oracle demands gaps >= p_m, the analysis >= p_m + tol
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +32,7 @@ from safin.config import Physics
 from safin.sim.state import TrafficState
 from safin.types import BoolB, FloatB
 
-__all__ = ["OracleResult", "oracle_lateral", "oracle_safe"]
+__all__ = ["OracleResult", "oracle_lateral", "oracle_safe", "overlap_interval"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,49 +140,94 @@ def oracle_safe(
     )
 
 
+def _bisect_crossing(
+    f: Callable[[FloatB], FloatB], lo: FloatB, hi: FloatB, iters: int = 100
+) -> FloatB:
+    """Bisection for f = 0 on [lo, hi] where f(lo) <= 0 < f(hi) (either order)."""
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        pos = f(mid) > 0.0
+        hi = np.where(pos, mid, hi)
+        lo = np.where(pos, lo, mid)
+    return np.asarray(0.5 * (lo + hi), dtype=np.float64)
+
+
+def overlap_interval(
+    y: FloatB, vy: FloatB, phys: Physics
+) -> tuple[FloatB, FloatB, BoolB]:
+    """[t_a, t_b], the closure of {t : p_y(t) > y_s} along the lateral return.
+
+    The return (:func:`oracle_lateral`) rises until t_peak = max(v_y, 0)/a and falls
+    until t_end, so the overlap is one interval; its ends are found by bisection.
+
+    Returns:
+        (t_a, t_b, overlaps): each (B,); t_a = t_b = 0 where it never overlaps.
+    """
+    a, ys = phys.a_y_evasion, phys.y_s
+    t1, t_end = oracle_lateral(y, vy, phys)
+    y1 = y + vy * t1 - 0.5 * a * t1 * t1
+    vy1 = vy - a * t1
+
+    def height(t: FloatB) -> FloatB:
+        h = t - t1
+        return np.asarray(
+            np.where(
+                t <= t1, y + vy * t - 0.5 * a * t * t, y1 + vy1 * h + 0.5 * a * h * h
+            )
+            - ys
+        )
+
+    t_peak = np.minimum(np.maximum(vy, 0.0) / a, t1)
+    overlaps = height(t_peak) > 0.0
+    zero = np.zeros_like(y)
+    t_a = np.where(
+        overlaps & (height(zero) <= 0.0), _bisect_crossing(height, zero, t_peak), 0.0
+    )
+    t_b = np.where(
+        overlaps & (height(t_end) <= 0.0),
+        _bisect_crossing(height, t_end, t_peak),
+        t_end,
+    )
+    return (
+        np.where(overlaps, t_a, 0.0),
+        np.where(overlaps, t_b, 0.0),
+        np.asarray(overlaps, dtype=bool),
+    )
+
+
+def _col(v: FloatB) -> FloatB:
+    """(B,) -> (B, 1)."""
+    return v[:, None]
+
+
 def _oracle_chunk(
     s: TrafficState, phys: Physics, dt_max: float, n_t2: int, extras: list[FloatB]
 ) -> tuple[FloatB, FloatB, FloatB, FloatB]:
-    a_y, ys = phys.a_y_evasion, phys.y_s
     aa, d = phys.a_x_a, phys.a_x_d
     afa, afd = phys.a_x_f_a, phys.a_x_f_d
     pm = phys.p_m
     nb = s.batch
-    t1, t_end = oracle_lateral(s.y, s.vy, phys)
-    n_t = max(int(np.ceil(float(np.max(t_end, initial=0.0)) / dt_max)) + 1, 2)
-    col = lambda v: v[:, None]  # noqa: E731  (B,) -> (B, 1)
-    t = col(t_end) * np.linspace(0.0, 1.0, n_t)[None, :]  # (B, N) time grid [s]
+    _, t_end = oracle_lateral(s.y, s.vy, phys)
+    t_a, t_b, overlaps = overlap_interval(s.y, s.vy, phys)
+    span = t_b - t_a
+    n_t = max(int(np.ceil(float(np.max(span, initial=0.0)) / dt_max)) + 1, 2)
+    # (B, N) time grid over the closed overlap [t_a, t_b], spacing <= dt_max [s].
+    t = _col(t_a) + _col(span) * np.linspace(0.0, 1.0, n_t)[None, :]
     tt = t * t
-    # Lateral position along the return, and the overlap mask.
-    y1 = s.y + s.vy * t1 - 0.5 * a_y * t1 * t1
-    vy1 = s.vy - a_y * t1
-    h = t - col(t1)
-    py = np.where(
-        t <= col(t1),
-        col(s.y) + col(s.vy) * t - 0.5 * a_y * tt,
-        col(y1) + col(vy1) * h + 0.5 * a_y * h * h,
-    )
-    # (B, N) 0 while overlapping, +inf otherwise. The last grid point is the exit
-    # instant t_end (p_y = y_s, v_y = 0): it belongs to the closure of the overlap if
-    # the point before it overlaps, and the gap to an aggressive F is often smallest
-    # there; by continuity of the gaps this does not change the question.
-    over = py > ys
-    over[:, -1] |= over[:, -2]
-    pen = np.where(over, 0.0, np.inf)
     # Worst-case L and F on the grid.
-    t_ls = col(s.vxl / d)
+    t_ls = _col(s.vxl / d)
     p_l = np.where(
         t < t_ls,
-        col(s.xl) + col(s.vxl) * t - 0.5 * d * tt,
-        col(s.xl + s.vxl * s.vxl / (2 * d)),
+        _col(s.xl) + _col(s.vxl) * t - 0.5 * d * tt,
+        _col(s.xl + s.vxl * s.vxl / (2 * d)),
     )
-    p_fa = col(s.xf) + col(s.vxf) * t + 0.5 * afa * tt
+    p_fa = _col(s.xf) + _col(s.vxf) * t + 0.5 * afa * tt
     p_fc = np.where(
-        t < col(s.vxf / afd),
-        col(s.xf) + col(s.vxf) * t - 0.5 * afd * tt,
-        col(s.xf + s.vxf * s.vxf / (2 * afd)),
+        t < _col(s.vxf / afd),
+        _col(s.xf) + _col(s.vxf) * t - 0.5 * afd * tt,
+        _col(s.xf + s.vxf * s.vxf / (2 * afd)),
     )
-    p_acc = col(s.x) + col(s.vx) * t + 0.5 * aa * tt  # ego while accelerating
+    p_acc = _col(s.x) + _col(s.vx) * t + 0.5 * aa * tt  # ego while accelerating
     cands = [t_end * f for f in np.linspace(0.0, 1.0, n_t2)]
     cands += [np.where(np.isnan(e), 0.0, np.clip(e, 0.0, t_end)) for e in extras]
     best_a = np.full(nb, -np.inf)
@@ -193,15 +239,17 @@ def _oracle_chunk(
         p2 = s.x + s.vx * t2 + 0.5 * aa * t2 * t2
         t_es = t2 + v2 / d
         # Braking phase: p2 + v2 (t − t2) − D (t − t2)²/2, frozen after the stop.
-        tb = np.minimum(t, col(t_es)) - col(t2)
-        p_brake = col(p2) + col(v2) * tb - 0.5 * d * tb * tb
-        p_e = np.where(t <= col(t2), p_acc, p_brake)
-        g_l = np.min(p_l - p_e + pen, axis=1)
-        g_a = np.minimum(g_l, np.min(p_e - p_fa + pen, axis=1)) - pm
-        g_c = np.minimum(g_l, np.min(p_e - p_fc + pen, axis=1)) - pm
+        tb = np.minimum(t, _col(t_es)) - _col(t2)
+        p_brake = _col(p2) + _col(v2) * tb - 0.5 * d * tb * tb
+        p_e = np.where(t <= _col(t2), p_acc, p_brake)
+        g_l = np.min(p_l - p_e, axis=1)
+        g_a = np.minimum(g_l, np.min(p_e - p_fa, axis=1)) - pm
+        g_c = np.minimum(g_l, np.min(p_e - p_fc, axis=1)) - pm
         up_a, up_c = g_a > best_a, g_c > best_c
         best_a = np.where(up_a, g_a, best_a)
         best_c = np.where(up_c, g_c, best_c)
         arg_a = np.where(up_a, t2, arg_a)
         arg_c = np.where(up_c, t2, arg_c)
+    best_a = np.where(overlaps, best_a, np.inf)
+    best_c = np.where(overlaps, best_c, np.inf)
     return best_a, best_c, arg_a, arg_c

@@ -21,6 +21,7 @@ rounding guard).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -58,6 +59,8 @@ class ScalarEvasion:
     t2_best: float
     margin: float
     reason: int
+    margin_leader: float
+    margin_follower: float
 
 
 # ----------------------------------------------------------------------- kinematics
@@ -124,7 +127,7 @@ def _accelerating(p: float, v: float, acc: float) -> _Motion:
 def _min_gap(
     front: _Motion, back: _Motion, t_lo: float, t_hi: float, kinks: Sequence[float]
 ) -> float:
-    """min over [t_lo, t_hi] of front − back, exactly, for piecewise-quadratic motion.
+    """Minimum over [t_lo, t_hi] of front − back, exactly, for piecewise-quadratic motion.
 
     The gap's derivative w = v_front − v_back is continuous and linear between the
     ``kinks`` (the times at which either acceleration changes); the gap's minima lie
@@ -132,7 +135,7 @@ def _min_gap(
     """
     pts = sorted({t_lo, t_hi, *(k for k in kinks if t_lo < k < t_hi)})
     cands = list(pts)
-    for b0, b1 in zip(pts, pts[1:], strict=False):
+    for b0, b1 in itertools.pairwise(pts):
         w0 = front(b0)[1] - back(b0)[1]
         w1 = front(b1)[1] - back(b1)[1]
         if w0 < 0.0 < w1:
@@ -170,6 +173,7 @@ def _follower_min_gap_scalar(
     phys: Physics,
 ) -> float:
     t_es = t2 + (v + phys.a_x_a * t2) / phys.a_x_d
+    kinks: tuple[float, ...]
     if aggressive:
         back, kinks = _accelerating(pf, vf, phys.a_x_f_a), (t2, t_es)
     else:
@@ -196,13 +200,22 @@ def safe_evasion_scalar(
     """The exact analysis of SPEC 5 for one state, by bisection over t_2 (SPEC 5.4).
 
     Args:
-        x, y, vx, vy, xl, vxl, xf, vxf: The state (see TrafficState) [m, m/s].
+        x: Ego position [m].
+        y: Ego lateral position [m].
+        vx: Ego speed [m/s].
+        vy: Ego lateral speed [m/s].
+        xl: L position [m].
+        vxl: L speed [m/s].
+        xf: F position [m].
+        vxf: F speed [m/s].
         aggressive: Treat F as aggressive (else cautious).
         phys: Constants.
     """
     t1, t_yf, t_in = lateral_times_scalar(y, vy, phys)
     if t_yf <= 0.0:
-        return ScalarEvasion(True, t1, 0.0, 0.0, 0.0, 0.0, math.inf, 0)
+        return ScalarEvasion(
+            True, t1, 0.0, 0.0, 0.0, 0.0, math.inf, 0, math.inf, math.inf
+        )
     m = phys.p_m + phys.tol
     m_acc = accept_level(phys)
 
@@ -242,6 +255,8 @@ def safe_evasion_scalar(
         t2,
         min(g_l, g_f) - phys.p_m,
         reason,
+        g_l - phys.p_m,
+        g_f - phys.p_m,
     )
 
 
@@ -275,15 +290,18 @@ def paper_safe_evasion_scalar(
     """
     t1, t_yf, _ = lateral_times_scalar(y, vy, phys)
     if t_yf <= 0.0:
-        return ScalarEvasion(True, t1, 0.0, 0.0, 0.0, 0.0, math.inf, 0)
+        return ScalarEvasion(
+            True, t1, 0.0, 0.0, 0.0, 0.0, math.inf, 0, math.inf, math.inf
+        )
     aa, d = phys.a_x_a, phys.a_x_d
     pm, m = phys.p_m, phys.p_m + phys.tol
     p, v, pl, vl, pf, vf = x, vx, xl, vxl, xf, vxf
     T = t_yf
-    margins: list[float] = []
+    ml: list[float] = []  # L gaps − p_m [m]
+    mf: list[float] = []  # F gaps − p_m [m]
     in_target = y > phys.y_s
     if in_target:
-        margins.append(pl - p - pm)
+        ml.append(pl - p - pm)
     if v / d >= T:
         if vl / d < T:
             c1 = p - pl + v * T - 0.5 * d * T * T - vl * vl / (2.0 * d) + m
@@ -299,10 +317,10 @@ def paper_safe_evasion_scalar(
         c = c2
     if vl >= v:  # "the ego can prevent collisions ... if it decelerates"
         l_ok = pl - p >= m
-        margins.append(pl - p - pm)
+        ml.append(pl - p - pm)
     else:
         l_ok = c < 0.0
-        margins.append(-c + m - pm)
+        ml.append(-c + m - pm)
     if in_target and pl - p < m:
         l_ok = False
     if not l_ok:
@@ -320,16 +338,25 @@ def paper_safe_evasion_scalar(
         p_f = pf + vf * T - 0.5 * phys.a_x_f_d * T * T
     g_f = p_e - p_f
     f_ok = g_f >= m
-    margins.append(g_f - pm)
+    mf.append(g_f - pm)
     if in_target:
         f_ok = f_ok and p - pf >= m
-        margins.append(p - pf - pm)
+        mf.append(p - pf - pm)
     reason = (0 if l_ok else int(Violation.LEADER)) | (
         0 if f_ok else int(Violation.FOLLOWER)
     )
     safe = l_ok and f_ok
     return ScalarEvasion(
-        safe, t1, T, 0.0, t2 if safe else math.nan, t2, min(margins), reason
+        safe,
+        t1,
+        T,
+        0.0,
+        t2 if safe else math.nan,
+        t2,
+        min(ml + mf),
+        reason,
+        min(ml),
+        min(mf),
     )
 
 
@@ -349,6 +376,8 @@ def _pack(rows: list[ScalarEvasion]) -> EvasionResult:
         t2_best=col("t2_best"),
         margin=col("margin"),
         reason=np.array([r.reason for r in rows], dtype=np.uint8),
+        margin_leader=col("margin_leader"),
+        margin_follower=col("margin_follower"),
     )
 
 

@@ -17,10 +17,13 @@
    (:func:`~safin.safety.evasion.evasion_command`): lateral bang-bang, +A until t_2,
    then −D; where t_yf = 0, lateral braking at a_y_evasion with a_x^NN kept.
 
-Choices (documented in the class): the hesitate limit a_ym is ``phys.a_y_plan`` (it is
-planned, comfortable motion; SPEC 1 keeps a_y_evasion for the evasion and the
-abort); the abort uses the largest t_2 that keeps the L gap where one exists (the best
-one for F as well) and t_2 = 0 (brake at once) otherwise.
+Choices: the hesitate limit a_ym is ``phys.a_y_plan`` (it is planned, comfortable
+motion; SPEC 1 keeps a_y_evasion for the evasion and the abort); the abort uses the
+largest t_2 that keeps the L gap where one exists (the best one for F as well) and
+t_2 = 0 (brake at once) otherwise; and the in-step check (``within_step``, on by
+default) is an addition to SPEC 6, which checks the predicted state only: with a
+planner that exceeds the limits (a_x in [−8, 6] m/s²), checking only the 0.1 s
+instants let the gaps fall up to ~0.8 m below p_m between them (tests/safety).
 """
 
 from __future__ import annotations
@@ -32,12 +35,21 @@ from typing import Any
 import numpy as np
 
 from safin.config import Physics
-from safin.safety.assessment import AlwaysAggressive, Assessment
+from safin.safety.assessment import (
+    AlwaysAggressive,
+    AlwaysCautious,
+    Assessment,
+    Learned,
+    Oracle,
+    Predictor,
+)
 from safin.safety.evasion import (
+    SCALAR_BATCH_MAX,
     aggressive_mask,
     evasion_command,
     predict_worst,
     safe_evasion,
+    safe_evasion_fast_scalar,
     step_check_needed,
     step_min_gap,
 )
@@ -45,7 +57,47 @@ from safin.sim.dynamics import integrate_command
 from safin.sim.state import Observation, TrafficState
 from safin.types import BoolB, EgoCommand, FloatB, PlanStep
 
-__all__ = ["Decision", "Supervisor", "candidate_safe"]
+__all__ = [
+    "ASSESSMENT_NAMES",
+    "Decision",
+    "Supervisor",
+    "candidate_safe",
+    "make_assessment",
+]
+
+ASSESSMENT_NAMES = ("aggressive", "oracle", "cautious", "learned")
+"""Names accepted by :func:`make_assessment`."""
+
+
+def make_assessment(
+    name: str, phys: Physics, predictor: Predictor | None = None
+) -> Callable[[Observation], BoolB]:
+    """An assessment of F by name (SPEC 3.2, 6).
+
+    ``aggressive``: F always treated as aggressive (the unconditional guarantee);
+    ``oracle``: F's true mode from the simulator; ``cautious``: always cautious
+    (sound only if F really brakes at a_x_f_d); ``learned``: the threshold rule with
+    a_th = ``phys.a_th`` over ``predictor``, or over the shipped assessor chosen by
+    :func:`safin.planners.registry.make_assessment` when ``predictor`` is None.
+
+    Raises:
+        ValueError: Unknown name.
+    """
+    if name == "aggressive":
+        return AlwaysAggressive()
+    if name == "oracle":
+        return Oracle()
+    if name == "cautious":
+        return AlwaysCautious()
+    if name == "learned":
+        if predictor is not None:
+            return Learned(predictor, a_th=phys.a_th)
+        from safin.planners.registry import make_assessment as shipped
+
+        return shipped("learned", phys)
+    raise ValueError(
+        f"assess: expected one of {', '.join(ASSESSMENT_NAMES)}, got {name!r}"
+    )
 
 
 class Decision(IntEnum):
@@ -83,6 +135,8 @@ def candidate_safe(
         phys: Constants.
         within_step: Also check the gaps inside the step.
     """
+    if state.batch <= SCALAR_BATCH_MAX:
+        return _candidate_safe_small(state, ax, ay, aggressive, dt, phys, within_step)
     nxt = predict_worst(state, ax, ay, aggressive, dt, phys)
     ok = np.array(safe_evasion(nxt, aggressive, phys).safe, dtype=bool, copy=True)
     if within_step:
@@ -95,6 +149,66 @@ def candidate_safe(
             )
             ok[idx] = m >= phys.tol
     return ok
+
+
+def _clipped_step(p: float, v: float, a: float, dt: float) -> tuple[float, float]:
+    """Scalar :func:`~safin.sim.dynamics.integrate_clipped` (same arithmetic)."""
+    v_new = v + a * dt
+    if v_new < 0.0:
+        return p + v * v / (-2.0 * a), 0.0
+    return p + v * dt + 0.5 * a * dt * dt, v_new
+
+
+def _candidate_safe_small(
+    state: TrafficState,
+    ax: FloatB,
+    ay: FloatB,
+    aggressive: BoolB,
+    dt: float,
+    phys: Physics,
+    within_step: bool,
+) -> BoolB:
+    """:func:`candidate_safe` for a few rows on Python floats (latency path).
+
+    The same prediction, :func:`~safin.safety.evasion.safe_evasion_fast_scalar` and
+    the in-step criterion of :func:`~safin.safety.evasion.step_check_needed`.
+    """
+    s = state
+    ys, d = phys.y_s, phys.a_x_d
+    a_f, d_f = phys.a_x_f_a, phys.a_x_f_d
+    out = np.zeros(s.batch, dtype=bool)
+    rows = zip(
+        s.x.tolist(), s.y.tolist(), s.vx.tolist(), s.vy.tolist(), s.xl.tolist(),
+        s.vxl.tolist(), s.xf.tolist(), s.vxf.tolist(), ax.tolist(), ay.tolist(),
+        aggressive.tolist(), strict=True,
+    )  # fmt: skip
+    for i, (x, y, vx, vy, xl, vxl, xf, vxf, a_x, a_y, ag) in enumerate(rows):
+        x1, vx1 = _clipped_step(x, vx, a_x, dt)
+        y1, vy1 = y + vy * dt + 0.5 * a_y * dt * dt, vy + a_y * dt
+        xl1, vxl1 = _clipped_step(xl, vxl, -d, dt)
+        xf1, vxf1 = _clipped_step(xf, vxf, a_f if ag else -d_f, dt)
+        ok = safe_evasion_fast_scalar(
+            x1, y1, vx1, vy1, xl1, vxl1, xf1, vxf1, bool(ag), phys
+        )[0]
+        if ok and within_step:
+            in0, in1 = y > ys, y1 > ys
+            bump = False
+            if a_y < 0.0:
+                s_top = -vy / a_y
+                bump = 0.0 < s_top < dt and y - vy * vy / (2.0 * a_y) > ys
+            turn = (vxl - vx < 0.0 and vxl1 - vx1 >= 0.0) or (
+                vx - vxf < 0.0 and vx1 - vxf1 >= 0.0
+            )
+            if (
+                (in0 != in1)
+                or (not in0 and not in1 and bump)
+                or ((in0 or in1) and turn)
+            ):
+                j = np.array([i])
+                m = step_min_gap(s.take(j), ax[j], ay[j], aggressive[j], dt, phys)
+                ok = bool(m[0] >= phys.tol)
+        out[i] = ok
+    return out
 
 
 class Supervisor:

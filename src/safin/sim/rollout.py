@@ -449,7 +449,7 @@ def _rollout_chunk(
                     )
                     counts[key] = c
                 ok = alive & (codes >= 0)
-                np.add.at(c, (np.flatnonzero(ok), codes[ok]), 1)
+                c[np.flatnonzero(ok), codes[ok]] += 1  # each row at most once per step
         alive = alive & ~hit
         if record:
             rec_alive[k + 1] = alive

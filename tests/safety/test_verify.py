@@ -1,0 +1,68 @@
+"""verify / check_states, the library side of ``safin verify`` and ``safin check``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from safin.config import Physics
+from safin.safety.evasion import safe_evasion_vectorized
+from safin.safety.verify import check_states, format_table, sample_states, verify
+
+
+def test_verify_table_shape_and_text() -> None:
+    table = verify(300, seed=1)
+    assert len(table.rows) == 4
+    assert {(r.analysis, r.mode) for r in table.rows} == {
+        (a, m) for a in ("exact", "paper-faithful") for m in ("aggressive", "cautious")
+    }
+    text = format_table(table)
+    assert "says safe, brute force unsafe" in text and "paper-faithful" in text
+    assert table.row("exact", "cautious").n == 300
+    with pytest.raises(KeyError):
+        table.row("exact", "sideways")
+    with pytest.raises(ValueError, match="n"):
+        verify(0, seed=1)
+
+
+def test_sample_states_is_reproducible_and_puts_states_near_the_boundary() -> None:
+    phys = Physics()
+    a, near_a = sample_states(2000, np.random.default_rng(5), phys)
+    b, near_b = sample_states(2000, np.random.default_rng(5), phys)
+    np.testing.assert_array_equal(a.to_matrix(), b.to_matrix())
+    np.testing.assert_array_equal(near_a, near_b)
+    assert 0.2 < near_a.mean() <= 0.3
+    m_agg = safe_evasion_vectorized(a, True, phys).margin
+    m_cau = safe_evasion_vectorized(a, False, phys).margin
+    close = np.minimum(np.abs(m_agg), np.abs(m_cau)) < 0.2
+    assert close[near_a].mean() > 0.9
+    assert close[~near_a].mean() < 0.3
+    assert np.any(a.y < phys.y_s) and np.any(a.vx < 15)
+
+
+def test_check_states_columns_and_validation() -> None:
+    m = np.array(
+        [
+            [0.0, 3.5, 30.0, 0.0, 25.0, 30.0, -25.0, 30.0],
+            [0.0, 3.5, 30.0, 0.0, 3.0, 30.0, -25.0, 30.0],
+            [0.0, 0.0, 30.0, 0.0, 3.0, 30.0, -2.0, 30.0],
+        ]
+    )
+    out = check_states(m, "aggressive", Physics())
+    assert set(out) == {"safe", "t_yf", "t2", "margin", "robust_margin"}
+    np.testing.assert_array_equal(out["robust_margin"] >= 0.999e-6, out["safe"])
+    assert out["robust_margin"][0] > 1.0 > out["margin"][0]
+    np.testing.assert_array_equal(out["safe"], [True, False, True])
+    assert np.isnan(out["t2"][1]) and out["margin"][2] == np.inf and out["t_yf"][2] == 0
+    assert check_states(m[0], "cautious")["safe"].shape == (1,)
+    with pytest.raises(ValueError, match="mode"):
+        check_states(m, "bold")
+    with pytest.raises(ValueError, match="8"):
+        check_states(m[:, :7], "cautious")
+    bad = m.copy()
+    bad[0, 5] = -1.0
+    with pytest.raises(ValueError, match="vxl"):
+        check_states(bad, "cautious")
+    bad[0, 5] = np.nan
+    with pytest.raises(ValueError, match="vxl"):
+        check_states(bad, "cautious")
