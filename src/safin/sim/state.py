@@ -104,6 +104,25 @@ class TrafficState:
             *(np.where(mask, getattr(self, f), getattr(other, f)) for f in STATE_FIELDS)
         )
 
+    def features(self) -> np.ndarray:
+        """The 7 independent NN inputs of SPEC 3.1 as a ``(B, 7)`` float64 matrix.
+
+        Columns: (p_y, v_x, v_y, Δp_l = p_{x,l} − p_x, v_{x,l}, Δp_f = p_x − p_{x,f},
+        v_{x,f}).
+        """
+        return np.stack(
+            [
+                self.y,
+                self.vx,
+                self.vy,
+                self.xl - self.x,
+                self.vxl,
+                self.x - self.xf,
+                self.vxf,
+            ],
+            axis=1,
+        )
+
     def validate(self) -> None:
         """Check shapes, dtypes and finiteness; raise ValueError naming the field."""
         b = self.x.shape
@@ -141,10 +160,5 @@ class Observation:
     f_mode: np.ndarray
 
     def features(self) -> np.ndarray:
-        """The 7 independent NN inputs of SPEC 3.1 as a ``(B, 7)`` float64 matrix.
-
-        Columns: (p_y, v_x, v_y, Δp_l = p_{x,l} − p_x, v_{x,l}, Δp_f = p_x − p_{x,f},
-        v_{x,f}).
-        """
-        s = self.state
-        return np.stack([s.y, s.vx, s.vy, s.xl - s.x, s.vxl, s.x - s.xf, s.vxf], axis=1)
+        """The 7 independent NN inputs of SPEC 3.1 (see :meth:`TrafficState.features`)."""
+        return self.state.features()
