@@ -154,7 +154,48 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             )
         print(f"wrote {out / 'realworld.csv'}, {out / 'realworld.md'} and figures")
         return 0
-    raise UsageError(f"reproduce {a.what}: not available in this build")
+    if a.what == "table2":
+        from safin.experiments.table2 import run_table2
+
+        rows = run_table2(
+            out, n_eval=a.n if a.n is not None else 200_000, seed=2023 + a.seed
+        )
+        print(f"wrote {out / 'table2.csv'} and {out / 'table2.md'} ({len(rows)} rows)")
+        return 0
+    if a.what == "figures":
+        from safin.experiments.figures import reproduce_figures
+
+        summary = reproduce_figures(
+            out,
+            table1_dir=out.parent / "table1"
+            if (out.parent / "table1").is_dir()
+            else None,
+        )
+        for k, v in summary.items():
+            print(
+                f"{k}: collided={v['collided']} success={v['success']} final_y={v['final_y']:.2f}"
+            )
+        print(f"wrote figures to {out}")
+        return 0
+    from safin.experiments.report import reproduce_all
+
+    if a.data is not None and not Path(a.data).is_dir():
+        raise UsageError(f"--data: {a.data} is not a directory")
+    path = reproduce_all(
+        out,
+        n=a.n if a.n is not None else 200_000,
+        seed=a.seed,
+        classes=a.classes or (1, 2, 3, 4),
+        methods=a.methods,
+        a_y_evasion=a.a_y_evasion or (2.0,),
+        data=Path(a.data) if a.data else None,
+        jobs=a.jobs,
+        progress=not a.quiet,
+        backend=a.backend,
+        address=a.address,
+    )
+    print(f"wrote {path}")
+    return 0
 
 
 def _add_reproduce(sub: Any) -> None:
