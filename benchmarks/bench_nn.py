@@ -11,6 +11,7 @@ networks, float64 outputs) and (b) the networks alone on prepared float32 featur
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import time
 
@@ -29,8 +30,7 @@ from safin.sim.state import Observation, TrafficState
 
 def random_mlp(rng: np.random.Generator, sizes: tuple[int, ...]) -> MLP:
     ws = [
-        rng.standard_normal((o, i)) / np.sqrt(i)
-        for i, o in zip(sizes[:-1], sizes[1:], strict=True)
+        rng.standard_normal((o, i)) / np.sqrt(i) for i, o in itertools.pairwise(sizes)
     ]
     bs = [0.1 * rng.standard_normal(o) for o in sizes[1:]]
     n_in, n_out = sizes[0], sizes[-1]

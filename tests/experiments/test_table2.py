@@ -11,13 +11,13 @@ import pytest
 from safin.experiments.table2 import (
     A_THS,
     PAPER_TABLE2,
-    assess_rule,
     difficulty_of,
     run_table2,
     table2,
     write_table2,
 )
 from safin.learning.assessor_data import AssessorDataConfig, sample_assessor_entries
+from safin.safety.assessment import classify as assess_rule
 
 
 def test_rule_cases():
@@ -30,6 +30,8 @@ def test_rule_cases():
     assert assess_rule(af[:1], a1[:1], a0[:1], 0.9)[0] == 2
     with pytest.raises(ValueError, match="a_th"):
         assess_rule(af, a1, a0, -0.1)
+    with pytest.raises(ValueError, match="a_ths"):
+        table2(lambda f: (f[:, 0], f[:, 0]), n_eval=10, a_ths=(float("nan"),))
 
 
 def test_difficulty_thresholds():

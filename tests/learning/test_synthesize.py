@@ -8,7 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safin.learning.synthesize import SynthConfig, read_planner_data, synthesize_planner_data
+from safin.learning.synthesize import (
+    SynthConfig,
+    read_planner_data,
+    synthesize_planner_data,
+)
 
 
 def _cfg(**kw: object) -> SynthConfig:

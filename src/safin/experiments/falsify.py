@@ -125,7 +125,10 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
     z = np.clip(z, 0.0, 1.0)
     (dp0, dp1), (df0, df1), (v0, v1) = cfg.ranges()
     phys = sim.physics
-    lin = lambda u, lo, hi: lo + u * (hi - lo)  # noqa: E731
+
+    def lin(u: np.ndarray, lo: float, hi: float) -> np.ndarray:
+        return np.asarray(lo + u * (hi - lo), dtype=np.float64)
+
     p = z.shape[0]
     state = TrafficState(
         x=np.zeros(p),

@@ -1,5 +1,8 @@
-"""`safin reproduce all`: Table 1, Table 2, the figures and the real-world evaluation in
-one Markdown report, with the config, seed, version and commit beside the results."""
+"""`safin reproduce all`: every experiment into one Markdown report.
+
+Table 1, Table 2, the figures and the real-world evaluation, with the config, seed,
+version and commit recorded beside the results.
+"""
 
 from __future__ import annotations
 
@@ -73,8 +76,10 @@ def reproduce_all(
     md = [
         "# safin: reproduction report",
         "",
-        f"safin {meta['safin_version']}, commit `{meta['commit']}`, seed {seed}, "
-        f"{n} simulations per class; Python {meta['python']}, numpy {meta['numpy']}.",
+        (
+            f"safin {meta['safin_version']}, commit `{meta['commit']}`, seed {seed}, "
+            f"{n} simulations per class; Python {meta['python']}, numpy {meta['numpy']}."
+        ),
         "",
         "Timings: "
         + ", ".join(f"{k} {v:.0f} s" for k, v in meta["timings_s"].items())

@@ -211,7 +211,7 @@ def run_chunk(
         for key, val in stats().items():
             arrays[f"stat_{key}"] = np.asarray(val)
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
     return buf.getvalue(), time.perf_counter() - t0
 
 

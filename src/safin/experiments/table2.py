@@ -6,7 +6,8 @@ Protocol. Held-out entries are drawn like the assessor's training data
 true accelerations a*_1 (cautious: F follows E) and a*_2 (aggressive: F follows L) come
 from the entry's own IDM parameters (h_s, t_g); the true mode is drawn with probability
 0.5 and a* = a*_mode. The predictor gives (a_1, a_0) from the 5 state features only (it
-does not know h_s, t_g) and the rule of paper Eq. 'behavior' classifies F:
+does not know h_s, t_g) and the rule of paper Eq. 'behavior' classifies F
+(:func:`safin.safety.assessment.classify`):
 
     cautious    if |a* − a_1| < |a* − a_0| − a_th
     aggressive  if |a* − a_0| < |a* − a_1| − a_th
@@ -36,13 +37,13 @@ from safin.learning.assessor_data import (
     AssessorDataConfig,
     sample_assessor_entries,
 )
+from safin.safety.assessment import Assessed, classify
 
 __all__ = [
     "A_THS",
     "DIFFICULTIES",
     "PAPER_TABLE2",
     "Table2Row",
-    "assess_rule",
     "difficulty_of",
     "run_table2",
     "table2",
@@ -73,10 +74,9 @@ PAPER_TABLE2: dict[tuple[str, float], tuple[float, float]] = {
     ("hard", 1.0): (94.39, 2.74),
 }
 
-# Private mode codes of the rule below (the safety package has its own).
-_CAUTIOUS = 0
-_AGGRESSIVE = 1
-_UNCERTAIN = 2
+_CAUTIOUS = int(Assessed.CAUTIOUS)
+_AGGRESSIVE = int(Assessed.AGGRESSIVE)
+_UNCERTAIN = int(Assessed.UNCERTAIN)
 
 Predictor = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -98,30 +98,6 @@ class Table2Row:
     uncertain_rate: float
     error_rate: float
     n: int
-
-
-def assess_rule(
-    af: np.ndarray, a1: np.ndarray, a0: np.ndarray, a_th: float
-) -> np.ndarray:
-    """Paper Eq. 'behavior' (SPEC 3.2): classify F from its true acceleration.
-
-    Args:
-        af: (B,) measured acceleration of F, a*_{x,f} [m/s^2].
-        a1: (B,) predicted acceleration if cautious [m/s^2].
-        a0: (B,) predicted acceleration if aggressive [m/s^2].
-        a_th: Threshold [m/s^2], >= 0.
-
-    Returns:
-        (B,) int8 codes: 0 cautious, 1 aggressive, 2 uncertain.
-    """
-    if not (np.isfinite(a_th) and a_th >= 0):
-        raise ValueError(f"a_th: must be a finite number >= 0, got {a_th!r}")
-    d1 = np.abs(af - a1)  # (B,) [m/s^2]
-    d0 = np.abs(af - a0)  # (B,) [m/s^2]
-    out = np.full(np.shape(d1), _UNCERTAIN, dtype=np.int8)
-    out[d1 < d0 - a_th] = _CAUTIOUS
-    out[d0 < d1 - a_th] = _AGGRESSIVE
-    return out
 
 
 def difficulty_of(delta_a: np.ndarray) -> np.ndarray:
@@ -184,7 +160,11 @@ def table2(
     a0_hat = np.asarray(a0_hat, dtype=np.float64).reshape(n)
     diff = difficulty_of(np.abs(a1_true - a0_true))
     rows: list[Table2Row] = []
-    codes = {float(a): assess_rule(af, a1_hat, a0_hat, float(a)) for a in a_ths}
+    for a in a_ths:
+        if not (np.isfinite(a) and a >= 0):
+            raise ValueError(f"a_ths: thresholds must be finite and >= 0, got {a!r}")
+    # the rule of paper Eq. 'behavior', shared with the supervisor
+    codes = {float(a): classify(af, a1_hat, a0_hat, float(a)) for a in a_ths}
     for di, name in enumerate(DIFFICULTIES):
         in_class = diff == di
         m = int(in_class.sum())

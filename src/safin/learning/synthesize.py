@@ -186,7 +186,7 @@ def synthesize_planner_data(
             try:
                 rows = pq.ParquetFile(p).metadata.num_rows
                 shards[j] = {"index": j, "file": p.name, "rows": rows}
-            except Exception:  # a corrupt shard is recomputed
+            except Exception:  # noqa: BLE001  (pyarrow raises several types; a corrupt shard is recomputed)
                 p.unlink()
     todo = [
         j
@@ -278,7 +278,7 @@ def read_planner_data(
         p = data_dir / entry["file"]
         try:
             t = pq.read_table(p, columns=list(columns))
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001  (pyarrow raises several error types)
             raise ValueError(
                 f"{p}: cannot read shard ({e.__class__.__name__}: {e})"
             ) from None

@@ -324,17 +324,21 @@ def _split(
     return train, val
 
 
-def _stats(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and std (floored) per column, in float64, chunked to save memory."""
-    n = a.shape[0]
+def _stats(a: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (floored at 1e-6 → 1) per column of ``a[rows]``, in float64.
+
+    Two passes over chunks of ``rows`` (no full copy of the 36 M-row matrix).
+    """
+    step = 1 << 20
     s = np.zeros(a.shape[1])
-    s2 = np.zeros(a.shape[1])
-    for i in range(0, n, 1 << 20):
-        c = a[i : i + (1 << 20)].astype(np.float64)
-        s += c.sum(axis=0)
-        s2 += (c * c).sum(axis=0)
-    mean = s / n
-    std = np.sqrt(np.maximum(s2 / n - mean**2, 0.0))
+    for i in range(0, rows.size, step):
+        s += a[rows[i : i + step]].astype(np.float64).sum(axis=0)
+    mean = s / rows.size
+    ss = np.zeros(a.shape[1])
+    for i in range(0, rows.size, step):
+        c = a[rows[i : i + step]].astype(np.float64) - mean
+        ss += (c * c).sum(axis=0)
+    std = np.sqrt(ss / rows.size)
     return mean, np.where(std > 1e-6, std, 1.0)
 
 
@@ -402,8 +406,8 @@ def _train_models(
 
     # --- data: split, standardise (training-split statistics) ------------------------
     train_rows, val_rows = _split(X.shape[0], cfg, groups)
-    x_mean, x_std = _stats(X[train_rows])
-    y_mean, y_std = _stats(Y[train_rows])
+    x_mean, x_std = _stats(X, train_rows)
+    y_mean, y_std = _stats(Y, train_rows)
     Xs = X  # standardised in place (X is ours: built by the loader)
     for i in range(0, Xs.shape[0], 1 << 20):
         Xs[i : i + (1 << 20)] = (Xs[i : i + (1 << 20)] - x_mean) / x_std

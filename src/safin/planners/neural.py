@@ -57,6 +57,8 @@ __all__ = [
     "assessor_features",
     "load_mlp",
     "load_shipped",
+    "load_shipped_assessor",
+    "load_shipped_planner",
     "save_mlp",
     "shipped_assessor",
     "shipped_path",
@@ -459,7 +461,8 @@ def shipped_path(filename: str) -> Path:
     path = Path(str(ref))
     if not path.is_file():
         raise ValueError(
-            f"{filename}: not shipped in safin/data (train it with `safin train`)"
+            f"{filename}: not shipped in safin/data (train with `safin train`, then "
+            "copy the .safetensors and .json files there)"
         )
     return path
 
@@ -603,3 +606,13 @@ def shipped_planner() -> NNPlanner:
         load_shipped(PLANNER_X_FILE, n_in=7, n_out=1),
         load_shipped(PLANNER_Y_FILE, n_in=7, n_out=1),
     )
+
+
+def load_shipped_planner() -> NNPlanner:
+    """Alias of :func:`shipped_planner` (the name the planner registry uses)."""
+    return shipped_planner()
+
+
+def load_shipped_assessor() -> AssessorNet:
+    """Alias of :func:`shipped_assessor` with the default file."""
+    return shipped_assessor()

@@ -87,12 +87,10 @@ def make_planner(
 
         return shipped_planner()
     if name == "safin":
-        from safin.planners.neural import load_shipped_planner
-        from safin.safety.supervisor import Supervisor, make_assessment
+        from safin.planners.neural import shipped_planner
+        from safin.safety.supervisor import Supervisor
 
-        return Supervisor(
-            load_shipped_planner(), phys, make_assessment(assess, phys), dt=dt
-        )  # type: ignore[no-any-return]
+        return Supervisor(shipped_planner(), phys, make_assessment(assess, phys), dt=dt)
     if name.startswith("onnx:"):
         from safin.planners.onnx import OnnxPlanner
 
