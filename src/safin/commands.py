@@ -326,14 +326,23 @@ def _cmd_train(a: argparse.Namespace) -> int:
         raise UsageError(f"--data: {data} is not a directory")
     base = tr.PLANNER_TRAIN if a.what == "planners" else tr.ASSESSOR_TRAIN
     changes: dict[str, Any] = {"progress": not a.quiet}
-    for name in ("epochs", "batch_size", "lr", "seed", "max_rows", "patience"):
+    for name in (
+        "epochs",
+        "batch_size",
+        "lr",
+        "seed",
+        "max_rows",
+        "patience",
+        "threads",
+    ):
         v = getattr(a, name)
         if v is not None:
             changes[name] = v
     cfg = dataclasses.replace(base, **changes)
     out = Path(a.out or f"runs/{a.what}")
     if a.what == "planners":
-        meta = tr.train_planners(data, out, cfg)
+        heads = ("x", "y") if a.head == "both" else (a.head,)
+        meta = tr.train_planners(data, out, cfg, heads=heads)
     else:
         meta = tr.train_assessor(data, out, cfg)
     print(
@@ -357,6 +366,13 @@ def _add_train(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--patience", type=_positive_int, default=None)
     p.add_argument("--max-rows", type=_positive_int, default=None)
+    p.add_argument(
+        "--head",
+        choices=("x", "y", "both"),
+        default="both",
+        help="planners: train NN_x, NN_y or both (default both)",
+    )
+    p.add_argument("--threads", type=_positive_int, default=None, help="torch threads")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_train, out=None)
 

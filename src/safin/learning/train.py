@@ -602,10 +602,13 @@ def train_planners(
     out_dir: str | Path,
     cfg: TrainConfig = PLANNER_TRAIN,
     stop_after: int | None = None,
+    heads: Sequence[str] = ("x", "y"),
 ) -> dict[str, dict[str, Any]]:
     """Train NN_x and NN_y (SPEC 3.1) on MPC data; write planner_{x,y}.safetensors/json.
 
     Both networks see the same mini-batches; each has its own Adam and early stopping.
+    ``heads`` selects the networks to train: two processes with ``("x",)`` and
+    ``("y",)`` (and separate ``out_dir``) train them in parallel on two cores.
 
     Args:
         data_dir: Parquet shards with columns :data:`PLANNER_COLUMNS` (and optional
@@ -614,16 +617,23 @@ def train_planners(
         cfg: Hyper-parameters.
         stop_after: Stop after this many epochs in this call (an interruption; run
             again to resume). None: run to the end.
+        heads: Which of ``"x"`` and ``"y"`` to train.
 
     Returns:
         The JSON metadata by file stem; empty if stopped before the end.
     """
+    table = {
+        "x": (Path(PLANNER_X_FILE).stem, [0]),
+        "y": (Path(PLANNER_Y_FILE).stem, [1]),
+    }
+    if not heads or any(h not in table for h in heads):
+        raise ValueError(f"heads: expected a subset of ('x', 'y'), got {tuple(heads)}")
     data = load_planner_data(data_dir, cfg.max_rows)
     return _train_models(
         X=data.X,
         Y=data.Y,
         groups=data.groups,
-        heads=[(Path(PLANNER_X_FILE).stem, [0]), (Path(PLANNER_Y_FILE).stem, [1])],
+        heads=[table[h] for h in heads],
         out_dir=Path(out_dir),
         cfg=cfg,
         fingerprint=data.fingerprint,
