@@ -251,8 +251,14 @@ def _schedule(n: int, rng: np.random.Generator, k: int = 8) -> Behavior:
     return Behavior.schedule(times, rng.uniform(-6.0, 4.0, (n, k)))
 
 
-@pytest.mark.parametrize("a_y_evasion", [2.0, 1.0])
-def test_closed_loop_never_violates_under_arbitrary_traffic(a_y_evasion: float) -> None:
+@pytest.mark.parametrize(
+    ("a_y_evasion", "ax_search"),
+    [(2.0, ()), (1.0, ()), (2.0, (-6.0, -3.0, -1.0, 0.0, 1.0, 4.0))],
+    ids=["a_y_2", "a_y_1", "a_y_2-ax-search"],
+)
+def test_closed_loop_never_violates_under_arbitrary_traffic(
+    a_y_evasion: float, ax_search: tuple[float, ...]
+) -> None:
     """Random planner + supervisor(AlwaysAggressive); L and F drive arbitrary
     piecewise-constant accelerations in [−6, 4]: no occupancy violation, no collision,
     and every visited state keeps a safe evasion (the induction of SPEC 6)."""
@@ -273,7 +279,7 @@ def test_closed_loop_never_violates_under_arbitrary_traffic(a_y_evasion: float) 
     sc = ScenarioBatch(
         s0, _schedule(n, rng), _schedule(n, rng), cfg, np.zeros(n, dtype=np.int8)
     )
-    sup = Supervisor(RandomPlanner(3), phys, AlwaysAggressive())
+    sup = Supervisor(RandomPlanner(3), phys, AlwaysAggressive(), ax_search=ax_search)
     res = rollout(sup, sc, record=True)
     o = res.outcome
     assert not o.collided.any()
@@ -290,6 +296,36 @@ def test_closed_loop_never_violates_under_arbitrary_traffic(a_y_evasion: float) 
             *(np.ascontiguousarray(traj.states[f][k]) for f in STATE_FIELDS)
         )
         assert safe_evasion_vectorized(st, True, phys).safe.all(), k
+    if ax_search:
+        adjusted = traj.info["ax_adjusted"]
+        assert adjusted.any()
+        assert not (adjusted & (dec == Decision.ABORT)).any()
+
+
+def test_ax_search_keeps_safety_and_raises_success() -> None:
+    """The a_x search (an extension of SPEC 6) changes lanes more often, still safely."""
+    from safin.planners.basic import FeedbackLaneChange
+
+    cfg = SimConfig()
+    sc = sample_class(4, 1000, seed=2, cfg=cfg)
+    plain = rollout(
+        Supervisor(FeedbackLaneChange(cfg.physics), cfg.physics), sc, record=False
+    )
+    search = rollout(
+        Supervisor(
+            FeedbackLaneChange(cfg.physics),
+            cfg.physics,
+            ax_search=(-6.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0, 4.0),
+        ),
+        sc,
+        record=False,
+    )
+    for r in (plain, search):
+        assert not r.outcome.collided.any()
+        assert not r.outcome.occupancy_violation.any()
+    assert search.outcome.success.mean() > plain.outcome.success.mean() + 0.1
+    with pytest.raises(ValueError, match="ax_search"):
+        Supervisor(FeedbackLaneChange(cfg.physics), cfg.physics, ax_search=(9.0,))
 
 
 def test_closed_loop_on_the_paper_classes_with_idm_followers() -> None:

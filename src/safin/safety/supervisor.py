@@ -234,6 +234,12 @@ class Supervisor:
             ``phys.a_y_plan`` when None.
         within_step: Also require the gaps to hold inside the step (continuous-time
             safety, not only at the 0.1 s instants).
+        ax_search: Longitudinal accelerations [m/s^2] to try, in place of the
+            planner's a_x, when a candidate fails with it (an extension of SPEC 6: a
+            minimally invasive filter). For each rejected row, the safe value closest
+            to a_x^NN is taken, first with the planner's a_y (still *proceed*), then
+            with the hesitate a_y; only if none is safe does the row abort. Empty:
+            the paper's rule (a_x^NN kept). ``info["ax_adjusted"]`` marks the rows.
     """
 
     def __init__(
@@ -245,6 +251,7 @@ class Supervisor:
         *,
         hesitate_a_y: float | None = None,
         within_step: bool = True,
+        ax_search: tuple[float, ...] = (),
     ) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: must be a positive finite number, got {dt!r}")
@@ -259,6 +266,12 @@ class Supervisor:
         self.dt = float(dt)
         self.hesitate_a_y = a_h
         self.within_step = within_step
+        for a in ax_search:
+            if not (np.isfinite(a) and -phys.a_x_d <= a <= phys.a_x_a):
+                raise ValueError(
+                    f"ax_search: values must lie in [-a_x_d, a_x_a], got {a!r}"
+                )
+        self.ax_search = tuple(float(a) for a in ax_search)
 
     def reset(self, batch: int) -> None:
         """Forward ``reset`` to the wrapped planner (and assessment) if they have one."""
@@ -296,7 +309,13 @@ class Supervisor:
             s, ax_nn, ay_nn, aggr, dt, phys, within_step=self.within_step
         )
         rest = np.flatnonzero(~ok)
+        adjusted = np.zeros(b, dtype=bool)
         command: EgoCommand | None = None
+        if rest.size and self.ax_search:
+            got, ax_alt = self._search_ax(s, rest, ax_nn, ay_nn[rest], aggr)
+            ax[rest[got]] = ax_alt[got]
+            adjusted[rest[got]] = True
+            rest = rest[~got]
         if rest.size:
             sub = s.take(rest)
             a_h = self.hesitate_a_y
@@ -310,16 +329,62 @@ class Supervisor:
                 phys,
                 within_step=self.within_step,
             )
+            if self.ax_search and not ok_h.all():
+                miss = np.flatnonzero(~ok_h)
+                got, ax_alt = self._search_ax(s, rest[miss], ax_nn, ay_h[miss], aggr)
+                ax[rest[miss[got]]] = ax_alt[got]
+                adjusted[rest[miss[got]]] = True
+                ok_h[miss[got]] = True
             hes = rest[ok_h]
             decision[hes] = Decision.HESITATE
             ay[hes] = ay_h[ok_h]
             abort = rest[~ok_h]
             if abort.size:
                 decision[abort] = Decision.ABORT
+                ax[abort] = ax_nn[abort]
+                adjusted[abort] = False
                 command = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
+        if self.ax_search:
+            info["ax_adjusted"] = adjusted
         info["decision"] = decision
         info["mode"] = aggr.astype(np.int8)
         return PlanStep(ax=ax, ay=ay, command=command, info=info)
+
+    def _search_ax(
+        self,
+        s: TrafficState,
+        rows: np.ndarray,
+        ax_nn: FloatB,
+        ay: FloatB,
+        aggr: BoolB,
+    ) -> tuple[BoolB, FloatB]:
+        """The safe a_x of :attr:`ax_search` closest to a_x^NN, for ``rows`` with ``ay``.
+
+        Returns:
+            (found, a_x): per row, whether any candidate is safe, and the chosen one.
+        """
+        sub = s.take(rows)
+        cands = np.asarray(self.ax_search)  # (K,)
+        k, n = cands.shape[0], rows.shape[0]
+        # Evaluate all K candidates for all rows in one batch: (K * n,).
+        big = TrafficState(
+            *(np.tile(getattr(sub, f), k) for f in sub.__dataclass_fields__)
+        )
+        ax_c = np.repeat(cands, n)
+        ok = candidate_safe(
+            big,
+            ax_c,
+            np.tile(ay, k),
+            np.tile(aggr[rows], k),
+            self.dt,
+            self.phys,
+            within_step=self.within_step,
+        ).reshape(k, n)
+        dist = np.abs(cands[:, None] - ax_nn[rows][None, :])  # (K, n)
+        dist = np.where(ok, dist, np.inf)
+        best = np.argmin(dist, axis=0)  # (n,)
+        found = np.isfinite(dist[best, np.arange(n)])
+        return found, cands[best]
 
     def _abort_command(
         self,
