@@ -521,6 +521,34 @@ def _add_verify(sub: Any) -> None:
     p.set_defaults(handler=_cmd_verify)
 
 
+# ----------------------------------------------------------------------- export
+
+
+def _cmd_export(a: argparse.Namespace) -> int:
+    try:
+        from safin.learning.export_onnx import export_onnx
+    except ImportError:
+        raise UsageError(
+            "export onnx: needs the onnx package (pip install 'safin[onnx]')"
+        ) from None
+    out = _out_path(a.out)
+    try:
+        path = export_onnx(out)
+    except ImportError:
+        raise UsageError(
+            "export onnx: needs the onnx package (pip install 'safin[onnx]')"
+        ) from None
+    print(f"wrote {path} (input 'features' (B,7) float32, output 'actions' (B,2))")
+    return 0
+
+
+def _add_export(sub: Any) -> None:
+    p = sub.add_parser("export", help="export the shipped planners (ONNX)")
+    p.add_argument("format", choices=("onnx",))
+    p.add_argument("out", metavar="OUT.onnx")
+    p.set_defaults(handler=_cmd_export)
+
+
 def register(sub: Any) -> None:
     """Add every sub-command to the ``safin`` parser."""
     _add_simulate(sub)
@@ -530,3 +558,4 @@ def register(sub: Any) -> None:
     _add_falsify(sub)
     _add_check(sub)
     _add_verify(sub)
+    _add_export(sub)
