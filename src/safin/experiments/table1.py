@@ -219,10 +219,12 @@ def run_chunk(
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    import zipfile
+
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with path.open("rb") as f, np.load(f, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as e:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise ValueError(
             f"{path}: unreadable chunk file ({e}); delete it to recompute"
         ) from None

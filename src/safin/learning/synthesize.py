@@ -74,6 +74,13 @@ class SynthConfig:
             )
         if self.jobs < 0:
             raise ValueError(f"--jobs: must be >= 0, got {self.jobs}")
+        from safin.planners.registry import PLANNER_CHOICES
+
+        if self.planner not in PLANNER_CHOICES and not self.planner.startswith("onnx:"):
+            raise ValueError(
+                f"--planner: expected one of {', '.join(PLANNER_CHOICES)} or onnx:PATH, "
+                f"got {self.planner!r}"
+            )
 
     @property
     def n_shards(self) -> int:
