@@ -442,3 +442,25 @@ def test_checking_only_the_next_instant_is_not_enough() -> None:
     """Without the in-step check (SPEC 6 as written) the same runs violate p_m between
     the 0.1 s instants (by up to ~0.8 m): the reason ``within_step`` is on."""
     assert _substep_violations(1000, seed=5, within_step=False, cautious=True) > 0
+
+
+def test_filter_equals_pulling_from_a_planner() -> None:
+    """Supervisor.filter(obs, a_x, a_y) is the same safety layer as wrapping a planner."""
+    from safin.planners.basic import FeedbackLaneChange
+    from safin.sim.rollout import leader_desired_speed, traffic_accels
+    from safin.sim.state import Observation
+
+    cfg = SimConfig()
+    sc = sample_class(3, 300, seed=4, cfg=cfg)
+    planner = FeedbackLaneChange(cfg.physics)
+    sup = Supervisor(planner, cfg.physics)
+    al, af = traffic_accels(
+        sc.state0, 0.0, sc.leader, sc.follower, cfg, leader_desired_speed(sc)
+    )
+    obs = Observation(sc.state0, 0.0, af, al, sc.follower.mode)
+    pulled = sup(obs)
+    pushed = sup.filter(obs, *planner(obs))
+    np.testing.assert_array_equal(pulled.ax, pushed.ax)
+    np.testing.assert_array_equal(pulled.info["decision"], pushed.info["decision"])
+    with pytest.raises(ValueError, match="not finite"):
+        sup.filter(obs, np.full(300, np.nan), np.zeros(300))

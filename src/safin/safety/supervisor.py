@@ -296,11 +296,39 @@ class Supervisor:
         return ax, ay, info
 
     def __call__(self, obs: Observation) -> PlanStep:
-        """One supervised step (SPEC 6)."""
+        """One supervised step (SPEC 6) of the wrapped planner's action."""
+        ax_nn, ay_nn, info = self._plan(obs)
+        return self.filter(obs, ax_nn, ay_nn, info)
+
+    def filter(
+        self,
+        obs: Observation,
+        ax_nn: FloatB,
+        ay_nn: FloatB,
+        info: dict[str, np.ndarray] | None = None,
+    ) -> PlanStep:
+        """Filter a given action through the supervisor (the safety layer alone).
+
+        For callers that push actions (an RL agent, another simulator) rather than
+        have the supervisor pull them from a planner.
+
+        Args:
+            obs: The current observation.
+            ax_nn: (B,) proposed longitudinal acceleration [m/s^2].
+            ay_nn: (B,) proposed lateral acceleration [m/s^2].
+            info: Extra diagnostics to pass through.
+
+        Returns:
+            The applied step with ``info["decision"]`` and ``info["mode"]``.
+        """
         s, phys, dt = obs.state, self.phys, self.dt
         b = s.batch
+        ax_nn = np.broadcast_to(np.asarray(ax_nn, dtype=np.float64), (b,))
+        ay_nn = np.broadcast_to(np.asarray(ay_nn, dtype=np.float64), (b,))
+        if not (np.all(np.isfinite(ax_nn)) and np.all(np.isfinite(ay_nn))):
+            raise ValueError("filter: the proposed action is not finite")
+        info = dict(info or {})
         aggr = aggressive_mask(self.assess(obs), b)
-        ax_nn, ay_nn, info = self._plan(obs)
         ax = ax_nn.copy()
         ay = ay_nn.copy()
         decision = np.zeros(b, dtype=np.int8)
