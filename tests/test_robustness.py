@@ -117,9 +117,9 @@ def test_truncated_chunk_file_is_named(tmp_path: Path) -> None:
 
     cfg = Table1Config(n=200, classes=(1,), methods=("lane-keep",), chunk=100, jobs=1)
     run_table1(cfg, tmp_path, progress=False)
-    chunk = next((tmp_path / "parts").rglob("chunk00001.npz"))
+    chunk = next((tmp_path / "parts").rglob("chunk00001-*.npz"))
     chunk.write_bytes(chunk.read_bytes()[:40])
-    with pytest.raises(ValueError, match=r"chunk00001.npz: unreadable chunk file"):
+    with pytest.raises(ValueError, match=r"chunk00001-n100.npz: unreadable chunk file"):
         run_table1(cfg, tmp_path, progress=False)
 
 

@@ -64,7 +64,7 @@ def test_resume_and_parallel_give_identical_numbers(tmp_path: Path) -> None:
     with pytest.raises(Stop):
         run_table1(CFG, tmp_path / "b", progress=False, on_row=stop)
     # Delete one chunk of a finished job to simulate a kill mid-job.
-    chunk = next((tmp_path / "b" / "parts").rglob("chunk00001.npz"))
+    chunk = next((tmp_path / "b" / "parts").rglob("chunk00001-*.npz"))
     chunk.unlink()
     b = run_table1(CFG, tmp_path / "b", progress=False)
     c = run_table1(dataclasses.replace(CFG, jobs=2), tmp_path / "c", progress=False)
@@ -117,3 +117,26 @@ def test_wilson_and_aggregate() -> None:
     assert r["runs_with_abort"] == 0.25
     assert r["collision_rate_f_aggressive"] == 0.5
     assert t1.PAPER_TABLE1[(4, "safin")][2] == 38.76
+
+
+def test_table_builds_up_over_invocations(tmp_path: Path) -> None:
+    run_table1(
+        dataclasses.replace(CFG, methods=("lane-keep",)), tmp_path, progress=False
+    )
+    run_table1(
+        dataclasses.replace(CFG, methods=("feedback",)), tmp_path, progress=False
+    )
+    rows = _rows(tmp_path)
+    assert [(r["class"], r["method"]) for r in rows] == [
+        ("1", "feedback"),
+        ("1", "lane-keep"),
+        ("4", "feedback"),
+        ("4", "lane-keep"),
+    ]
+    # A different n does not reuse chunks of another size.
+    run_table1(
+        dataclasses.replace(CFG, n=1500, methods=("feedback",)),
+        tmp_path,
+        progress=False,
+    )
+    assert {r["n"] for r in _rows(tmp_path) if r["method"] == "feedback"} == {"1500"}

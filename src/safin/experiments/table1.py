@@ -466,9 +466,8 @@ def run_table1(
             d = parts_dir / safe / f"class{c}"
             job = _Job(c, m, a, r)
             for j, start in enumerate(range(0, cfg.n, cfg.chunk)):
-                job.chunks.append(
-                    (start, min(cfg.chunk, cfg.n - start), d / f"chunk{j:05d}.npz")
-                )
+                m = min(cfg.chunk, cfg.n - start)
+                job.chunks.append((start, m, d / f"chunk{j:05d}-n{m}.npz"))
             jobs.append(job)
 
     rows_by_id: dict[tuple[int, str], dict[str, Any]] = {}
@@ -489,10 +488,8 @@ def run_table1(
             timing_path, {"wall_s": row["wall_s"], "compute_s": row["compute_s"]}
         )
         rows_by_id[(job.cls, job.row)] = row
-        ordered = [
-            rows_by_id[(j.cls, j.row)] for j in jobs if (j.cls, j.row) in rows_by_id
-        ]
-        write_tables(ordered, out)
+        write_json(job.chunks[0][2].parent / "row.json", row)
+        write_tables(_all_rows(parts_dir), out)
         if on_row is not None:
             on_row(row)
 
@@ -535,6 +532,30 @@ def run_table1(
         if pool is not None:
             pool.shutdown(cancel_futures=True)
     return [rows_by_id[(j.cls, j.row)] for j in jobs]
+
+
+def _all_rows(parts_dir: Path) -> list[dict[str, Any]]:
+    """Every finished (class, method) row of an output directory, in table order.
+
+    Rows of earlier runs into the same directory (other methods, other evasion limits)
+    are kept, so a table can be built up by several invocations.
+    """
+    order = {m: i for i, m in enumerate(METHODS)}
+    rows = [
+        {k: (math.nan if v is None else v) for k, v in json.loads(p.read_text()).items()}
+        for p in parts_dir.glob("*/class*/row.json")
+    ]
+
+    def key(r: dict[str, Any]) -> tuple[int, int, float, str]:
+        base = str(r["method"]).split("[")[0]
+        return (
+            int(r["class"]),
+            order.get(base, len(order)),
+            -float(r["a_y_evasion"]),
+            str(r["method"]),
+        )
+
+    return sorted(rows, key=key)
 
 
 def _bars(enabled: bool) -> Callable[[str, int, int], Callable[[int | None], None]]:
