@@ -208,7 +208,9 @@ def run_chunk(
         arrays[f"count_{key}"] = counts.astype(np.int16)
     stats = getattr(planner, "stats", None)
     if callable(stats):
-        for key, val in stats().items():
+        stats = stats()
+    if isinstance(stats, dict):
+        for key, val in stats.items():
             arrays[f"stat_{key}"] = np.asarray(val)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
@@ -542,7 +544,10 @@ def _all_rows(parts_dir: Path) -> list[dict[str, Any]]:
     """
     order = {m: i for i, m in enumerate(METHODS)}
     rows = [
-        {k: (math.nan if v is None else v) for k, v in json.loads(p.read_text()).items()}
+        {
+            k: (math.nan if v is None else v)
+            for k, v in json.loads(p.read_text()).items()
+        }
         for p in parts_dir.glob("*/class*/row.json")
     ]
 

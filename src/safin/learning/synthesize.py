@@ -143,7 +143,9 @@ def synthesize_shard(cfg: SynthConfig, shard: int) -> tuple[bytes, int, dict[str
     stats = {"collided_sims": int(res.outcome.collided.sum()), "steps": steps}
     st = getattr(planner, "stats", None)
     if callable(st):
-        stats.update({k: int(v) for k, v in st().items()})
+        st = st()
+    if isinstance(st, dict):
+        stats.update({k: int(v) for k, v in st.items()})
     return sink.getvalue().to_pybytes(), int(t_idx.shape[0]), stats
 
 
