@@ -468,8 +468,8 @@ def run_table1(
             d = parts_dir / safe / f"class{c}"
             job = _Job(c, m, a, r)
             for j, start in enumerate(range(0, cfg.n, cfg.chunk)):
-                m = min(cfg.chunk, cfg.n - start)
-                job.chunks.append((start, m, d / f"chunk{j:05d}-n{m}.npz"))
+                size = min(cfg.chunk, cfg.n - start)
+                job.chunks.append((start, size, d / f"chunk{j:05d}-n{size}.npz"))
             jobs.append(job)
 
     rows_by_id: dict[tuple[int, str], dict[str, Any]] = {}
