@@ -35,6 +35,7 @@ REALWORLD_METHODS: dict[str, tuple[str, str, str]] = {
     "mpc": ("MPC", "mpc", "learned"),
     "nn": ("only NN", "nn", "learned"),
     "safin": ("SafIn NN", "safin", "learned"),
+    "safin-paper": ("SafIn NN, paper's rule", "safin-paper", "learned"),
     "safin-aggressive": ("SafIn NN (F always aggressive)", "safin", "aggressive"),
 }
 

@@ -60,6 +60,9 @@ METHODS: dict[str, MethodSpec] = {
     "mpc": MethodSpec("MPC", "mpc"),
     "nn": MethodSpec("only NN", "nn"),
     "safin": MethodSpec("SafIn NN", "safin", "learned"),
+    "safin-paper": MethodSpec(
+        "SafIn NN, paper's rule (a_x of the NN kept)", "safin-paper", "learned"
+    ),
     "safin-aggressive": MethodSpec(
         "SafIn NN (F always aggressive)", "safin", "aggressive"
     ),
@@ -69,22 +72,33 @@ METHODS: dict[str, MethodSpec] = {
 }
 """Method ids of ``safin reproduce table1 --methods``."""
 
-DEFAULT_METHODS = ("mpc", "nn", "safin", "safin-aggressive", "safin-oracle")
+DEFAULT_METHODS = (
+    "mpc",
+    "nn",
+    "safin",
+    "safin-paper",
+    "safin-aggressive",
+    "safin-oracle",
+)
 
 PAPER_TABLE1: dict[tuple[int, str], tuple[float, float, float, float]] = {
     # (class, method): (lane-changing time [s], final y [m], success [%], collision [%])
     (1, "mpc"): (1.90, 3.44, 92.61, 7.39),
     (1, "nn"): (1.70, 3.25, 89.59, 10.41),
     (1, "safin"): (1.90, 2.73, 80.31, 0.0),
+    (1, "safin-paper"): (1.90, 2.73, 80.31, 0.0),
     (2, "mpc"): (1.90, 3.46, 87.46, 12.54),
     (2, "nn"): (1.68, 3.30, 82.37, 17.63),
     (2, "safin"): (2.08, 2.44, 67.89, 0.0),
+    (2, "safin-paper"): (2.08, 2.44, 67.89, 0.0),
     (3, "mpc"): (1.90, 3.44, 83.06, 16.94),
     (3, "nn"): (1.73, 3.24, 84.53, 15.47),
     (3, "safin"): (1.97, 2.23, 61.51, 0.0),
+    (3, "safin-paper"): (1.97, 2.23, 61.51, 0.0),
     (4, "mpc"): (1.90, 3.46, 71.82, 28.18),
     (4, "nn"): (1.71, 3.29, 74.32, 25.68),
     (4, "safin"): (2.34, 1.66, 38.76, 0.0),
+    (4, "safin-paper"): (2.34, 1.66, 38.76, 0.0),
 }
 """The paper's Table 1."""
 
@@ -145,7 +159,7 @@ class Table1Config:
         out = []
         for m in self.methods:
             spec = METHODS.get(m)
-            if spec is not None and spec.planner == "safin":
+            if spec is not None and spec.planner.startswith("safin"):
                 out += [(m, a) for a in self.a_y_evasion]
             else:
                 out.append((m, self.a_y_evasion[0]))
@@ -155,7 +169,11 @@ class Table1Config:
 def row_id(method: str, a_y_evasion: float, cfg: Table1Config) -> str:
     """The method column of the table: the id, tagged when several evasion limits run."""
     spec = METHODS.get(method)
-    if spec is not None and spec.planner == "safin" and len(cfg.a_y_evasion) > 1:
+    if (
+        spec is not None
+        and spec.planner.startswith("safin")
+        and len(cfg.a_y_evasion) > 1
+    ):
         return f"{method}[a_y_evasion={a_y_evasion:g}]"
     return method
 

@@ -12,7 +12,20 @@ if TYPE_CHECKING:
 
 __all__ = ["ASSESS_CHOICES", "PLANNER_CHOICES", "make_assessment", "make_planner"]
 
-PLANNER_CHOICES = ("mpc", "mpc-wait", "nn", "safin", "lane-keep", "feedback")
+PLANNER_CHOICES = (
+    "mpc",
+    "mpc-wait",
+    "nn",
+    "safin",
+    "safin-paper",
+    "lane-keep",
+    "feedback",
+)
+
+AX_SEARCH = (-6.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0, 4.0)
+"""The a_x values [m/s^2] the ``safin`` supervisor tries in place of the planner's when a
+candidate is rejected (``Supervisor(ax_search=...)``); ``safin-paper`` keeps the
+planner's a_x, as SPEC 6 does."""
 """Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
 ASSESS_CHOICES = ("learned", "aggressive", "oracle")
 """Assessment of F used by the SafIn supervisor."""
@@ -86,11 +99,18 @@ def make_planner(
         from safin.planners.neural import shipped_planner
 
         return shipped_planner()
-    if name == "safin":
+    if name in ("safin", "safin-paper"):
         from safin.planners.neural import shipped_planner
         from safin.safety.supervisor import Supervisor
 
-        return Supervisor(shipped_planner(), phys, make_assessment(assess, phys), dt=dt)
+        search = AX_SEARCH if name == "safin" else ()
+        return Supervisor(
+            shipped_planner(),
+            phys,
+            make_assessment(assess, phys),
+            dt=dt,
+            ax_search=search,
+        )
     if name.startswith("onnx:"):
         from safin.planners.onnx import OnnxPlanner
 
