@@ -549,6 +549,37 @@ def _add_export(sub: Any) -> None:
     p.set_defaults(handler=_cmd_export)
 
 
+# ----------------------------------------------------------------------- cosim
+
+
+def _cmd_cosim(a: argparse.Namespace) -> int:
+    from safin.experiments.cosim import cosim_main
+    from safin.integrations.sumo import SumoError, sumo_available
+
+    if not sumo_available():
+        raise UsageError(
+            "cosim sumo: Eclipse SUMO is not installed (pip install 'safin[sumo]')"
+        )
+    if a.n <= 0:
+        raise UsageError(f"--n: expected a positive integer, got {a.n}")
+    try:
+        return cosim_main(a)
+    except SumoError as e:
+        raise UsageError(f"cosim sumo: {e}") from None
+
+
+def _add_cosim(sub: Any) -> None:
+    from safin.experiments.cosim import add_cosim_arguments
+
+    p = sub.add_parser("cosim", help="co-simulation with other traffic simulators")
+    inner = p.add_subparsers(
+        dest="engine", metavar="ENGINE", required=True, parser_class=type(p)
+    )
+    q = inner.add_parser("sumo", help="episodes in Eclipse SUMO traffic")
+    add_cosim_arguments(q)
+    q.set_defaults(handler=_cmd_cosim)
+
+
 def register(sub: Any) -> None:
     """Add every sub-command to the ``safin`` parser."""
     _add_simulate(sub)
@@ -559,3 +590,4 @@ def register(sub: Any) -> None:
     _add_check(sub)
     _add_verify(sub)
     _add_export(sub)
+    _add_cosim(sub)

@@ -267,6 +267,18 @@ def test_empty_target_lane_gives_the_paper_crossing_time(sim) -> None:  # type: 
 
 
 @needs_sumo
+def test_tiny_lateral_moves_are_tracked(sim) -> None:  # type: ignore[no-untyped-def]
+    # SUMO's changeSublane drops moves of ~1e-4 m; these must still be followed.
+    def creep(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros(1), np.full(1, 0.005)
+
+    lay = _layout_with([("o00", ORIGINAL_LANE, 250.0, 28.0)])
+    rec = sim.run_episode(creep, 0, layout=lay)
+    assert rec["max_track_y"] < 1e-9
+    assert rec["final_y"] == pytest.approx(0.5 * 0.005 * SHORT.horizon**2, abs=1e-9)
+
+
+@needs_sumo
 def test_forced_collision_is_detected_by_sumo(sim) -> None:  # type: ignore[no-untyped-def]
     # A car in the target lane right beside the ego; the ego moves over regardless.
     lay = _layout_with([("t00", TARGET_LANE, 400.0, 28.0)])

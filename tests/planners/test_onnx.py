@@ -97,8 +97,10 @@ def test_shipped_planner_export(tmp_path):
         pytest.skip(str(e))
     p = export_onnx(tmp_path / "shipped.onnx")
     f = _features(np.random.default_rng(0), 2000)
+    # float32 in both; the native path folds the standardisation into the weights, the
+    # graph keeps it explicit: differences of a few 1e-4 m/s^2 on outputs of +-6 m/s^2.
     np.testing.assert_allclose(
-        OnnxPlanner(p).plan_features(f), native.plan_features(f), rtol=0, atol=1e-4
+        OnnxPlanner(p).plan_features(f), native.plan_features(f), rtol=0, atol=1e-3
     )
 
 

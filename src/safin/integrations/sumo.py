@@ -23,15 +23,19 @@ collisions of partially overlapping vehicles. At every 0.1 s step:
    (``--step-method.ballistic``), which reproduces the exact zero-order-hold position;
    laterally ``vehicle.changeSublane(p_y' − p_y)`` with ``maxSpeedLat`` and
    ``lcAccelLat`` high enough that SUMO executes the whole move within the step, and
-   SUMO's own lane changing off (``setLaneChangeMode(0)``).
+   SUMO's own lane changing off (``setLaneChangeMode(0)``). ``changeSublane`` drops
+   moves of about 0.1 mm and less, so moves below :data:`SMALL_LATERAL_MOVE` that stay
+   inside the current lane use ``vehicle.setLateralLanePosition`` instead.
 
 ``moveToXY`` was tried first and rejected: with it SUMO 1.28 does not register the
 ego on the lane its body overlaps until its centre crosses, so neither followers nor
 the collision check see a half-changed ego. The residual tracking error of the chosen
 scheme is measured every step (``max_track_x``, ``max_track_y`` in the episode record;
-it is below 1 mm except inside steps where the speed is clipped at 0 or an
-:class:`~safin.types.EgoCommand` switches inside the step, where SUMO's ballistic
-average differs from the exact integral by at most |Δa|·dt²/8).
+laterally it is 0 to rounding; longitudinally too, except in steps where the speed is
+clipped at 0 or an :class:`~safin.types.EgoCommand` switches inside the step, where
+SUMO's ballistic average differs from the exact integral by at most |Δa|·dt²/8, i.e.
+1.25 cm for an abort. The error does not accumulate: every step starts from SUMO's
+position).
 
 Frame (SPEC 1): x along the road, measured from the ego's centre at the start of the
 episode; y the ego centre's lateral offset from the original lane's centre, positive
@@ -79,6 +83,7 @@ __all__ = [
     "EGO_ID",
     "EGO_VCLASS",
     "ORIGINAL_LANE",
+    "SMALL_LATERAL_MOVE",
     "TARGET_LANE",
     "DriverRanges",
     "EpisodeLayout",
@@ -1157,7 +1162,7 @@ class SumoCosim:
                 _append_series(series, k * dt, state, nb, ax, ay, lid, fid, info)
 
             veh.setSpeed(EGO_ID, max(float(vx1[0]), 0.0))
-            veh.changeSublane(EGO_ID, float(y1[0]) - y)
+            _move_lateral(veh, snap, float(y1[0]) - y, phys.w_l)
             api.simulationStep()
             m.steps = k + 1
             vx, vy = float(vx1[0]), float(vy1[0])
@@ -1170,6 +1175,20 @@ class SumoCosim:
         if record:
             rec["series"] = series
         return rec
+
+
+SMALL_LATERAL_MOVE = 1e-3
+"""Below this lateral move [m] the ego is placed with ``setLateralLanePosition``:
+SUMO 1.28's ``changeSublane`` silently drops moves of about 1e-4 m and less."""
+
+
+def _move_lateral(veh: Any, snap: _Snapshot, dy: float, w_l: float) -> None:
+    """Move the ego laterally by ``dy`` [m] over the coming step (see module doc)."""
+    lat = float(snap.lat[0])
+    if abs(dy) < SMALL_LATERAL_MOVE and abs(lat + dy) < w_l / 2 - SMALL_LATERAL_MOVE:
+        veh.setLateralLanePosition(EGO_ID, lat + dy)
+    else:
+        veh.changeSublane(EGO_ID, dy)
 
 
 def _append_series(
