@@ -181,6 +181,7 @@ def falsify(
     spent, restarts, generations = 0, 0, 0
     best: list[tuple[float, np.ndarray]] = []  # (objective, z)
     n_coll = n_occ = 0
+    first_collision: int | None = None
     closest_geo = closest_occ = math.inf
     pop = cfg.population
     t0 = time.perf_counter()
@@ -210,6 +211,8 @@ def falsify(
                 obj = geo if cfg.objective == "geometric" else occ
                 spent += n
                 generations += 1
+                if first_collision is None and np.any(geo < 0):
+                    first_collision = spent - n + int(np.argmax(geo < 0)) + 1
                 n_coll += int(np.sum(geo < 0))
                 n_occ += int(np.sum(occ < 0))
                 closest_geo = min(closest_geo, float(geo.min()))
@@ -251,6 +254,7 @@ def falsify(
         "generations": generations,
         "restarts": restarts,
         "collisions_found": n_coll,
+        "simulations_to_first_collision": first_collision,
         "occupancy_violations_found": n_occ,
         "closest_geometric_margin_m": closest_geo,
         "closest_occupancy_margin_m": closest_occ,
