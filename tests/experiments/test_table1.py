@@ -140,3 +140,34 @@ def test_table_builds_up_over_invocations(tmp_path: Path) -> None:
         progress=False,
     )
     assert {r["n"] for r in _rows(tmp_path) if r["method"] == "feedback"} == {"1500"}
+
+
+def test_cli_reproduce_table1_small_with_the_paper_methods(tmp_path: Path) -> None:
+    """`safin reproduce table1 --n 2000` with the shipped NN and SafIn (issue 6)."""
+    from safin.cli import main
+
+    out = tmp_path / "t1"
+    argv = [
+        "reproduce",
+        "table1",
+        "--n",
+        "2000",
+        "--classes",
+        "4",
+        "--methods",
+        "nn,safin",
+        "--jobs",
+        "1",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    assert main(argv) == 0
+    rows = {r["method"]: r for r in _rows(out)}
+    assert set(rows) == {"nn", "safin"}
+    assert float(rows["safin"]["collision_rate"]) == 0.0
+    assert float(rows["nn"]["collision_rate"]) > 0.1
+    assert float(rows["safin"]["success_rate"]) > 0.5
+    assert (
+        "(38.76)" in (out / "table1.md").read_text()
+    )  # the paper's SafIn success, class 4
