@@ -171,3 +171,20 @@ def test_cli_reproduce_table1_small_with_the_paper_methods(tmp_path: Path) -> No
     assert (
         "(38.76)" in (out / "table1.md").read_text()
     )  # the paper's SafIn success, class 4
+
+
+def test_aggregate_pads_code_counts_across_chunks() -> None:
+    base = {
+        "collided": np.array([False]),
+        "collided_with": np.array([0], dtype=np.int8),
+        "success": np.array([True]),
+        "lane_change_time": np.array([1.9], dtype=np.float32),
+        "final_y": np.array([3.5], dtype=np.float32),
+        "occupancy_violation": np.array([False]),
+        "f_aggressive": np.array([True]),
+    }
+    a = {**base, "count_decision": np.array([[5, 1]], dtype=np.int16)}
+    b = {**base, "count_decision": np.array([[3, 1, 1]], dtype=np.int16)}
+    r = aggregate([a, b])
+    assert r["n"] == 2
+    assert r["abort_frac"] == pytest.approx(1 / 11)

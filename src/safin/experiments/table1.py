@@ -252,11 +252,15 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
 
 def aggregate(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
     """Table 1 metrics (SPEC 7) from per-scenario chunk results."""
-    cat = {
-        k: np.concatenate([p[k] for p in parts])
-        for k in parts[0]
-        if not k.startswith("stat_")
-    }
+    cat: dict[str, np.ndarray] = {}
+    for k in parts[0]:
+        if k.startswith("stat_"):
+            continue
+        arrs = [p[k] for p in parts]
+        if k.startswith("count_"):  # per-code counts: chunks may have seen fewer codes
+            width = max(a.shape[1] for a in arrs)
+            arrs = [np.pad(a, ((0, 0), (0, width - a.shape[1]))) for a in arrs]
+        cat[k] = np.concatenate(arrs)
     n = int(cat["collided"].shape[0])
     coll = cat["collided"].astype(bool)
     succ = cat["success"].astype(bool)
