@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,3 +177,34 @@ def test_wrong_model_signature(tmp_path):
         OnnxPlanner(save("name.onnx", "x", ["B", 7], "actions", ["B", 7]))
     with pytest.raises(ValueError, match=r"out\.onnx: output actions must have shape"):
         OnnxPlanner(save("out.onnx", "features", ["B", 7], "actions", ["B", 7]))
+
+
+def test_supervisor_over_an_onnx_planner_from_the_cli(tmp_path, model_path):
+    """`--planner safin:onnx:PATH` puts the SafIn supervisor under any ONNX planner."""
+    from safin.cli import main
+    from safin.safety.supervisor import Supervisor
+
+    sup = make_planner(f"safin:onnx:{model_path}", Physics(), assess="aggressive")
+    assert isinstance(sup, Supervisor)
+    assert isinstance(sup.planner, OnnxPlanner)
+    sc = sample_class(4, 200, 0, SimConfig())
+    assert not rollout(sup, sc, record=False).outcome.collided.any()
+    scen = tmp_path / "s.json"
+    scen.write_text(
+        (Path(__file__).parents[2] / "src/safin/data/example.json").read_text()
+    )
+    out = tmp_path / "r.json"
+    assert (
+        main(
+            [
+                "simulate",
+                str(scen),
+                "--planner",
+                f"safin:onnx:{model_path}",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert "decision" in out.read_text()

@@ -67,7 +67,8 @@ def make_planner(
     """Build the planner called ``name`` for the given physical constants.
 
     Args:
-        name: One of :data:`PLANNER_CHOICES`, or ``onnx:PATH``.
+        name: One of :data:`PLANNER_CHOICES`, ``onnx:PATH``, or ``safin:NAME`` (the
+            supervisor over the planner ``NAME``, e.g. ``safin:onnx:model.onnx``).
         phys: Physical constants of the scenarios it will drive.
         assess: For ``safin``: how F is assessed (:data:`ASSESS_CHOICES`).
         dt: Planner step [s].
@@ -111,10 +112,19 @@ def make_planner(
             dt=dt,
             ax_search=search,
         )
+    if name.startswith("safin:"):
+        # The supervisor under any other planner, e.g. safin:onnx:model.onnx, safin:mpc.
+        from safin.safety.supervisor import Supervisor
+
+        inner = make_planner(name[len("safin:") :], phys, assess=assess, dt=dt)
+        return Supervisor(
+            inner, phys, make_assessment(assess, phys), dt=dt, ax_search=AX_SEARCH
+        )
     if name.startswith("onnx:"):
         from safin.planners.onnx import OnnxPlanner
 
         return OnnxPlanner(name[len("onnx:") :])
     raise ValueError(
-        f"--planner: expected one of {', '.join(PLANNER_CHOICES)} or onnx:PATH, got {name!r}"
+        f"--planner: expected one of {', '.join(PLANNER_CHOICES)}, onnx:PATH or "
+        f"safin:NAME, got {name!r}"
     )
