@@ -141,10 +141,8 @@ def traffic_accels(
     Returns:
         (a_l, a_f), each (B,) [m/s^2]; for replayed rows it is the log's slope.
     """
-    phys, idm = cfg.physics, cfg.idm
     al = _role_accel(s, t, leader, cfg, is_leader=True, v_m=v_m_leader)
     af = _role_accel(s, t, follower, cfg, is_leader=False, v_m=None)
-    del phys, idm
     return al, af
 
 
