@@ -343,7 +343,10 @@ def _cmd_train(a: argparse.Namespace) -> int:
     out = Path(a.out or f"runs/{a.what}")
     if a.what == "planners":
         heads = ("x", "y") if a.head == "both" else (a.head,)
-        meta = tr.train_planners(data, out, cfg, heads=heads)
+        from safin.planners.neural import PLANNER_FEATURES, PLANNER_FEATURES_AL
+
+        inputs = PLANNER_FEATURES if a.inputs == "paper" else PLANNER_FEATURES_AL
+        meta = tr.train_planners(data, out, cfg, heads=heads, inputs=inputs)
     else:
         meta = tr.train_assessor(data, out, cfg)
     print(
@@ -372,6 +375,13 @@ def _add_train(sub: Any) -> None:
         choices=("x", "y", "both"),
         default="both",
         help="planners: train NN_x, NN_y or both (default both)",
+    )
+    p.add_argument(
+        "--inputs",
+        choices=("leader-accel", "paper"),
+        default="leader-accel",
+        help="planners: the paper's 7 inputs ('paper', files planner_{x,y}) or those "
+        "and L's acceleration (default 'leader-accel', files planner_al_{x,y})",
     )
     p.add_argument("--threads", type=_positive_int, default=None, help="torch threads")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

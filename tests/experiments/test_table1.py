@@ -90,6 +90,27 @@ def test_other_seed_refused(tmp_path: Path) -> None:
         run_table1(dataclasses.replace(CFG, seed=3), tmp_path, progress=False)
 
 
+def test_chunks_of_other_weights_refused(tmp_path: Path) -> None:
+    cfg = Table1Config(n=200, classes=(1,), methods=("nn",), chunk=100, jobs=1)
+    run_table1(cfg, tmp_path, progress=False)
+    w = tmp_path / "parts" / "nn" / "weights.json"
+    recorded = w.read_text()
+    assert "planner_al_x.safetensors" in recorded
+    w.write_text(
+        recorded.replace(
+            '"planner_al_x.safetensors": "', '"planner_al_x.safetensors": "0'
+        )
+    )
+    with pytest.raises(ValueError, match="other network weights"):
+        run_table1(cfg, tmp_path, progress=False)
+    assert t1.method_weights(t1.METHODS["mpc"]) == {}
+    assert set(t1.method_weights(t1.METHODS["safin-nn-paper"])) == {
+        "planner_x.safetensors",
+        "planner_y.safetensors",
+        "assessor_wide.safetensors",
+    }
+
+
 def test_wilson_and_aggregate() -> None:
     lo, hi = wilson(0, 200_000)
     assert lo == 0 and 0 < hi < 2e-5

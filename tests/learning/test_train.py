@@ -19,6 +19,7 @@ from safin.learning.train import (
     CHECKPOINT,
     TrainConfig,
     _split,
+    leader_accel_from_log,
     load_planner_data,
     train_assessor,
     train_planners,
@@ -34,11 +35,14 @@ TINY = TrainConfig(
 def policy(c: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """A smooth analytic 'MPC' for the tests."""
     ax = 0.1 * (c["xl"] - c["x"] - 20.0) - 0.2 * (c["vx"] - c["vxl"])
+    ax = ax + 0.5 * c.get("al", 0.0)
     ay = 1.0 - 0.5 * c["y"] - c["vy"]
     return ax, ay
 
 
-def make_planner_data(d: Path, n: int, seed: int, shards: int = 2) -> None:
+def make_planner_data(
+    d: Path, n: int, seed: int, shards: int = 2, with_al: bool = False
+) -> None:
     rng = np.random.default_rng(seed)
     d.mkdir(parents=True)
     for k in range(shards):
@@ -53,6 +57,8 @@ def make_planner_data(d: Path, n: int, seed: int, shards: int = 2) -> None:
         }
         c["xl"] = c["x"] + rng.uniform(5, 40, m)
         c["xf"] = c["x"] - rng.uniform(5, 40, m)
+        if with_al:
+            c["al"] = rng.uniform(-6, 4, m)
         c["ax"], c["ay"] = policy(c)
         c["step"] = np.zeros(m)  # extra metadata columns are allowed
         c["sim"] = (k * m + np.arange(m)) // 10  # 10 rows per "simulation"
@@ -75,6 +81,47 @@ def test_load_planner_data(tmp_path):
         load_planner_data(tmp_path / "p")
 
 
+def test_leader_accel_from_log():
+    # two simulations (L at -6 until it stops, then 0; L at +4) and one single row
+    v = np.array([1.5, 0.9, 0.3, 0.0, 0.0, 20.0, 20.4, 20.8, 7.0])
+    sim = np.array([0, 0, 0, 0, 0, 1, 1, 1, 2])
+    step = np.array([0, 1, 2, 3, 4, 0, 1, 2, 0])
+    a = leader_accel_from_log(sim, step, v, 0.1)
+    np.testing.assert_allclose(a, [-6, -6, -3, 0, 0, 4, 4, 4, 0], atol=1e-9)
+    # a gap in the steps (a dropped row) is not differenced across
+    a2 = leader_accel_from_log(
+        np.zeros(3), np.array([0, 1, 3]), np.array([1.0, 2, 9]), 1.0
+    )
+    np.testing.assert_allclose(a2, [1, 1, 0])  # step 3 has no step-2 predecessor
+
+
+def test_load_planner_data_with_leader_accel(tmp_path):
+    from safin.planners.neural import PLANNER_FEATURES_AL
+
+    d = tmp_path / "p"
+    d.mkdir()
+    n = 40
+    sim = np.repeat(np.arange(4), 10)
+    step = np.tile(np.arange(10), 4)
+    al = np.repeat([-2.0, 1.0, 0.5, 3.0], 10)
+    vxl = 25.0 + al * step * 0.1
+    c = {k: np.zeros(n) for k in ("x", "y", "vx", "vy", "xl", "xf", "vxf", "ax", "ay")}
+    c.update(vxl=vxl, sim=sim, step=step)
+    pq.write_table(pa.table(c), d / "part-000.parquet")
+    X, *_ = load_planner_data(d, inputs=PLANNER_FEATURES_AL)
+    assert X.shape == (n, 8)
+    np.testing.assert_allclose(X[:, 7], al, atol=1e-4)
+    # an explicit 'al' column wins over the derivation
+    c["al"] = np.full(n, 9.0)
+    pq.write_table(pa.table(c), d / "part-000.parquet")
+    X, *_ = load_planner_data(d, inputs=PLANNER_FEATURES_AL)
+    np.testing.assert_array_equal(X[:, 7], 9.0)
+    del c["al"], c["step"]
+    pq.write_table(pa.table(c), d / "part-000.parquet")
+    with pytest.raises(ValueError, match="a_xl needs a column 'al'"):
+        load_planner_data(d, inputs=PLANNER_FEATURES_AL)
+
+
 def test_split_keeps_simulations_whole():
     groups = np.repeat(np.arange(50), 7)
     train, val = _split(groups.size, TINY, groups)
@@ -95,11 +142,16 @@ def test_incomplete_manifest_refused(tmp_path):
         load_planner_data(tmp_path / "p")
 
 
-def test_train_planners_learns_and_exports(tmp_path):
-    make_planner_data(tmp_path / "p", 6000, 0)
-    meta = train_planners(tmp_path / "p", tmp_path / "out", TINY)
-    assert set(meta) == {"planner_x", "planner_y"}
-    for stem, out in (("planner_x", "a_x"), ("planner_y", "a_y")):
+@pytest.mark.parametrize("with_al", [False, True])
+def test_train_planners_learns_and_exports(tmp_path, with_al):
+    from safin.planners.neural import PLANNER_FEATURES, PLANNER_FEATURES_AL
+
+    make_planner_data(tmp_path / "p", 6000, 0, with_al=with_al)
+    inputs = PLANNER_FEATURES_AL if with_al else PLANNER_FEATURES
+    meta = train_planners(tmp_path / "p", tmp_path / "out", TINY, inputs=inputs)
+    px, py = ("planner_al_x", "planner_al_y") if with_al else ("planner_x", "planner_y")
+    assert set(meta) == {px, py}
+    for stem, out in ((px, "a_x"), (py, "a_y")):
         m = json.loads((tmp_path / "out" / f"{stem}.json").read_text())
         h = m["metrics"]["history_val_mse_standardised"]
         assert h[-1] < 0.5 * h[0]  # the loss decreased
@@ -107,10 +159,12 @@ def test_train_planners_learns_and_exports(tmp_path):
         assert m["data"]["rows"] == 6000 and m["data"]["val_rows"] == 600
         assert m["data"]["split"].startswith("by simulation")
         assert m["config"]["hidden"] == [16, 16]
+        assert tuple(m["inputs"]) == inputs
     # exported weights run on numpy and reproduce the policy
     planner = NNPlanner(
-        tmp_path / "out" / "planner_x.safetensors",
-        tmp_path / "out" / "planner_y.safetensors",
+        tmp_path / "out" / f"{px}.safetensors",
+        tmp_path / "out" / f"{py}.safetensors",
+        inputs=inputs,
     )
     rng = np.random.default_rng(9)
     b = 400
@@ -124,12 +178,10 @@ def test_train_planners_learns_and_exports(tmp_path):
         xf=-rng.uniform(8, 37, b),
         vxf=rng.uniform(22, 38, b),
     )
-    ax, ay = planner(
-        Observation(s, 0.0, np.zeros(b), np.zeros(b), np.zeros(b, np.int8))
-    )
-    tx, ty = policy(
-        {f: getattr(s, f) for f in ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf")}
-    )
+    al = rng.uniform(-5, 3, b) if with_al else np.zeros(b)
+    ax, ay = planner(Observation(s, 0.0, np.zeros(b), al, np.zeros(b, np.int8)))
+    cols = {f: getattr(s, f) for f in ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf")}
+    tx, ty = policy({**cols, "al": al})
     assert np.sqrt(np.mean((ax - tx) ** 2)) < 0.3
     assert np.sqrt(np.mean((ay - ty) ** 2)) < 0.3
 
@@ -138,13 +190,18 @@ def test_interrupted_training_resumes_to_same_weights(tmp_path):
     make_planner_data(tmp_path / "p", 3000, 1)
     cfg = dataclasses.replace(TINY, epochs=4, patience=10)
     full = tmp_path / "full"
-    train_planners(tmp_path / "p", full, cfg)
+    from safin.planners.neural import PLANNER_FEATURES
+
+    train_planners(tmp_path / "p", full, cfg, inputs=PLANNER_FEATURES)
     part = tmp_path / "part"
-    assert train_planners(tmp_path / "p", part, cfg, stop_after=2) == {}
+    assert (
+        train_planners(tmp_path / "p", part, cfg, stop_after=2, inputs=PLANNER_FEATURES)
+        == {}
+    )
     assert (part / CHECKPOINT).is_file() and not (
         part / "planner_x.safetensors"
     ).exists()
-    meta = train_planners(tmp_path / "p", part, cfg)  # resumes at epoch 3
+    meta = train_planners(tmp_path / "p", part, cfg, inputs=PLANNER_FEATURES)
     assert meta["planner_x"]["metrics"]["epochs_run"] == 4
     for stem in ("planner_x", "planner_y"):
         a = load_mlp(full / f"{stem}.safetensors")
@@ -153,7 +210,12 @@ def test_interrupted_training_resumes_to_same_weights(tmp_path):
             np.testing.assert_array_equal(wa, wb)
     # a checkpoint from another config is refused
     with pytest.raises(ValueError, match="checkpoint"):
-        train_planners(tmp_path / "p", part, dataclasses.replace(cfg, lr=5e-4))
+        train_planners(
+            tmp_path / "p",
+            part,
+            dataclasses.replace(cfg, lr=5e-4),
+            inputs=PLANNER_FEATURES,
+        )
 
 
 def test_train_assessor_smoke(tmp_path):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import json
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,8 @@ from safin.planners.neural import (
     ASSESSOR_FILE,
     ASSESSOR_WIDE_FILE,
     MLP,
+    PLANNER_AL_X_FILE,
+    PLANNER_X_FILE,
     AssessorNet,
     NNPlanner,
     assessor_features,
@@ -21,6 +25,8 @@ from safin.planners.neural import (
     load_shipped,
     save_mlp,
     shipped_assessor,
+    shipped_path,
+    shipped_planner,
 )
 from safin.sim.idm import idm_accel
 from safin.sim.state import Observation, TrafficState
@@ -201,6 +207,41 @@ def test_nn_planner_uses_features_and_does_not_clip(rng, tmp_path):
     assert ax.max() > 4.0  # not clipped (SPEC 2.1)
     with pytest.raises(ValueError, match="expected 7 -> 1"):
         NNPlanner(random_mlp(rng, (5, 8, 2)), lin)
+
+
+def test_nn_planner_with_leader_accel_input(rng):
+    from safin.planners.neural import PLANNER_FEATURES_AL, leader_accel_feature
+
+    b = 400
+    state = random_state(rng, b)
+    state = dataclasses.replace(state, vxl=np.where(np.arange(b) < 50, 0.0, state.vxl))
+    al = rng.uniform(-6, 4, b)
+    obs = Observation(state, 0.0, np.zeros(b), al, np.zeros(b, np.int8))
+    # a_x = 3·a_xl: the eighth column must be L's acceleration, 0 when L stands braking
+    w = np.zeros((1, 8))
+    w[0, 7] = 3.0
+    lin = MLP([w], [np.zeros(1)], np.zeros(8), np.ones(8), np.zeros(1), np.ones(1))
+    planner = NNPlanner(lin, lin, inputs=PLANNER_FEATURES_AL)
+    ax, _ = planner(obs)
+    eff = np.where((state.vxl <= 0) & (al < 0), 0.0, al)
+    np.testing.assert_allclose(ax, 3 * eff, atol=1e-5)
+    np.testing.assert_array_equal(leader_accel_feature(obs), eff)
+    assert np.any((eff == 0) & (al < 0))  # the standstill rows were exercised
+    with pytest.raises(ValueError, match="expected 8 -> 1"):
+        NNPlanner(random_mlp(rng, (7, 8, 1)), lin, inputs=PLANNER_FEATURES_AL)
+    with pytest.raises(ValueError, match="inputs: expected"):
+        NNPlanner(lin, lin, inputs=("p_y",))
+
+
+@pytest.mark.parametrize(("inputs", "n_in"), [("paper", 7), ("leader-accel", 8)])
+def test_shipped_planners_have_their_inputs(inputs, n_in):
+    p = shipped_planner(inputs)
+    assert p.nn_x.n_in == p.nn_y.n_in == n_in == len(p.inputs)
+    stem = Path(PLANNER_AL_X_FILE if n_in == 8 else PLANNER_X_FILE).stem
+    meta = json.loads(shipped_path(stem + ".json").read_text())
+    assert tuple(meta["inputs"]) == p.inputs
+    with pytest.raises(ValueError, match="inputs: expected"):
+        shipped_planner("nope")
 
 
 def test_assessor_features_order(rng):

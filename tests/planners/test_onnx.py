@@ -89,6 +89,36 @@ def test_export_detects_a_wrong_weight(tmp_path, planner, rng):
     assert np.abs(ay - planner.plan_features(f)[1]).max() > 1e-3
 
 
+def test_eight_input_model_gets_the_leader_acceleration(rng, tmp_path):
+    from safin.planners.neural import PLANNER_FEATURES_AL
+    from safin.sim.state import Observation, TrafficState
+
+    p8 = NNPlanner(
+        _mlp(rng, (8, 16, 1), "x8"),
+        _mlp(rng, (8, 16, 1), "y8"),
+        inputs=PLANNER_FEATURES_AL,
+    )
+    path = export_onnx(tmp_path / "p8.onnx", p8)
+    o = OnnxPlanner(path)
+    assert o.n_features == 8
+    b = 300
+    f = _features(rng, b)
+    s = TrafficState.from_arrays(
+        x=np.zeros(b),
+        y=f[:, 0],
+        vx=f[:, 1],
+        vy=f[:, 2],
+        xl=f[:, 3],
+        vxl=f[:, 4],
+        xf=-f[:, 5],
+        vxf=f[:, 6],
+    )
+    obs = Observation(s, 0.0, np.zeros(b), rng.uniform(-6, 4, b), np.zeros(b, np.int8))
+    np.testing.assert_allclose(o(obs), p8(obs), rtol=0, atol=1e-3)
+    with pytest.raises(ValueError, match=r"shape \(B, 8\)"):
+        o.plan_features(f)
+
+
 def test_shipped_planner_export(tmp_path):
     from safin.planners.neural import shipped_planner
 
@@ -97,7 +127,8 @@ def test_shipped_planner_export(tmp_path):
     except ValueError as e:
         pytest.skip(str(e))
     p = export_onnx(tmp_path / "shipped.onnx")
-    f = _features(np.random.default_rng(0), 2000)
+    rng = np.random.default_rng(0)
+    f = np.column_stack([_features(rng, 2000), rng.uniform(-6, 4, 2000)])  # + a_xl
     # float32 in both; the native path folds the standardisation into the weights, the
     # graph keeps it explicit: differences of a few 1e-4 m/s^2 on outputs of +-6 m/s^2.
     np.testing.assert_allclose(

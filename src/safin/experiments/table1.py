@@ -36,6 +36,7 @@ __all__ = [
     "MethodSpec",
     "Table1Config",
     "aggregate",
+    "method_weights",
     "run_table1",
     "wilson",
 ]
@@ -58,7 +59,8 @@ class MethodSpec:
 
 METHODS: dict[str, MethodSpec] = {
     "mpc": MethodSpec("MPC", "mpc"),
-    "nn": MethodSpec("only NN", "nn"),
+    "nn": MethodSpec("only NN (7 inputs + a_xl)", "nn"),
+    "nn-paper": MethodSpec("only NN, the paper's 7 inputs", "nn-paper"),
     "safin": MethodSpec("SafIn NN", "safin", "learned"),
     "safin-paper": MethodSpec(
         "SafIn NN, paper's rule (a_x of the NN kept)", "safin-paper", "learned"
@@ -67,6 +69,9 @@ METHODS: dict[str, MethodSpec] = {
         "SafIn NN (F always aggressive)", "safin", "aggressive"
     ),
     "safin-oracle": MethodSpec("SafIn NN (oracle assessment)", "safin", "oracle"),
+    "safin-nn-paper": MethodSpec(
+        "SafIn over only NN with the paper's 7 inputs", "safin:nn-paper", "learned"
+    ),
     "feedback": MethodSpec("feedback lane change (no supervisor)", "feedback"),
     "lane-keep": MethodSpec("lane keeping", "lane-keep"),
 }
@@ -85,20 +90,28 @@ PAPER_TABLE1: dict[tuple[int, str], tuple[float, float, float, float]] = {
     # (class, method): (lane-changing time [s], final y [m], success [%], collision [%])
     (1, "mpc"): (1.90, 3.44, 92.61, 7.39),
     (1, "nn"): (1.70, 3.25, 89.59, 10.41),
+    (1, "nn-paper"): (1.70, 3.25, 89.59, 10.41),
     (1, "safin"): (1.90, 2.73, 80.31, 0.0),
     (1, "safin-paper"): (1.90, 2.73, 80.31, 0.0),
+    (1, "safin-nn-paper"): (1.90, 2.73, 80.31, 0.0),
     (2, "mpc"): (1.90, 3.46, 87.46, 12.54),
     (2, "nn"): (1.68, 3.30, 82.37, 17.63),
+    (2, "nn-paper"): (1.68, 3.30, 82.37, 17.63),
     (2, "safin"): (2.08, 2.44, 67.89, 0.0),
     (2, "safin-paper"): (2.08, 2.44, 67.89, 0.0),
+    (2, "safin-nn-paper"): (2.08, 2.44, 67.89, 0.0),
     (3, "mpc"): (1.90, 3.44, 83.06, 16.94),
     (3, "nn"): (1.73, 3.24, 84.53, 15.47),
+    (3, "nn-paper"): (1.73, 3.24, 84.53, 15.47),
     (3, "safin"): (1.97, 2.23, 61.51, 0.0),
     (3, "safin-paper"): (1.97, 2.23, 61.51, 0.0),
+    (3, "safin-nn-paper"): (1.97, 2.23, 61.51, 0.0),
     (4, "mpc"): (1.90, 3.46, 71.82, 28.18),
     (4, "nn"): (1.71, 3.29, 74.32, 25.68),
+    (4, "nn-paper"): (1.71, 3.29, 74.32, 25.68),
     (4, "safin"): (2.34, 1.66, 38.76, 0.0),
     (4, "safin-paper"): (2.34, 1.66, 38.76, 0.0),
+    (4, "safin-nn-paper"): (2.34, 1.66, 38.76, 0.0),
 }
 """The paper's Table 1."""
 
@@ -423,6 +436,53 @@ def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
 # ------------------------------------------------------------------ the run
 
 
+def method_weights(spec: MethodSpec) -> dict[str, str]:
+    """SHA-256 of every weight file a method's planner loads, by file name.
+
+    Stored beside a method's chunk files, so that chunks made with other weights are
+    never mixed into a resumed run.
+    """
+    from safin.planners.neural import (
+        ASSESSOR_WIDE_FILE,
+        PLANNER_AL_X_FILE,
+        PLANNER_AL_Y_FILE,
+        PLANNER_X_FILE,
+        PLANNER_Y_FILE,
+        shipped_path,
+    )
+
+    name = spec.planner
+    inner = name.split(":", 1)[1] if name.startswith("safin:") else name
+    files: list[Path] = []
+    if inner == "nn-paper":
+        files += [shipped_path(PLANNER_X_FILE), shipped_path(PLANNER_Y_FILE)]
+    elif inner in ("nn", "safin", "safin-paper"):
+        files += [shipped_path(PLANNER_AL_X_FILE), shipped_path(PLANNER_AL_Y_FILE)]
+    elif inner.startswith("onnx:"):
+        files.append(Path(inner[len("onnx:") :]))
+    if name.startswith("safin") and spec.assess == "learned":
+        files.append(shipped_path(ASSESSOR_WIDE_FILE))
+    return {
+        f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files if f.is_file()
+    }
+
+
+def _check_weights(job_dir: Path, weights: dict[str, str]) -> None:
+    """Record ``weights`` in ``job_dir/weights.json``, or fail if it holds others."""
+    path = job_dir / "weights.json"
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old != weights:
+            raise ValueError(
+                f"{job_dir}: chunks were made with other network weights "
+                f"({', '.join(sorted(set(old) ^ set(weights)) or old)}); remove that "
+                "directory or use a new --out"
+            )
+    else:
+        job_dir.mkdir(parents=True, exist_ok=True)
+        write_json(path, weights)
+
+
 def _config_key(cfg: Table1Config) -> str:
     from safin import __version__
 
@@ -488,6 +548,9 @@ def run_table1(
                 .replace("/", "_")
             )
             d = parts_dir / safe / f"class{c}"
+            _check_weights(
+                parts_dir / safe, method_weights(METHODS.get(m, MethodSpec(m, m)))
+            )
             job = _Job(c, m, a, r)
             for j, start in enumerate(range(0, cfg.n, cfg.chunk)):
                 size = min(cfg.chunk, cfg.n - start)

@@ -2,7 +2,8 @@
 
 The graph is built with the ``onnx`` helper API straight from the numpy weights (no
 torch). It follows the convention of :mod:`safin.planners.onnx`: input ``features``
-(B, 7) float32, output ``actions`` (B, 2) float32 = (a_x, a_y) [m/s^2]. Each network
+(B, 7) float32 (or (B, 8) with L's acceleration appended, for the default ``nn``),
+output ``actions`` (B, 2) float32 = (a_x, a_y) [m/s^2]. Each network
 is a branch:
 
     x_std = (features − input_mean) / input_std
@@ -68,14 +69,16 @@ def build_model(planner: NNPlanner, doc: str = "") -> Any:
     """The ONNX ``ModelProto`` of a planner (see the module docstring).
 
     Raises:
-        ValueError: The networks are not 7 → … → 1.
+        ValueError: The networks are not 7 → … → 1 or 8 → … → 1.
     """
     from onnx import TensorProto, checker, helper
 
+    n_in = planner.nn_x.n_in
     for nm, mlp in (("nn_x", planner.nn_x), ("nn_y", planner.nn_y)):
-        if mlp.n_in != 7 or mlp.n_out != 1:
+        if mlp.n_in not in (7, 8) or mlp.n_in != n_in or mlp.n_out != 1:
             raise ValueError(
-                f"{mlp.name}: {nm} is {mlp.n_in} -> {mlp.n_out}, expected 7 -> 1"
+                f"{mlp.name}: {nm} is {mlp.n_in} -> {mlp.n_out}, expected 7 -> 1 or "
+                "8 -> 1 (both networks alike)"
             )
     nx, ix, ox = _branch(planner.nn_x, "nn_x", "features")
     ny, iy, oy = _branch(planner.nn_y, "nn_y", "features")
@@ -83,11 +86,12 @@ def build_model(planner: NNPlanner, doc: str = "") -> Any:
     graph = helper.make_graph(
         [*nx, *ny, concat],
         "safin_planner",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["B", 7])],
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["B", n_in])],
         [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["B", 2])],
         initializer=[*ix, *iy],
         doc_string=doc
-        or "safin planners NN_x, NN_y (SPEC 3.1): features (B,7) -> actions (B,2) = (a_x, a_y) [m/s^2]",
+        or f"safin planners NN_x, NN_y (SPEC 3.1): features (B,{n_in}) -> actions (B,2) "
+        "= (a_x, a_y) [m/s^2]",
     )
     model = helper.make_model(
         graph,
@@ -111,7 +115,8 @@ def export_onnx(out_path: str | Path, planner: NNPlanner | None = None) -> Path:
         The path written.
 
     Raises:
-        ValueError: The shipped weights are missing, or the networks are not 7 → 1.
+        ValueError: The shipped weights are missing, or the networks are not 7 → 1
+            or 8 → 1.
     """
     import onnx
 

@@ -39,7 +39,10 @@ from safin.planners.neural import (
     ASSESSOR_FEATURES,
     ASSESSOR_FILE,
     MLP,
+    PLANNER_AL_X_FILE,
+    PLANNER_AL_Y_FILE,
     PLANNER_FEATURES,
+    PLANNER_FEATURES_AL,
     PLANNER_X_FILE,
     PLANNER_Y_FILE,
     save_mlp,
@@ -51,6 +54,7 @@ __all__ = [
     "PLANNER_TRAIN",
     "PlannerData",
     "TrainConfig",
+    "leader_accel_from_log",
     "load_planner_data",
     "planner_features",
     "train_assessor",
@@ -169,32 +173,76 @@ def _shard_paths(data_dir: Path) -> tuple[list[Path], str]:
     return [data_dir / e["file"] for e in entries], hashlib.sha256(blob).hexdigest()
 
 
-def planner_features(cols: dict[str, np.ndarray]) -> np.ndarray:
-    """The 7 planner inputs of SPEC 3.1 from state columns, as (B, 7) float64.
+def planner_features(
+    cols: dict[str, np.ndarray], inputs: Sequence[str] = PLANNER_FEATURES
+) -> np.ndarray:
+    """The planner inputs from state columns, as (B, len(inputs)) float64.
 
-    Columns (p_y, v_x, v_y, Δp_l = x_l − x, v_{x,l}, Δp_f = x − x_f, v_{x,f}); the same
-    as :meth:`safin.sim.state.Observation.features`.
+    Columns (p_y, v_x, v_y, Δp_l = x_l − x, v_{x,l}, Δp_f = x − x_f, v_{x,f}) of SPEC
+    3.1, the same as :meth:`safin.sim.state.Observation.features`; with
+    ``inputs = PLANNER_FEATURES_AL`` also L's acceleration ``cols["al"]``.
     """
+    if tuple(inputs) not in (PLANNER_FEATURES, PLANNER_FEATURES_AL):
+        raise ValueError(
+            f"inputs: expected {PLANNER_FEATURES} or {PLANNER_FEATURES_AL}, "
+            f"got {tuple(inputs)}"
+        )
     x = np.asarray(cols["x"], dtype=np.float64)
-    return np.stack(
-        [
-            cols["y"],
-            cols["vx"],
-            cols["vy"],
-            np.asarray(cols["xl"], dtype=np.float64) - x,
-            cols["vxl"],
-            x - np.asarray(cols["xf"], dtype=np.float64),
-            cols["vxf"],
-        ],
-        axis=1,
-    ).astype(np.float64)
+    feats = [
+        cols["y"],
+        cols["vx"],
+        cols["vy"],
+        np.asarray(cols["xl"], dtype=np.float64) - x,
+        cols["vxl"],
+        x - np.asarray(cols["xf"], dtype=np.float64),
+        cols["vxf"],
+    ]
+    if "a_xl" in inputs:
+        feats.append(cols["al"])
+    return np.stack(feats, axis=1).astype(np.float64)
+
+
+def leader_accel_from_log(
+    sim: np.ndarray, step: np.ndarray, vxl: np.ndarray, dt: float
+) -> np.ndarray:
+    """L's acceleration over each logged step, from its logged speeds.
+
+    a_{x,l}(k) = (v_{x,l}(k+1) − v_{x,l}(k)) / δt where row k+1 is the same simulation
+    one step later; this is the constant a_{x,l} of SPEC 2.2 (0 once L stands still,
+    as the speed clip makes it). A row without a successor (the last logged step, or
+    the step of a collision) repeats its predecessor's value (0 if it has none).
+
+    Args:
+        sim: (N,) simulation id of each row.
+        step: (N,) step index of each row.
+        vxl: (N,) L's speed [m/s].
+        dt: Step [s].
+    """
+    sim = np.asarray(sim)
+    step = np.asarray(step).astype(np.int64)
+    vxl = np.asarray(vxl, dtype=np.float64)
+    out = np.zeros(vxl.shape[0])
+    if vxl.shape[0] < 2:
+        return out
+    nxt = (sim[1:] == sim[:-1]) & (step[1:] == step[:-1] + 1)
+    out[:-1] = np.where(nxt, (vxl[1:] - vxl[:-1]) / dt, np.nan)
+    out[-1] = np.nan
+    # rows without a successor: copy the predecessor of the same simulation
+    miss = np.flatnonzero(np.isnan(out))
+    prev_ok = miss > 0
+    prev_ok[prev_ok] = nxt[miss[prev_ok] - 1]
+    fill = np.zeros(miss.shape[0])
+    fill[prev_ok] = out[miss[prev_ok] - 1]
+    out[miss] = np.nan_to_num(fill, nan=0.0)
+    return out
 
 
 class PlannerData(NamedTuple):
     """Planner training data in memory.
 
     Attributes:
-        X: (N, 7) float32 features (:data:`PLANNER_FEATURES`).
+        X: (N, n_in) float32 features (:data:`PLANNER_FEATURES`, or
+            :data:`PLANNER_FEATURES_AL` with L's acceleration).
         Y: (N, 2) float32 targets (a_x, a_y) [m/s^2].
         groups: (N,) int64 simulation ids (column ``sim``) or None; rows of one
             simulation go to the same side of the validation split.
@@ -207,13 +255,23 @@ class PlannerData(NamedTuple):
     fingerprint: str
 
 
-def load_planner_data(data_dir: str | Path, max_rows: int | None = None) -> PlannerData:
+def load_planner_data(
+    data_dir: str | Path,
+    max_rows: int | None = None,
+    inputs: Sequence[str] = PLANNER_FEATURES,
+    dt: float = 0.1,
+) -> PlannerData:
     """Load planner data as float32 features and targets, shard by shard.
 
     Args:
         data_dir: Directory of Parquet shards with columns :data:`PLANNER_COLUMNS`
             (more columns are allowed; ``sim``, if present, gives the split groups).
         max_rows: Read at most this many rows (None: all).
+        inputs: Feature columns; with ``a_xl`` (:data:`PLANNER_FEATURES_AL`) L's
+            acceleration is taken from a column ``al`` if the shards have one, else
+            derived from the logged speeds (:func:`leader_accel_from_log`, needs the
+            columns ``sim`` and ``step``).
+        dt: Step of the logged simulations [s] (for the derivation).
 
     Raises:
         ValueError: No shards, a missing column, a row count that disagrees with the
@@ -238,8 +296,15 @@ def load_planner_data(data_dir: str | Path, max_rows: int | None = None) -> Plan
         if missing:
             raise ValueError(f"{p}: missing columns {', '.join(missing)}")
         has_sim = has_sim and "sim" in names
+        if "a_xl" in inputs and "al" not in names:
+            lack = [c for c in ("sim", "step") if c not in names]
+            if lack:
+                raise ValueError(
+                    f"{p}: input a_xl needs a column 'al', or 'sim' and 'step' to "
+                    f"derive it (missing {', '.join(lack)})"
+                )
     total = sum(counts) if max_rows is None else min(sum(counts), max_rows)
-    X = np.empty((total, len(PLANNER_FEATURES)), dtype=np.float32)
+    X = np.empty((total, len(inputs)), dtype=np.float32)
     Y = np.empty((total, 2), dtype=np.float32)
     groups = np.empty(total, dtype=np.int64) if has_sim else None
     wanted = [*PLANNER_COLUMNS, "sim"] if has_sim else list(PLANNER_COLUMNS)
@@ -247,8 +312,12 @@ def load_planner_data(data_dir: str | Path, max_rows: int | None = None) -> Plan
     for p, count in zip(paths, counts, strict=True):
         if row >= total:
             break
+        names = pq.ParquetFile(p).schema_arrow.names
+        extra = []
+        if "a_xl" in inputs:
+            extra = ["al"] if "al" in names else ["sim", "step"]
         try:
-            table = pq.read_table(p, columns=wanted)
+            table = pq.read_table(p, columns=list(dict.fromkeys(wanted + extra)))
         except Exception as exc:  # pyarrow raises several error types
             raise ValueError(f"{p}: cannot read Parquet shard ({exc})") from exc
         take = min(count, total - row)
@@ -256,7 +325,17 @@ def load_planner_data(data_dir: str | Path, max_rows: int | None = None) -> Plan
             c: table.column(c).to_numpy()[:take].astype(np.float64)
             for c in PLANNER_COLUMNS
         }
-        feats = planner_features(cols)
+        if "a_xl" in inputs:
+            if "al" in names:
+                cols["al"] = table.column("al").to_numpy()[:take].astype(np.float64)
+            else:
+                cols["al"] = leader_accel_from_log(
+                    table.column("sim").to_numpy()[:take],
+                    table.column("step").to_numpy()[:take],
+                    cols["vxl"],
+                    dt,
+                )
+        feats = planner_features(cols, inputs)
         targets = np.stack([cols["ax"], cols["ay"]], axis=1)
         if not (np.all(np.isfinite(feats)) and np.all(np.isfinite(targets))):
             raise ValueError(f"{p}: contains non-finite values")
@@ -603,8 +682,14 @@ def train_planners(
     cfg: TrainConfig = PLANNER_TRAIN,
     stop_after: int | None = None,
     heads: Sequence[str] = ("x", "y"),
+    inputs: Sequence[str] = PLANNER_FEATURES_AL,
 ) -> dict[str, dict[str, Any]]:
-    """Train NN_x and NN_y (SPEC 3.1) on MPC data; write planner_{x,y}.safetensors/json.
+    """Train NN_x and NN_y (SPEC 3.1) on MPC data; write their safetensors and JSON.
+
+    With ``inputs = PLANNER_FEATURES_AL`` (the default) the networks also see L's
+    acceleration, which the MPC's "perfect model" uses (SPEC 4): files
+    ``planner_al_{x,y}``; with the paper's seven inputs :data:`PLANNER_FEATURES`:
+    ``planner_{x,y}``.
 
     Both networks see the same mini-batches; each has its own Adam and early stopping.
     ``heads`` selects the networks to train: two processes with ``("x",)`` and
@@ -618,17 +703,19 @@ def train_planners(
         stop_after: Stop after this many epochs in this call (an interruption; run
             again to resume). None: run to the end.
         heads: Which of ``"x"`` and ``"y"`` to train.
+        inputs: The input columns (see above).
 
     Returns:
         The JSON metadata by file stem; empty if stopped before the end.
     """
+    al = "a_xl" in inputs
     table = {
-        "x": (Path(PLANNER_X_FILE).stem, [0]),
-        "y": (Path(PLANNER_Y_FILE).stem, [1]),
+        "x": (Path(PLANNER_AL_X_FILE if al else PLANNER_X_FILE).stem, [0]),
+        "y": (Path(PLANNER_AL_Y_FILE if al else PLANNER_Y_FILE).stem, [1]),
     }
     if not heads or any(h not in table for h in heads):
         raise ValueError(f"heads: expected a subset of ('x', 'y'), got {tuple(heads)}")
-    data = load_planner_data(data_dir, cfg.max_rows)
+    data = load_planner_data(data_dir, cfg.max_rows, inputs=inputs)
     return _train_models(
         X=data.X,
         Y=data.Y,
@@ -637,7 +724,7 @@ def train_planners(
         out_dir=Path(out_dir),
         cfg=cfg,
         fingerprint=data.fingerprint,
-        input_names=PLANNER_FEATURES,
+        input_names=tuple(inputs),
         output_names=("a_x", "a_y"),
         stop_after=stop_after,
     )

@@ -49,12 +49,16 @@ __all__ = [
     "ASSESSOR_FILE",
     "ASSESSOR_WIDE_FILE",
     "MLP",
+    "PLANNER_AL_X_FILE",
+    "PLANNER_AL_Y_FILE",
     "PLANNER_FEATURES",
+    "PLANNER_FEATURES_AL",
     "PLANNER_X_FILE",
     "PLANNER_Y_FILE",
     "AssessorNet",
     "NNPlanner",
     "assessor_features",
+    "leader_accel_feature",
     "load_mlp",
     "load_shipped",
     "load_shipped_assessor",
@@ -68,7 +72,10 @@ __all__ = [
 Float32: Any = npt.NDArray[np.float32]
 
 PLANNER_FEATURES = ("p_y", "v_x", "v_y", "dp_l", "v_xl", "dp_f", "v_xf")
-"""Input columns of NN_x and NN_y (SPEC 3.1), as :meth:`Observation.features`."""
+"""Input columns of the paper's NN_x and NN_y (SPEC 3.1), as :meth:`Observation.features`."""
+PLANNER_FEATURES_AL = (*PLANNER_FEATURES, "a_xl")
+"""The same and L's acceleration a_{x,l}: the input the MPC's "perfect model" uses
+(SPEC 4), without which its a_x is ambiguous (see :class:`NNPlanner`)."""
 ASSESSOR_FEATURES = ("dp_l", "dp_f", "v_x", "v_xl", "v_xf")
 """Input columns of the assessor (SPEC 3.2)."""
 
@@ -78,7 +85,13 @@ ASSESSOR_WIDE_FILE = "assessor_wide.safetensors"
 """The same network trained on wider ranges (Δp in [0, 120] m, v in [0, 50] m/s, 60
 epochs) for closed-loop use, where gaps and speeds leave the SPEC ranges."""
 PLANNER_X_FILE = "planner_x.safetensors"
+"""NN_x on the paper's seven inputs (``nn-paper``)."""
 PLANNER_Y_FILE = "planner_y.safetensors"
+"""NN_y on the paper's seven inputs (``nn-paper``)."""
+PLANNER_AL_X_FILE = "planner_al_x.safetensors"
+"""NN_x on the seven inputs and a_{x,l} (``nn``, the default)."""
+PLANNER_AL_Y_FILE = "planner_al_y.safetensors"
+"""NN_y on the seven inputs and a_{x,l} (``nn``, the default)."""
 
 _CHUNK = (
     2048  # rows per matmul: 2048 x 64 float32 = 512 KiB, stays in L2 (measured best)
@@ -492,25 +505,54 @@ def _as_mlp(w: MLP | str | Path, n_in: int, n_out: int) -> MLP:
     return load_mlp(w, n_in=n_in, n_out=n_out)
 
 
+def leader_accel_feature(obs: Observation) -> FloatB:
+    """The input a_{x,l}: L's acceleration as it acts, 0 once L stands still braking.
+
+    ``obs.al`` is the acceleration L's behaviour commands; the speed clip of SPEC 2.2
+    makes the effective value 0 at standstill, which is what the training data
+    (:func:`safin.learning.train.leader_accel_from_log`) records.
+    """
+    al = np.asarray(obs.al, dtype=np.float64)
+    return np.where((obs.state.vxl <= 0.0) & (al < 0.0), 0.0, al)
+
+
 class NNPlanner:
     """The "only NN" planner: a_x = NN_x(features), a_y = NN_y(features) (SPEC 3.1).
+
+    ``inputs`` names the feature columns: the paper's seven (:data:`PLANNER_FEATURES`,
+    planner ``nn-paper``) or those and L's acceleration (:data:`PLANNER_FEATURES_AL`,
+    planner ``nn``, the default). The MPC that generates the training data predicts L
+    with its true acceleration (SPEC 4, "perfect model"), so on the seven inputs alone
+    its a_x is ambiguous: on the same data NN_x's validation RMSE is 0.80 m/s² on
+    seven inputs and 0.24 m/s² with a_{x,l}.
 
     Outputs are NOT clipped to the physical limits (SPEC 2.1).
 
     Args:
-        weights_x: NN_x (7 → 1) as an :class:`MLP` or a safetensors path.
-        weights_y: NN_y (7 → 1) as an :class:`MLP` or a safetensors path.
+        weights_x: NN_x (n_in → 1) as an :class:`MLP` or a safetensors path.
+        weights_y: NN_y (n_in → 1) as an :class:`MLP` or a safetensors path.
+        inputs: The feature columns, :data:`PLANNER_FEATURES` or
+            :data:`PLANNER_FEATURES_AL`.
     """
 
     def __init__(
-        self, weights_x: MLP | str | Path, weights_y: MLP | str | Path
+        self,
+        weights_x: MLP | str | Path,
+        weights_y: MLP | str | Path,
+        inputs: tuple[str, ...] = PLANNER_FEATURES,
     ) -> None:
-        n = len(PLANNER_FEATURES)
+        if tuple(inputs) not in (PLANNER_FEATURES, PLANNER_FEATURES_AL):
+            raise ValueError(
+                f"inputs: expected {PLANNER_FEATURES} or {PLANNER_FEATURES_AL}, "
+                f"got {tuple(inputs)}"
+            )
+        self.inputs = tuple(inputs)
+        n = len(self.inputs)
         self.nn_x = _as_mlp(weights_x, n, 1)
         self.nn_y = _as_mlp(weights_y, n, 1)
 
     def plan_features(self, features: npt.ArrayLike) -> tuple[FloatB, FloatB]:
-        """Accelerations from a (B, 7) feature matrix (columns :data:`PLANNER_FEATURES`).
+        """Accelerations from a (B, n_in) feature matrix (columns ``self.inputs``).
 
         Returns:
             a_x, a_y: (B,) float64 accelerations [m/s^2].
@@ -520,9 +562,16 @@ class NNPlanner:
         ay = self.nn_y(f)[:, 0].astype(np.float64)
         return ax, ay
 
+    def features(self, obs: Observation) -> np.ndarray:
+        """The (B, n_in) input matrix of an observation."""
+        f = obs.features()
+        if len(self.inputs) == len(PLANNER_FEATURES):
+            return f
+        return np.concatenate([f, leader_accel_feature(obs)[:, None]], axis=1)
+
     def __call__(self, obs: Observation) -> tuple[FloatB, FloatB]:
-        """Planner protocol: (a_x, a_y), each (B,) [m/s^2], from ``obs.features()``."""
-        return self.plan_features(obs.features())
+        """Planner protocol: (a_x, a_y), each (B,) [m/s^2], from :meth:`features`."""
+        return self.plan_features(self.features(obs))
 
 
 def assessor_features(state: TrafficState) -> np.ndarray:
@@ -596,15 +645,27 @@ def shipped_assessor(
     return AssessorNet(load_shipped(filename, n_in=5, n_out=2), clip=clip)
 
 
-def shipped_planner() -> NNPlanner:
+def shipped_planner(inputs: str = "leader-accel") -> NNPlanner:
     """The planners NN_x, NN_y shipped in ``safin/data``.
 
+    Args:
+        inputs: ``"leader-accel"`` (the default, planner ``nn``: the seven inputs and
+            a_{x,l}) or ``"paper"`` (planner ``nn-paper``: the paper's seven inputs).
+
     Raises:
-        ValueError: If the planner weights are not shipped (names the file).
+        ValueError: Unknown ``inputs``, or the weights are not shipped (names the file).
     """
+    cols: tuple[str, ...]
+    if inputs == "paper":
+        n, files, cols = 7, (PLANNER_X_FILE, PLANNER_Y_FILE), PLANNER_FEATURES
+    elif inputs == "leader-accel":
+        n, files, cols = 8, (PLANNER_AL_X_FILE, PLANNER_AL_Y_FILE), PLANNER_FEATURES_AL
+    else:
+        raise ValueError(f"inputs: expected 'leader-accel' or 'paper', got {inputs!r}")
     return NNPlanner(
-        load_shipped(PLANNER_X_FILE, n_in=7, n_out=1),
-        load_shipped(PLANNER_Y_FILE, n_in=7, n_out=1),
+        load_shipped(files[0], n_in=n, n_out=1),
+        load_shipped(files[1], n_in=n, n_out=1),
+        inputs=cols,
     )
 
 

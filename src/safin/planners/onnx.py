@@ -2,7 +2,9 @@
 
 Convention (one model): input ``features``, float32, shape (B, 7) with the SPEC 3.1
 columns of :meth:`safin.sim.state.Observation.features` in physical units
-(p_y, v_x, v_y, Δp_l, v_{x,l}, Δp_f, v_{x,f}) [m, m/s]; output ``actions``, float32,
+(p_y, v_x, v_y, Δp_l, v_{x,l}, Δp_f, v_{x,f}) [m, m/s], or shape (B, 8) with L's
+acceleration a_{x,l} [m/s^2] appended (a model whose second input dimension is 8; see
+:func:`safin.planners.neural.leader_accel_feature`); output ``actions``, float32,
 shape (B, 2): (a_x, a_y) [m/s^2]. Any standardisation belongs inside the model. The
 batch dimension should be symbolic (any B); a model with a fixed B is run on that
 many rows at a time. :func:`safin.learning.export_onnx.export_onnx` writes safin's own
@@ -23,10 +25,11 @@ from safin.types import FloatB
 __all__ = ["INPUT_NAME", "N_FEATURES", "OUTPUT_NAME", "OnnxPlanner"]
 
 INPUT_NAME = "features"
-"""Name of the model input: (B, 7) float32 SPEC 3.1 features."""
+"""Name of the model input: (B, 7) float32 SPEC 3.1 features (or (B, 8), with a_{x,l})."""
 OUTPUT_NAME = "actions"
 """Name of the model output: (B, 2) float32 (a_x, a_y) [m/s^2]."""
 N_FEATURES = 7
+"""Columns of the SPEC 3.1 input; a model with 8 also gets a_{x,l}."""
 
 
 def _dim(d: Any) -> int | None:
@@ -83,10 +86,12 @@ class OnnxPlanner:
                 f"{name}: {INPUT_NAME} and {OUTPUT_NAME} must be float32 tensors, "
                 f"got {i.type} and {o.type}"
             )
-        if len(i.shape) != 2 or _dim(i.shape[1]) not in (None, N_FEATURES):
+        if len(i.shape) != 2 or _dim(i.shape[1]) not in (None, N_FEATURES, 8):
             raise ValueError(
-                f"{name}: input {INPUT_NAME} must have shape (B, {N_FEATURES}), got {i.shape}"
+                f"{name}: input {INPUT_NAME} must have shape (B, {N_FEATURES}) or "
+                f"(B, 8), got {i.shape}"
             )
+        self.n_features = _dim(i.shape[1]) or N_FEATURES
         if len(o.shape) != 2 or _dim(o.shape[1]) not in (None, 2):
             raise ValueError(
                 f"{name}: output {OUTPUT_NAME} must have shape (B, 2), got {o.shape}"
@@ -94,7 +99,7 @@ class OnnxPlanner:
         self.fixed_batch = _dim(i.shape[0])
 
     def plan_features(self, features: npt.ArrayLike) -> tuple[FloatB, FloatB]:
-        """Accelerations from a (B, 7) feature matrix.
+        """Accelerations from a (B, n_features) feature matrix.
 
         Returns:
             a_x, a_y: (B,) float64 [m/s^2].
@@ -103,9 +108,10 @@ class OnnxPlanner:
             ValueError: Wrong input shape, or a model output of the wrong shape.
         """
         f = np.ascontiguousarray(features, dtype=np.float32)
-        if f.ndim != 2 or f.shape[1] != N_FEATURES:
+        if f.ndim != 2 or f.shape[1] != self.n_features:
             raise ValueError(
-                f"{self.path}: expected features of shape (B, {N_FEATURES}), got {f.shape}"
+                f"{self.path}: expected features of shape (B, {self.n_features}), "
+                f"got {f.shape}"
             )
         n = f.shape[0]
         if self.fixed_batch is None:
@@ -141,5 +147,13 @@ class OnnxPlanner:
         return np.asarray(y, dtype=np.float32)
 
     def __call__(self, obs: Observation) -> tuple[FloatB, FloatB]:
-        """Planner protocol: (a_x, a_y), each (B,) [m/s^2], from ``obs.features()``."""
-        return self.plan_features(obs.features())
+        """Planner protocol: (a_x, a_y), each (B,) [m/s^2].
+
+        The inputs are ``obs.features()``, and a_{x,l} for an 8-input model.
+        """
+        f = obs.features()
+        if self.n_features == 8:
+            from safin.planners.neural import leader_accel_feature
+
+            f = np.concatenate([f, leader_accel_feature(obs)[:, None]], axis=1)
+        return self.plan_features(f)

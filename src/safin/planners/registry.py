@@ -16,17 +16,18 @@ PLANNER_CHOICES = (
     "mpc",
     "mpc-wait",
     "nn",
+    "nn-paper",
     "safin",
     "safin-paper",
     "lane-keep",
     "feedback",
 )
+"""Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
 
 AX_SEARCH = (-6.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0, 4.0)
 """The a_x values [m/s^2] the ``safin`` supervisor tries in place of the planner's when a
 candidate is rejected (``Supervisor(ax_search=...)``); ``safin-paper`` keeps the
 planner's a_x, as SPEC 6 does."""
-"""Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
 ASSESS_CHOICES = ("learned", "aggressive", "oracle")
 """Assessment of F used by the SafIn supervisor."""
 
@@ -96,10 +97,12 @@ def make_planner(
         # is reachable and otherwise waits at the edge of its own lane.
         decision = "always" if name == "mpc" else "feasible"
         return MPCPlanner(phys, MPCConfig(lane_decision=decision), dt=dt)
-    if name == "nn":
+    if name in ("nn", "nn-paper"):
         from safin.planners.neural import shipped_planner
 
-        return shipped_planner()
+        # 'nn': the seven inputs of the paper and L's acceleration (the default);
+        # 'nn-paper': the paper's seven inputs only (README, 'Choices').
+        return shipped_planner("paper" if name == "nn-paper" else "leader-accel")
     if name in ("safin", "safin-paper"):
         from safin.planners.neural import shipped_planner
         from safin.safety.supervisor import Supervisor
