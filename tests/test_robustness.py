@@ -54,6 +54,32 @@ BAD_COMMANDS = [
         ],
         "--planner: expected one of",
     ),
+    (
+        [
+            "synthesize",
+            "assessor-data",
+            "--n",
+            "10",
+            "--dp-range",
+            "40,5",
+            "--out",
+            "{out}",
+        ],
+        "--dp-range: need finite lo <= hi",
+    ),
+    (
+        [
+            "synthesize",
+            "assessor-data",
+            "--n",
+            "10",
+            "--v-range",
+            "x",
+            "--out",
+            "{out}",
+        ],
+        "--v-range: expected comma-separated numbers",
+    ),
     (["train", "planners", "--data", "{missing}"], "is not a directory"),
     (
         ["train", "planners", "--data", "{emptydir}", "--out", "{out}"],

@@ -270,9 +270,19 @@ def _cmd_synthesize(a: argparse.Namespace) -> int:
             f"{out}: {m['rows']} rows in {len(m['shards'])} shards (complete={m['complete']})"
         )
         return 0
-    from safin.learning.assessor_data import synthesize_assessor_data
+    from safin.learning.assessor_data import (
+        AssessorDataConfig,
+        synthesize_assessor_data,
+    )
 
-    m = synthesize_assessor_data(out, n=a.n, seed=a.seed if a.seed is not None else 0)
+    ranges = {k: getattr(a, k) for k in ("dp_range", "v_range") if getattr(a, k)}
+    try:
+        acfg = AssessorDataConfig(**ranges)
+    except ValueError as exc:
+        raise UsageError("--" + str(exc).replace("_", "-", 1)) from exc
+    m = synthesize_assessor_data(
+        out, n=a.n, seed=a.seed if a.seed is not None else 0, cfg=acfg
+    )
     print(f"{out}: {m['rows']} rows in {len(m['shards'])} shards")
     return 0
 
@@ -300,6 +310,19 @@ def _add_synthesize(sub: Any) -> None:
         type=int,
         default=None,
         help="seed (default: 1 for planner data, 0 for assessor data)",
+    )
+    p.add_argument(
+        "--dp-range",
+        type=_range,
+        default=None,
+        help="assessor-data: LO,HI of the gaps [m] (default SPEC 3.2's 5,40; the "
+        "shipped wide-range assessor: 0,120)",
+    )
+    p.add_argument(
+        "--v-range",
+        type=_range,
+        default=None,
+        help="assessor-data: LO,HI of the speeds [m/s] (default 20,40; wide: 0,50)",
     )
     p.add_argument(
         "--shard-sims",
@@ -348,7 +371,7 @@ def _cmd_train(a: argparse.Namespace) -> int:
         inputs = PLANNER_FEATURES if a.inputs == "paper" else PLANNER_FEATURES_AL
         meta = tr.train_planners(data, out, cfg, heads=heads, inputs=inputs)
     else:
-        meta = tr.train_assessor(data, out, cfg)
+        meta = tr.train_assessor(data, out, cfg, name=a.name or "assessor")
     print(
         f"wrote weights to {out}: {', '.join(sorted(meta)) if meta else 'stopped early'}"
     )
@@ -382,6 +405,12 @@ def _add_train(sub: Any) -> None:
         default="leader-accel",
         help="planners: the paper's 7 inputs ('paper', files planner_{x,y}) or those "
         "and L's acceleration (default 'leader-accel', files planner_al_{x,y})",
+    )
+    p.add_argument(
+        "--name",
+        default=None,
+        help="assessor: file stem of the weights (default 'assessor'; the shipped "
+        "wide-range one is 'assessor_wide')",
     )
     p.add_argument("--threads", type=_positive_int, default=None, help="torch threads")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
