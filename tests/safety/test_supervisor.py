@@ -464,3 +464,74 @@ def test_filter_equals_pulling_from_a_planner() -> None:
     np.testing.assert_array_equal(pulled.info["decision"], pushed.info["decision"])
     with pytest.raises(ValueError, match="not finite"):
         sup.filter(obs, np.full(300, np.nan), np.zeros(300))
+
+
+class _Alternating:
+    """F assessed cautious on the even rows, aggressive on the odd ones."""
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        return np.arange(obs.state.batch) % 2 == 1
+
+
+@pytest.mark.parametrize("search", [(), (-6.0, -2.0, 0.0, 2.0, 4.0)])
+def test_assessment_used_only_to_avoid_an_abort(
+    rng: np.random.Generator, search: tuple[float, ...]
+) -> None:
+    """``to-avoid-abort``: the worst case's choice wherever it is not an abort; the
+    assessed (cautious) mode's choice only where the worst case would abort."""
+    n = 4000
+    s = TrafficState.from_arrays(
+        x=np.zeros(n),
+        y=rng.uniform(0, 3.5, n),
+        vx=rng.uniform(5, 35, n),
+        vy=rng.uniform(-1, 1, n),
+        xl=rng.uniform(5, 40, n),
+        vxl=rng.uniform(5, 35, n),
+        xf=-rng.uniform(5, 40, n),
+        vxf=rng.uniform(5, 35, n),
+    )
+    s = s.take(safe_evasion_vectorized(s, False, PHYS).safe)
+    n = s.batch
+    ax, ay = rng.uniform(-8, 6, n), rng.uniform(-3, 3, n)
+
+    def run(assess: object, use: str) -> PlanStep:
+        sup = Supervisor(
+            lambda o: (ax, ay), PHYS, assess, ax_search=search, assessment_use=use
+        )
+        return sup(_obs(s))
+
+    new = run(_Alternating(), "to-avoid-abort")
+    worst = run(AlwaysAggressive(), "always")
+    paper = run(_Alternating(), "always")
+    cautious = run(AlwaysCautious(), "always")
+    d_new, d_w = new.info["decision"], worst.info["decision"]
+    odd = np.arange(n) % 2 == 1
+    plain = odd | (d_w != Decision.ABORT)
+    # wherever F is assessed aggressive or the worst case does not abort: the worst case
+    np.testing.assert_array_equal(d_new[plain], d_w[plain])
+    np.testing.assert_array_equal(
+        new.ax[plain & (d_w != 2)], worst.ax[plain & (d_w != 2)]
+    )
+    np.testing.assert_array_equal(
+        new.ay[plain & (d_w != 2)], worst.ay[plain & (d_w != 2)]
+    )
+    assert np.all(new.info["mode"][plain & (d_w != 2)] == 1)
+    # where the worst case aborts and F is assessed cautious: the cautious choice
+    fb = ~plain
+    assert fb.sum() > 20
+    np.testing.assert_array_equal(d_new[fb], cautious.info["decision"][fb])
+    ok = fb & (d_new != Decision.ABORT)
+    assert ok.sum() > 10
+    np.testing.assert_array_equal(new.ax[ok], cautious.ax[ok])
+    np.testing.assert_array_equal(new.ay[ok], cautious.ay[ok])
+    assert np.all(new.info["mode"][ok] == 0)
+    # it relies on 'cautious' in fewer rows than the paper's rule, never in more
+    relied_new = new.info["mode"] == 0
+    relied_paper = paper.info["mode"] == 0
+    assert np.all(relied_paper[relied_new]) and relied_new.sum() < relied_paper.sum()
+    # with F always aggressive the two rules coincide
+    same = run(AlwaysAggressive(), "to-avoid-abort")
+    np.testing.assert_array_equal(same.info["decision"], d_w)
+    np.testing.assert_array_equal(same.ax, worst.ax)
+    with pytest.raises(ValueError, match="assessment_use"):
+        Supervisor(_const(0, 0), PHYS, assessment_use="sometimes")

@@ -107,13 +107,16 @@ def make_planner(
         from safin.planners.neural import shipped_planner
         from safin.safety.supervisor import Supervisor
 
-        search = AX_SEARCH if name == "safin" else ()
+        # 'safin': the a_x search and the assessment relied on only to avoid an
+        # abort; 'safin-paper': SPEC 6 as written (README, 'Choices').
+        paper = name == "safin-paper"
         return Supervisor(
             shipped_planner(),
             phys,
             make_assessment(assess, phys),
             dt=dt,
-            ax_search=search,
+            ax_search=() if paper else AX_SEARCH,
+            assessment_use="always" if paper else "to-avoid-abort",
         )
     if name.startswith("safin:"):
         # The supervisor under any other planner, e.g. safin:onnx:model.onnx, safin:mpc.
@@ -121,7 +124,12 @@ def make_planner(
 
         inner = make_planner(name[len("safin:") :], phys, assess=assess, dt=dt)
         return Supervisor(
-            inner, phys, make_assessment(assess, phys), dt=dt, ax_search=AX_SEARCH
+            inner,
+            phys,
+            make_assessment(assess, phys),
+            dt=dt,
+            ax_search=AX_SEARCH,
+            assessment_use="to-avoid-abort",
         )
     if name.startswith("onnx:"):
         from safin.planners.onnx import OnnxPlanner

@@ -59,6 +59,7 @@ from safin.types import BoolB, EgoCommand, FloatB, PlanStep
 
 __all__ = [
     "ASSESSMENT_NAMES",
+    "ASSESSMENT_USES",
     "Decision",
     "Supervisor",
     "candidate_safe",
@@ -67,6 +68,8 @@ __all__ = [
 
 ASSESSMENT_NAMES = ("aggressive", "oracle", "cautious", "learned")
 """Names accepted by :func:`make_assessment`."""
+ASSESSMENT_USES = ("always", "to-avoid-abort")
+"""Values of ``Supervisor(assessment_use=...)``."""
 
 
 def make_assessment(
@@ -240,6 +243,13 @@ class Supervisor:
             to a_x^NN is taken, first with the planner's a_y (still *proceed*), then
             with the hesitate a_y; only if none is safe does the row abort. Empty:
             the paper's rule (a_x^NN kept). ``info["ax_adjusted"]`` marks the rows.
+        assessment_use: How the assessment enters (:data:`ASSESSMENT_USES`).
+            ``"always"`` (SPEC 6): every candidate is checked under the assessed
+            mode. ``"to-avoid-abort"``: candidates are checked with F aggressive
+            first, and a cautious assessment is relied on only in the rows where
+            that leaves nothing but an abort (an extension: the learned assessment
+            is trusted less often, and success rises, README 'Choices').
+            ``info["mode"]`` is the mode each row's action was checked under.
     """
 
     def __init__(
@@ -252,6 +262,7 @@ class Supervisor:
         hesitate_a_y: float | None = None,
         within_step: bool = True,
         ax_search: tuple[float, ...] = (),
+        assessment_use: str = "always",
     ) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: must be a positive finite number, got {dt!r}")
@@ -272,6 +283,12 @@ class Supervisor:
                     f"ax_search: values must lie in [-a_x_d, a_x_a], got {a!r}"
                 )
         self.ax_search = tuple(float(a) for a in ax_search)
+        if assessment_use not in ASSESSMENT_USES:
+            raise ValueError(
+                f"assessment_use: expected one of {', '.join(ASSESSMENT_USES)}, "
+                f"got {assessment_use!r}"
+            )
+        self.assessment_use = assessment_use
 
     def reset(self, batch: int) -> None:
         """Forward ``reset`` to the wrapped planner (and assessment) if they have one."""
@@ -321,24 +338,67 @@ class Supervisor:
         Returns:
             The applied step with ``info["decision"]`` and ``info["mode"]``.
         """
-        s, phys, dt = obs.state, self.phys, self.dt
+        s, phys = obs.state, self.phys
         b = s.batch
         ax_nn = np.broadcast_to(np.asarray(ax_nn, dtype=np.float64), (b,))
         ay_nn = np.broadcast_to(np.asarray(ay_nn, dtype=np.float64), (b,))
         if not (np.all(np.isfinite(ax_nn)) and np.all(np.isfinite(ay_nn))):
             raise ValueError("filter: the proposed action is not finite")
         info = dict(info or {})
-        aggr = aggressive_mask(self.assess(obs), b)
+        assessed = aggressive_mask(self.assess(obs), b)
+        worst_first = self.assessment_use == "to-avoid-abort"
+        aggr = np.ones(b, dtype=bool) if worst_first else assessed.copy()
+        ax, ay, decision, adjusted = self._candidates(s, ax_nn, ay_nn, aggr)
+        if worst_first:
+            # Rely on a cautious assessment only where the worst case leaves nothing
+            # but an abort: re-run the candidates there under the assessed mode.
+            redo = np.flatnonzero((decision == Decision.ABORT) & ~assessed)
+            if redo.size:
+                sub = s.take(redo)
+                ax2, ay2, d2, adj2 = self._candidates(
+                    sub, ax_nn[redo], ay_nn[redo], assessed[redo]
+                )
+                ax[redo], ay[redo], decision[redo] = ax2, ay2, d2
+                adjusted[redo] = adj2
+                # an abort that remains evades as if F were aggressive where that
+                # evasion exists, else under the assessed (cautious) mode
+                still = d2 == Decision.ABORT
+                aggr[redo[~still]] = False
+                if still.any():
+                    rows = redo[still]
+                    aggr[rows] = safe_evasion(s.take(rows), True, phys).safe
+        command: EgoCommand | None = None
+        abort = np.flatnonzero(decision == Decision.ABORT)
+        if abort.size:
+            ax[abort] = ax_nn[abort]
+            adjusted[abort] = False
+            command = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
+        if self.ax_search:
+            info["ax_adjusted"] = adjusted
+        info["decision"] = decision
+        info["mode"] = aggr.astype(np.int8)
+        return PlanStep(ax=ax, ay=ay, command=command, info=info)
+
+    def _candidates(
+        self, s: TrafficState, ax_nn: FloatB, ay_nn: FloatB, aggr: BoolB
+    ) -> tuple[FloatB, FloatB, np.ndarray, BoolB]:
+        """Steps 3 of SPEC 6 (with the a_x search) under the F modes ``aggr``.
+
+        Returns:
+            (a_x, a_y, decision, adjusted), each (B,): the first safe candidate of
+            each row (proceed, then hesitate; a_x^NN or the searched a_x), and
+            ``Decision.ABORT`` (with a_x^NN, a_y^NN) where none is safe.
+        """
+        phys, dt = self.phys, self.dt
+        b = s.batch
         ax = ax_nn.copy()
         ay = ay_nn.copy()
         decision = np.zeros(b, dtype=np.int8)
-
+        adjusted = np.zeros(b, dtype=bool)
         ok = candidate_safe(
             s, ax_nn, ay_nn, aggr, dt, phys, within_step=self.within_step
         )
         rest = np.flatnonzero(~ok)
-        adjusted = np.zeros(b, dtype=bool)
-        command: EgoCommand | None = None
         if rest.size and self.ax_search:
             got, ax_alt = self._search_ax(s, rest, ax_nn, ay_nn[rest], aggr)
             ax[rest[got]] = ax_alt[got]
@@ -366,17 +426,8 @@ class Supervisor:
             hes = rest[ok_h]
             decision[hes] = Decision.HESITATE
             ay[hes] = ay_h[ok_h]
-            abort = rest[~ok_h]
-            if abort.size:
-                decision[abort] = Decision.ABORT
-                ax[abort] = ax_nn[abort]
-                adjusted[abort] = False
-                command = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
-        if self.ax_search:
-            info["ax_adjusted"] = adjusted
-        info["decision"] = decision
-        info["mode"] = aggr.astype(np.int8)
-        return PlanStep(ax=ax, ay=ay, command=command, info=info)
+            decision[rest[~ok_h]] = Decision.ABORT
+        return ax, ay, decision, adjusted
 
     def _search_ax(
         self,
