@@ -34,6 +34,7 @@ REALWORLD_METHODS: dict[str, tuple[str, str, str]] = {
     # id: (label, planner, assessment)
     "mpc": ("MPC", "mpc", "learned"),
     "nn": ("only NN", "nn", "learned"),
+    "nn-paper": ("only NN, the paper's 7 inputs", "nn-paper", "learned"),
     "safin": ("SafIn NN", "safin", "learned"),
     "safin-paper": ("SafIn NN, paper's rule", "safin-paper", "learned"),
     "safin-aggressive": ("SafIn NN (F always aggressive)", "safin", "aggressive"),
@@ -142,6 +143,7 @@ def plot_event(
     colors = {
         "mpc": "tab:purple",
         "nn": "tab:blue",
+        "nn-paper": "tab:cyan",
         "safin": "tab:red",
         "safin-aggressive": "tab:orange",
     }

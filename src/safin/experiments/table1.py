@@ -437,10 +437,11 @@ def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def method_weights(spec: MethodSpec) -> dict[str, str]:
-    """SHA-256 of every weight file a method's planner loads, by file name.
+    """SHA-256 of every weight file a method's planner loads, by file name, and the
+    supervisor's rule (``supervisor``) for the SafIn methods.
 
-    Stored beside a method's chunk files, so that chunks made with other weights are
-    never mixed into a resumed run.
+    Stored beside a method's chunk files, so that chunks made with other weights or
+    another supervisor rule are never mixed into a resumed run.
     """
     from safin.planners.neural import (
         ASSESSOR_WIDE_FILE,
@@ -462,9 +463,21 @@ def method_weights(spec: MethodSpec) -> dict[str, str]:
         files.append(Path(inner[len("onnx:") :]))
     if name.startswith("safin") and spec.assess == "learned":
         files.append(shipped_path(ASSESSOR_WIDE_FILE))
-    return {
+    out = {
         f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files if f.is_file()
     }
+    if name.startswith("safin"):
+        from safin.config import Physics
+        from safin.planners.registry import make_planner
+
+        sup = make_planner(name, Physics(), assess="aggressive")
+        rule = {
+            "assessment_use": getattr(sup, "assessment_use", None),
+            "ax_search": list(getattr(sup, "ax_search", ())),
+            "within_step": getattr(sup, "within_step", None),
+        }
+        out["supervisor"] = json.dumps(rule, sort_keys=True)
+    return out
 
 
 def _check_weights(job_dir: Path, weights: dict[str, str]) -> None:
