@@ -437,10 +437,10 @@ def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def method_weights(spec: MethodSpec) -> dict[str, str]:
-    """SHA-256 of every weight file a method's planner loads, by file name, and the
-    supervisor's rule (``supervisor``) for the SafIn methods.
+    """What a method's results depend on beyond the code: weights and supervisor rule.
 
-    Stored beside a method's chunk files, so that chunks made with other weights or
+    The SHA-256 of every weight file the method's planner loads, by file name, and
+    the supervisor's rule (key ``supervisor``) for the SafIn methods. Stored beside a method's chunk files, so that chunks made with other weights or
     another supervisor rule are never mixed into a resumed run.
     """
     from safin.planners.neural import (
