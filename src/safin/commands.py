@@ -571,14 +571,18 @@ def _cmd_export(a: argparse.Namespace) -> int:
         raise UsageError(
             "export onnx: needs the onnx package (pip install 'safin[onnx]')"
         ) from None
+    from safin.planners.neural import shipped_planner
+
     out = _out_path(a.out)
+    planner = shipped_planner("paper" if a.planner == "nn-paper" else "leader-accel")
     try:
-        path = export_onnx(out)
+        path = export_onnx(out, planner)
     except ImportError:
         raise UsageError(
             "export onnx: needs the onnx package (pip install 'safin[onnx]')"
         ) from None
-    print(f"wrote {path} (input 'features' (B,7) float32, output 'actions' (B,2))")
+    n = len(planner.inputs)
+    print(f"wrote {path} (input 'features' (B,{n}) float32, output 'actions' (B,2))")
     return 0
 
 
@@ -586,6 +590,12 @@ def _add_export(sub: Any) -> None:
     p = sub.add_parser("export", help="export the shipped planners (ONNX)")
     p.add_argument("format", choices=("onnx",))
     p.add_argument("out", metavar="OUT.onnx")
+    p.add_argument(
+        "--planner",
+        choices=("nn", "nn-paper"),
+        default="nn",
+        help="which shipped planners: nn (8 inputs, with a_xl; default) or nn-paper",
+    )
     p.set_defaults(handler=_cmd_export)
 
 

@@ -105,3 +105,22 @@ def test_learned_assessment_uses_the_threshold_rule() -> None:
         Learned(lambda f: np.zeros((f.shape[0], 3)))(obs)
     with pytest.raises(ValueError, match="a_th"):
         Learned(predictor, a_th=-1.0)
+
+
+def test_make_assessment_by_name() -> None:
+    from safin.config import Physics
+    from safin.planners.registry import make_assessment as cli_assessment
+    from safin.safety import assessment as a
+
+    phys = Physics()
+    assert isinstance(a.make_assessment("aggressive", phys), a.AlwaysAggressive)
+    assert isinstance(a.make_assessment("oracle", phys), a.Oracle)
+    assert isinstance(a.make_assessment("cautious", phys), a.AlwaysCautious)
+    learned = a.make_assessment("learned", phys)
+    assert isinstance(learned, a.Learned) and learned.a_th == phys.a_th
+    with pytest.raises(ValueError, match="assess: expected one of"):
+        a.make_assessment("psychic", phys)
+    # the command line offers a subset ('cautious' is unsound against a real F)
+    assert isinstance(cli_assessment("learned", phys), a.Learned)
+    with pytest.raises(ValueError, match="--assess: expected one of"):
+        cli_assessment("cautious", phys)

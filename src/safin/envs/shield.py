@@ -53,12 +53,12 @@ class AgentAction:
 
 
 def make_assessment(name: str, phys: Physics) -> Callable[[Observation], BoolB]:
-    """F's assessment by name (:func:`safin.safety.supervisor.make_assessment`).
+    """F's assessment by name (:func:`safin.safety.assessment.make_assessment`).
 
     Raises:
         ValueError: Unknown name.
     """
-    from safin.safety.supervisor import make_assessment as _make
+    from safin.safety.assessment import make_assessment as _make
 
     return _make(name, phys)
 

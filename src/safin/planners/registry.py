@@ -33,29 +33,18 @@ ASSESS_CHOICES = ("learned", "aggressive", "oracle")
 
 
 def make_assessment(name: str, phys: Physics) -> Assessment:
-    """The supervisor's assessment of F called ``name`` (SPEC 3.2, 6).
+    """The supervisor's assessment of F for the command line's ``--assess``.
 
-    ``aggressive``: F always treated as aggressive (the unconditional guarantee);
-    ``oracle``: F's true mode from the simulator; ``learned``: the shipped assessor
-    network and the paper's threshold rule with a_th = ``phys.a_th`` (uncertain counts
-    as aggressive). The learned assessment uses the wide-range assessor, trained on
-    Δp in [0, 120] m and speeds in [0, 50] m/s: the SPEC-range one (Δp in [5, 40] m,
-    speeds in [20, 40] m/s) extrapolates with errors of several m/s² at the low speeds
-    that braking leaders produce in classes 2 and 4 (README, 'Choices').
+    :func:`safin.safety.assessment.make_assessment` restricted to
+    :data:`ASSESS_CHOICES` (``aggressive``, ``oracle``, ``learned``).
     """
-    from safin.safety.assessment import AlwaysAggressive, Learned, Oracle
+    from safin.safety.assessment import make_assessment as build
 
-    if name == "aggressive":
-        return AlwaysAggressive()
-    if name == "oracle":
-        return Oracle()
-    if name == "learned":
-        from safin.planners.neural import ASSESSOR_WIDE_FILE, shipped_assessor
-
-        return Learned(shipped_assessor(ASSESSOR_WIDE_FILE), a_th=phys.a_th)
-    raise ValueError(
-        f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {name!r}"
-    )
+    if name not in ASSESS_CHOICES:
+        raise ValueError(
+            f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {name!r}"
+        )
+    return build(name, phys)
 
 
 def make_planner(

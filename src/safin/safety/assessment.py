@@ -19,11 +19,13 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from safin.config import Physics
 from safin.sim.idm import CAUTIOUS
 from safin.sim.state import Observation
 from safin.types import BoolB, FloatB, IntB
 
 __all__ = [
+    "ASSESSMENT_NAMES",
     "AlwaysAggressive",
     "AlwaysCautious",
     "Assessed",
@@ -33,6 +35,7 @@ __all__ = [
     "Predictor",
     "classify",
     "follower_features",
+    "make_assessment",
 ]
 
 
@@ -155,3 +158,41 @@ class Learned:
     def __call__(self, obs: Observation) -> BoolB:
         """Aggressive unless classified cautious (uncertain -> aggressive)."""
         return np.asarray(self.codes(obs) != Assessed.CAUTIOUS, dtype=bool)
+
+
+ASSESSMENT_NAMES = ("aggressive", "oracle", "cautious", "learned")
+"""Names accepted by :func:`make_assessment`."""
+
+
+def make_assessment(
+    name: str, phys: Physics, predictor: Predictor | None = None
+) -> Assessment:
+    """F's assessment by name (SPEC 3.2, 6): the one constructor every layer uses.
+
+    ``aggressive``: F always treated as aggressive (the unconditional guarantee);
+    ``oracle``: F's true mode from the simulator; ``cautious``: always cautious (sound
+    only if F really brakes at a_x_f_d); ``learned``: the paper's threshold rule with
+    a_th = ``phys.a_th`` (uncertain counts as aggressive) over ``predictor``, by
+    default the shipped wide-range assessor (``assessor_wide``, trained on Δp in
+    [0, 120] m and speeds in [0, 50] m/s: the SPEC-range one extrapolates with errors
+    of several m/s² at the low speeds that braking leaders produce in classes 2 and 4;
+    README, 'Choices').
+
+    Raises:
+        ValueError: Unknown name, or the shipped assessor is missing.
+    """
+    if name == "aggressive":
+        return AlwaysAggressive()
+    if name == "oracle":
+        return Oracle()
+    if name == "cautious":
+        return AlwaysCautious()
+    if name == "learned":
+        if predictor is None:
+            from safin.planners.neural import ASSESSOR_WIDE_FILE, shipped_assessor
+
+            predictor = shipped_assessor(ASSESSOR_WIDE_FILE)
+        return Learned(predictor, a_th=phys.a_th)
+    raise ValueError(
+        f"assess: expected one of {', '.join(ASSESSMENT_NAMES)}, got {name!r}"
+    )

@@ -37,11 +37,7 @@ import numpy as np
 from safin.config import Physics
 from safin.safety.assessment import (
     AlwaysAggressive,
-    AlwaysCautious,
     Assessment,
-    Learned,
-    Oracle,
-    Predictor,
 )
 from safin.safety.evasion import (
     SCALAR_BATCH_MAX,
@@ -58,49 +54,14 @@ from safin.sim.state import Observation, TrafficState
 from safin.types import BoolB, EgoCommand, FloatB, PlanStep
 
 __all__ = [
-    "ASSESSMENT_NAMES",
     "ASSESSMENT_USES",
     "Decision",
     "Supervisor",
     "candidate_safe",
-    "make_assessment",
 ]
 
-ASSESSMENT_NAMES = ("aggressive", "oracle", "cautious", "learned")
-"""Names accepted by :func:`make_assessment`."""
 ASSESSMENT_USES = ("always", "to-avoid-abort")
 """Values of ``Supervisor(assessment_use=...)``."""
-
-
-def make_assessment(
-    name: str, phys: Physics, predictor: Predictor | None = None
-) -> Callable[[Observation], BoolB]:
-    """An assessment of F by name (SPEC 3.2, 6).
-
-    ``aggressive``: F always treated as aggressive (the unconditional guarantee);
-    ``oracle``: F's true mode from the simulator; ``cautious``: always cautious
-    (sound only if F really brakes at a_x_f_d); ``learned``: the threshold rule with
-    a_th = ``phys.a_th`` over ``predictor``, or over the shipped assessor chosen by
-    :func:`safin.planners.registry.make_assessment` when ``predictor`` is None.
-
-    Raises:
-        ValueError: Unknown name.
-    """
-    if name == "aggressive":
-        return AlwaysAggressive()
-    if name == "oracle":
-        return Oracle()
-    if name == "cautious":
-        return AlwaysCautious()
-    if name == "learned":
-        if predictor is not None:
-            return Learned(predictor, a_th=phys.a_th)
-        from safin.planners.registry import make_assessment as shipped
-
-        return shipped("learned", phys)
-    raise ValueError(
-        f"assess: expected one of {', '.join(ASSESSMENT_NAMES)}, got {name!r}"
-    )
 
 
 class Decision(IntEnum):
