@@ -265,7 +265,14 @@ def _cmd_synthesize(a: argparse.Namespace) -> int:
             planner=a.planner,
             jobs=a.jobs,
         )
-        m = synthesize_planner_data(cfg, out, progress=not a.quiet)
+        try:
+            m = synthesize_planner_data(
+                cfg, out, progress=not a.quiet, backend=a.backend, address=a.address
+            )
+        except ImportError:
+            raise UsageError(
+                "--backend ray: needs ray (pip install 'safin[ray]')"
+            ) from None
         print(
             f"{out}: {m['rows']} rows in {len(m['shards'])} shards (complete={m['complete']})"
         )
@@ -335,6 +342,15 @@ def _add_synthesize(sub: Any) -> None:
     )
     p.add_argument(
         "--jobs", type=int, default=0, help="worker processes (default: one per core)"
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="planner-data: where shards run (default: local processes)",
+    )
+    p.add_argument(
+        "--address", default=None, help="Ray cluster address (default: a local one)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_synthesize)

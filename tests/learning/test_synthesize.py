@@ -65,3 +65,18 @@ def test_other_config_refused_and_truncated_shard_named(tmp_path: Path) -> None:
     shard.write_bytes(shard.read_bytes()[:100])
     with pytest.raises(ValueError, match=r"shard-00001.parquet: cannot read shard"):
         read_planner_data(tmp_path)
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_parallel_backends_give_the_serial_data(tmp_path: Path, backend: str) -> None:
+    if backend == "ray":
+        pytest.importorskip("ray")
+    serial, par = tmp_path / "serial", tmp_path / backend
+    synthesize_planner_data(_cfg(), serial, progress=False)
+    synthesize_planner_data(_cfg(jobs=2), par, progress=False, backend=backend)
+    da, db = read_planner_data(serial), read_planner_data(par)
+    for k in da:
+        np.testing.assert_array_equal(da[k], db[k])
+    with pytest.raises(ValueError, match="--backend"):
+        synthesize_planner_data(_cfg(), tmp_path / "x", progress=False, backend="mpi")
+    assert not (tmp_path / "x").exists()

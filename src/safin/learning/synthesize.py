@@ -20,9 +20,8 @@ import json
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -159,8 +158,22 @@ def synthesize_planner_data(
     *,
     progress: bool = True,
     on_shard: Callable[[int], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) the synthesis into ``out``; returns the manifest."""
+    """Run (or resume) the synthesis into ``out``; returns the manifest.
+
+    Shards run on ``cfg.jobs`` local processes or as Ray tasks (``backend="ray"``, a
+    cluster at ``address`` or a local one), through
+    :func:`safin.experiments.backends.make_executor`; the shards do not depend on
+    where they ran.
+    """
+    from safin.experiments.backends import BACKENDS, make_executor
+
+    if backend not in BACKENDS:
+        raise ValueError(
+            f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}"
+        )
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / "manifest.json"
     conf = dataclasses.asdict(cfg)
@@ -232,26 +245,24 @@ def synthesize_planner_data(
             on_shard(j)
 
     n_jobs = cfg.jobs or os.cpu_count() or 1
+    pool = make_executor(backend, cfg.jobs, address) if todo else None
     try:
-        if n_jobs == 1:
+        if pool is None:
             for j in todo:
                 done(j, *synthesize_shard(cfg, j))
         else:
-            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-                os.environ[var] = "1"
-            with ProcessPoolExecutor(
-                max_workers=n_jobs, mp_context=get_context("spawn")
-            ) as pool:
-                futs: dict[Future[tuple[bytes, int, dict[str, int]]], int] = {}
-                queue = list(todo)
-                while queue or futs:
-                    while queue and len(futs) < n_jobs + 1:
-                        j = queue.pop(0)
-                        futs[pool.submit(synthesize_shard, cfg, j)] = j
-                    finished, _ = wait(list(futs), return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        done(futs.pop(f), *f.result())
+            futs: dict[Future[tuple[bytes, int, dict[str, int]]], int] = {}
+            queue = list(todo)
+            while queue or futs:
+                while queue and len(futs) < n_jobs + 1:
+                    j = queue.pop(0)
+                    futs[pool.submit(synthesize_shard, cfg, j)] = j
+                finished, _ = wait(list(futs), return_when=FIRST_COMPLETED)
+                for f in finished:
+                    done(futs.pop(f), *f.result())
     finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
         if bar is not None:
             bar.close()
     manifest["wall_s_this_run"] = round(time.perf_counter() - t0, 1)
