@@ -108,7 +108,10 @@ def test_chunks_of_other_weights_refused(tmp_path: Path) -> None:
         "planner_x.safetensors",
         "planner_y.safetensors",
         "assessor_wide.safetensors",
+        "supervisor",
     }
+    assert '"to-avoid-abort"' in t1.method_weights(t1.METHODS["safin"])["supervisor"]
+    assert '"always"' in t1.method_weights(t1.METHODS["safin-paper"])["supervisor"]
 
 
 def test_wilson_and_aggregate() -> None:
