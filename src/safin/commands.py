@@ -105,6 +105,21 @@ def _str_list(value: str) -> tuple[str, ...]:
     return tuple(v.strip() for v in value.split(",") if v.strip())
 
 
+def _add_backend_args(p: argparse.ArgumentParser, what: str) -> None:
+    """``--backend {local,ray}`` and ``--address`` (safin.experiments.backends)."""
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help=f"where {what} run: local processes or a Ray cluster (default: local)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address (default: start a local one)",
+    )
+
+
 def _positive_int(value: str) -> int:
     try:
         v = int(value)
@@ -233,17 +248,7 @@ def _add_reproduce(sub: Any) -> None:
     p.add_argument(
         "--data", default=None, help="realworld: directory of NGSIM/CommonRoad files"
     )
-    p.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="where chunks run: local processes or a Ray cluster (default: local)",
-    )
-    p.add_argument(
-        "--address",
-        default=None,
-        help="Ray cluster address (default: start a local one)",
-    )
+    _add_backend_args(p, "chunks")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(handler=_cmd_reproduce)
 
@@ -343,15 +348,7 @@ def _add_synthesize(sub: Any) -> None:
     p.add_argument(
         "--jobs", type=int, default=0, help="worker processes (default: one per core)"
     )
-    p.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="planner-data: where shards run (default: local processes)",
-    )
-    p.add_argument(
-        "--address", default=None, help="Ray cluster address (default: a local one)"
-    )
+    _add_backend_args(p, "planner-data: shards")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_synthesize)
 

@@ -46,6 +46,20 @@ def _state(**kw: float) -> TrafficState:
     return TrafficState.from_arrays(**base)
 
 
+def _random_states(rng: np.random.Generator, n: int) -> TrafficState:
+    """Random three-vehicle states around the lane change (E at x = 0)."""
+    return TrafficState.from_arrays(
+        x=np.zeros(n),
+        y=rng.uniform(0, 3.5, n),
+        vx=rng.uniform(5, 35, n),
+        vy=rng.uniform(-1, 1, n),
+        xl=rng.uniform(5, 40, n),
+        vxl=rng.uniform(5, 35, n),
+        xf=-rng.uniform(5, 40, n),
+        vxf=rng.uniform(5, 35, n),
+    )
+
+
 def test_proceed_when_safe_keeps_the_planner_action() -> None:
     sup = Supervisor(_const(0.5, 1.0), PHYS, AlwaysAggressive())
     out = sup(_obs(_state()))
@@ -109,16 +123,7 @@ def test_accepted_candidates_have_safe_predicted_states(
     rng: np.random.Generator,
 ) -> None:
     n = 3000
-    s = TrafficState.from_arrays(
-        x=np.zeros(n),
-        y=rng.uniform(0, 3.5, n),
-        vx=rng.uniform(5, 35, n),
-        vy=rng.uniform(-1, 1, n),
-        xl=rng.uniform(5, 40, n),
-        vxl=rng.uniform(5, 35, n),
-        xf=-rng.uniform(5, 40, n),
-        vxf=rng.uniform(5, 35, n),
-    )
+    s = _random_states(rng, n)
     # Only the rows whose current state is safe (the supervisor's precondition).
     s = s.take(safe_evasion_vectorized(s, True, PHYS).safe)
     n = s.batch
@@ -480,16 +485,7 @@ def test_assessment_used_only_to_avoid_an_abort(
     """``to-avoid-abort``: the worst case's choice wherever it is not an abort; the
     assessed (cautious) mode's choice only where the worst case would abort."""
     n = 4000
-    s = TrafficState.from_arrays(
-        x=np.zeros(n),
-        y=rng.uniform(0, 3.5, n),
-        vx=rng.uniform(5, 35, n),
-        vy=rng.uniform(-1, 1, n),
-        xl=rng.uniform(5, 40, n),
-        vxl=rng.uniform(5, 35, n),
-        xf=-rng.uniform(5, 40, n),
-        vxf=rng.uniform(5, 35, n),
-    )
+    s = _random_states(rng, n)
     s = s.take(safe_evasion_vectorized(s, False, PHYS).safe)
     n = s.batch
     ax, ay = rng.uniform(-8, 6, n), rng.uniform(-3, 3, n)
