@@ -52,7 +52,7 @@ def main() -> None:
     except ValueError:
         planner = NNPlanner(
             random_mlp(rng, (7, 64, 64, 64, 1)), random_mlp(rng, (7, 64, 64, 64, 1))
-        )
+        )  # the paper's seven inputs
         src_p = "random (not shipped yet)"
     try:
         assessor = shipped_assessor()
@@ -71,8 +71,9 @@ def main() -> None:
         xf=-rng.uniform(5, 40, n),
         vxf=rng.uniform(20, 40, n),
     )
-    obs = Observation(s, 0.0, np.zeros(n), np.zeros(n), np.zeros(n, np.int8))
-    f7 = np.ascontiguousarray(obs.features(), dtype=np.float32)
+    al = rng.uniform(-6, 4, n)
+    obs = Observation(s, 0.0, np.zeros(n), al, np.zeros(n, np.int8))
+    f_in = np.ascontiguousarray(planner.features(obs), dtype=np.float32)
     f5 = np.ascontiguousarray(assessor_features(s), dtype=np.float32)
     th = args.threads
 
@@ -81,11 +82,14 @@ def main() -> None:
         assessor(assessor_features(obs.state))
 
     def nets_only() -> None:
-        planner.nn_x(f7, threads=th)
-        planner.nn_y(f7, threads=th)
+        planner.nn_x(f_in, threads=th)
+        planner.nn_y(f_in, threads=th)
         assessor.mlp(f5, threads=th)
 
-    print(f"n = {n}, planners: {src_p}, assessor: {src_a}, threads = {th or 'default'}")
+    print(
+        f"n = {n}, planners: {src_p} ({len(planner.inputs)} inputs), assessor: {src_a}, "
+        f"threads = {th or 'default'}"
+    )
     for name, fn in (
         ("Observation -> (ax, ay, a1, a0)", full),
         ("networks only (float32 in)", nets_only),
