@@ -234,7 +234,8 @@ def _add_reproduce(sub: Any) -> None:
         "--methods",
         type=_str_list,
         default=None,
-        help="e.g. mpc,nn,safin (default: mpc,nn,safin,safin-aggressive,safin-oracle)",
+        help="e.g. mpc,nn,safin (default: mpc,nn,nn-paper,safin,safin-paper,"
+        "safin-aggressive,safin-oracle; also safin-nn-paper, feedback, lane-keep)",
     )
     p.add_argument(
         "--a-y-evasion",

@@ -157,6 +157,12 @@ def test_table_builds_up_over_invocations(tmp_path: Path) -> None:
         ("4", "feedback"),
         ("4", "lane-keep"),
     ]
+    # run.json keeps the earlier invocation whose rows the table still shows
+    import json
+
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["config"]["methods"] == ["feedback"]
+    assert [r["config"]["methods"] for r in run["earlier_runs"]] == [["lane-keep"]]
     # A different n does not reuse chunks of another size.
     run_table1(
         dataclasses.replace(CFG, n=1500, methods=("feedback",)),

@@ -80,6 +80,7 @@ METHODS: dict[str, MethodSpec] = {
 DEFAULT_METHODS = (
     "mpc",
     "nn",
+    "nn-paper",
     "safin",
     "safin-paper",
     "safin-aggressive",
@@ -545,9 +546,17 @@ def run_table1(
     else:
         parts_dir.mkdir(parents=True, exist_ok=True)
         write_json(meta_path, {"key": key, "seed": cfg.seed, "chunk": cfg.chunk})
-    write_json(
-        out / "run.json", run_metadata("reproduce table1", dataclasses.asdict(cfg))
-    )
+    # run.json: this invocation, and the earlier ones whose rows the table still holds
+    meta = run_metadata("reproduce table1", dataclasses.asdict(cfg))
+    run_path = out / "run.json"
+    if run_path.exists():
+        try:
+            old_run = json.loads(run_path.read_text())
+        except json.JSONDecodeError:
+            old_run = {}
+        earlier = old_run.pop("earlier_runs", [])
+        meta["earlier_runs"] = [*earlier, old_run] if old_run else earlier
+    write_json(run_path, meta)
 
     jobs: list[_Job] = []
     for c in cfg.classes:
