@@ -376,6 +376,8 @@ def _cmd_train(a: argparse.Namespace) -> int:
         v = getattr(a, name)
         if v is not None:
             changes[name] = v
+    if a.hidden is not None:
+        changes["hidden"] = tuple(a.hidden)
     cfg = dataclasses.replace(base, **changes)
     out = Path(a.out or f"runs/{a.what}")
     if a.what == "planners":
@@ -400,6 +402,12 @@ def _add_train(sub: Any) -> None:
     )
     p.add_argument(
         "--out", default=None, help="output directory (default: runs/<what>)"
+    )
+    p.add_argument(
+        "--hidden",
+        type=_int_list,
+        default=None,
+        help="hidden layer widths, e.g. 32,32 (default: SPEC 3's 64,64,64 / 64,64)",
     )
     p.add_argument("--epochs", type=_positive_int, default=None)
     p.add_argument("--batch-size", type=_positive_int, default=None)
