@@ -4,7 +4,9 @@
 :class:`~safin.types.PlanStep`) and is itself a planner. At every step:
 
 1. assess F (any :class:`~safin.safety.assessment.Assessment`; uncertain counts as
-   aggressive);
+   aggressive); with ``assessment_use="to-avoid-abort"`` (the ``safin`` planner) the
+   candidates below are checked with F aggressive first and under a cautious
+   assessment only where that leaves nothing but an abort;
 2. ask the wrapped planner for (a_x^NN, a_y^NN);
 3. try *proceed* (a_x^NN, a_y^NN), then *hesitate* (a_x^NN, a_y from the paper's
    Eq. 'evasion', a_y = min(max(−v_y/δt, −a_ym), a_ym)): predict the state after δt
