@@ -497,6 +497,17 @@ def _check_weights(job_dir: Path, weights: dict[str, str]) -> None:
         write_json(path, weights)
 
 
+def _dir_name(row: str) -> str:
+    """The parts directory of a row id (no brackets, '=', ':' or '/')."""
+    return (
+        row.replace("[", "_")
+        .replace("]", "")
+        .replace("=", "")
+        .replace(":", "_")
+        .replace("/", "_")
+    )
+
+
 def _config_key(cfg: Table1Config) -> str:
     from safin import __version__
 
@@ -558,21 +569,19 @@ def run_table1(
         meta["earlier_runs"] = [*earlier, old_run] if old_run else earlier
     write_json(run_path, meta)
 
+    # one weights check per method directory (the weights are hashed once per method)
+    weights = {
+        m: method_weights(METHODS.get(m, MethodSpec(m, m)))
+        for m in dict.fromkeys(m for m, _ in cfg.variants())
+    }
+    for m, a in cfg.variants():
+        _check_weights(parts_dir / _dir_name(row_id(m, a, cfg)), weights[m])
+
     jobs: list[_Job] = []
     for c in cfg.classes:
         for m, a in cfg.variants():
             r = row_id(m, a, cfg)
-            safe = (
-                r.replace("[", "_")
-                .replace("]", "")
-                .replace("=", "")
-                .replace(":", "_")
-                .replace("/", "_")
-            )
-            d = parts_dir / safe / f"class{c}"
-            _check_weights(
-                parts_dir / safe, method_weights(METHODS.get(m, MethodSpec(m, m)))
-            )
+            d = parts_dir / _dir_name(r) / f"class{c}"
             job = _Job(c, m, a, r)
             for j, start in enumerate(range(0, cfg.n, cfg.chunk)):
                 size = min(cfg.chunk, cfg.n - start)

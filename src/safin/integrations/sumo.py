@@ -253,18 +253,7 @@ class DriverRanges:
             raise ValueError(
                 f"drivers.emergency_decel: expected > 0, got {self.emergency_decel}"
             )
-        for name in (
-            "tau",
-            "sigma",
-            "accel",
-            "decel",
-            "speed_factor",
-            "min_gap",
-            "lc_assertive",
-            "lc_cooperative",
-            "lc_speed_gain",
-            "lc_sigma",
-        ):
+        for name in _TYPE_FIELDS:
             _check_range(f"drivers.{name}", getattr(self, name))
         if self.sigma[1] > 1.0:
             raise ValueError(f"drivers.sigma: must lie in [0, 1], got {self.sigma!r}")

@@ -284,6 +284,7 @@ def load_planner_data(
         raise ValueError(f"{d}: data directory not found")
     paths, fingerprint = _shard_paths(d)
     counts = []
+    schemas: list[list[str]] = []
     has_sim = True
     for p in paths:
         try:
@@ -292,6 +293,7 @@ def load_planner_data(
             raise ValueError(f"{p}: cannot read Parquet shard ({exc})") from exc
         counts.append(meta.metadata.num_rows)
         names = meta.schema_arrow.names
+        schemas.append(names)
         missing = [c for c in PLANNER_COLUMNS if c not in names]
         if missing:
             raise ValueError(f"{p}: missing columns {', '.join(missing)}")
@@ -309,10 +311,9 @@ def load_planner_data(
     groups = np.empty(total, dtype=np.int64) if has_sim else None
     wanted = [*PLANNER_COLUMNS, "sim"] if has_sim else list(PLANNER_COLUMNS)
     row = 0
-    for p, count in zip(paths, counts, strict=True):
+    for p, count, names in zip(paths, counts, schemas, strict=True):
         if row >= total:
             break
-        names = pq.ParquetFile(p).schema_arrow.names
         extra = []
         if "a_xl" in inputs:
             extra = ["al"] if "al" in names else ["sim", "step"]

@@ -63,6 +63,7 @@ __all__ = [
     "load_shipped",
     "load_shipped_assessor",
     "load_shipped_planner",
+    "planner_inputs",
     "save_mlp",
     "shipped_assessor",
     "shipped_path",
@@ -516,6 +517,20 @@ def leader_accel_feature(obs: Observation) -> FloatB:
     return np.where((obs.state.vxl <= 0.0) & (al < 0.0), 0.0, al)
 
 
+def planner_inputs(obs: Observation, n_in: int) -> np.ndarray:
+    """A planner's (B, n_in) inputs from an observation.
+
+    :data:`PLANNER_FEATURES` for n_in = 7; those and :func:`leader_accel_feature` for
+    n_in = 8 (:data:`PLANNER_FEATURES_AL`).
+    """
+    f = obs.features()
+    if n_in == len(PLANNER_FEATURES):
+        return f
+    if n_in != len(PLANNER_FEATURES_AL):
+        raise ValueError(f"n_in: expected 7 or 8 planner inputs, got {n_in}")
+    return np.concatenate([f, leader_accel_feature(obs)[:, None]], axis=1)
+
+
 class NNPlanner:
     """The "only NN" planner: a_x = NN_x(features), a_y = NN_y(features) (SPEC 3.1).
 
@@ -564,10 +579,7 @@ class NNPlanner:
 
     def features(self, obs: Observation) -> np.ndarray:
         """The (B, n_in) input matrix of an observation."""
-        f = obs.features()
-        if len(self.inputs) == len(PLANNER_FEATURES):
-            return f
-        return np.concatenate([f, leader_accel_feature(obs)[:, None]], axis=1)
+        return planner_inputs(obs, len(self.inputs))
 
     def __call__(self, obs: Observation) -> tuple[FloatB, FloatB]:
         """Planner protocol: (a_x, a_y), each (B,) [m/s^2], from :meth:`features`."""

@@ -151,9 +151,6 @@ class OnnxPlanner:
 
         The inputs are ``obs.features()``, and a_{x,l} for an 8-input model.
         """
-        f = obs.features()
-        if self.n_features == 8:
-            from safin.planners.neural import leader_accel_feature
+        from safin.planners.neural import planner_inputs
 
-            f = np.concatenate([f, leader_accel_feature(obs)[:, None]], axis=1)
-        return self.plan_features(f)
+        return self.plan_features(planner_inputs(obs, self.n_features))
