@@ -25,7 +25,8 @@ from safin.learning.train import (
     train_planners,
 )
 from safin.planners.neural import AssessorNet, NNPlanner, load_mlp
-from safin.sim.state import Observation, TrafficState
+from safin.sim.state import Observation
+from tests.helpers import uniform_states
 
 TINY = TrainConfig(
     hidden=(16, 16), batch_size=128, epochs=6, patience=3, seed=1, progress=False
@@ -168,16 +169,7 @@ def test_train_planners_learns_and_exports(tmp_path, with_al):
     )
     rng = np.random.default_rng(9)
     b = 400
-    s = TrafficState.from_arrays(
-        x=np.zeros(b),
-        y=rng.uniform(0, 3.5, b),
-        vx=rng.uniform(22, 38, b),
-        vy=rng.uniform(-1, 1, b),
-        xl=rng.uniform(8, 37, b),
-        vxl=rng.uniform(22, 38, b),
-        xf=-rng.uniform(8, 37, b),
-        vxf=rng.uniform(22, 38, b),
-    )
+    s = uniform_states(rng, b, v=(22, 38), gap=(8, 37))
     al = rng.uniform(-5, 3, b) if with_al else np.zeros(b)
     ax, ay = planner(Observation(s, 0.0, np.zeros(b), al, np.zeros(b, np.int8)))
     cols = {f: getattr(s, f) for f in ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf")}

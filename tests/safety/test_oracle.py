@@ -13,6 +13,7 @@ from safin.safety.evasion import lateral_times, robust_margin, safe_evasion_vect
 from safin.safety.oracle import oracle_lateral, oracle_safe, overlap_interval
 from safin.safety.verify import format_table, verify
 from safin.sim.state import TrafficState
+from tests.helpers import uniform_states
 
 PHYS = Physics()
 
@@ -53,16 +54,7 @@ def test_oracle_on_obvious_states() -> None:
 def test_exact_analysis_is_witnessed_by_the_oracle(rng: np.random.Generator) -> None:
     """Every 'safe' comes with a t_2 that the oracle's fine grid confirms."""
     n = 1500
-    s = TrafficState.from_arrays(
-        x=np.zeros(n),
-        y=rng.uniform(PHYS.y_s, 3.5, n),
-        vx=rng.uniform(0, 35, n),
-        vy=rng.uniform(-1, 1, n),
-        xl=rng.uniform(3, 45, n),
-        vxl=rng.uniform(0, 35, n),
-        xf=-rng.uniform(3, 45, n),
-        vxf=rng.uniform(0, 35, n),
-    )
+    s = uniform_states(rng, n, y=(PHYS.y_s, 3.5), v=(0, 35), gap=(3, 45))
     for aggressive in (True, False):
         r = safe_evasion_vectorized(s, aggressive, PHYS)
         # The oracle with ONLY the analysis' own t_2 (n_t2=1 adds t_2 = 0).
@@ -113,16 +105,7 @@ def test_zero_false_safe_20k_per_mode_other_constants(phys: Physics) -> None:
 
 def test_robust_margin_is_the_brute_force_margin(rng: np.random.Generator) -> None:
     n = 600
-    s = TrafficState.from_arrays(
-        x=np.zeros(n),
-        y=rng.uniform(0.0, 3.5, n),
-        vx=rng.uniform(0, 35, n),
-        vy=rng.uniform(-1, 1.5, n),
-        xl=rng.uniform(3, 45, n),
-        vxl=rng.uniform(0, 35, n),
-        xf=-rng.uniform(3, 45, n),
-        vxf=rng.uniform(0, 35, n),
-    )
+    s = uniform_states(rng, n, v=(0, 35), vy=(-1, 1.5), gap=(3, 45))
     o = oracle_safe(s, PHYS, dt_max=0.001, n_t2=201)
     for aggressive in (True, False):
         rm = robust_margin(s, aggressive, PHYS)

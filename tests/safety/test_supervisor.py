@@ -20,6 +20,7 @@ from safin.sim.rollout import rollout
 from safin.sim.scenario import ScenarioBatch, sample_class
 from safin.sim.state import STATE_FIELDS, Observation, TrafficState
 from safin.types import PlanStep
+from tests.helpers import uniform_states
 
 PHYS = Physics()
 DT = 0.1
@@ -44,20 +45,6 @@ def _state(**kw: float) -> TrafficState:
     base = dict(x=0.0, y=0.0, vx=30.0, vy=0.0, xl=30.0, vxl=30.0, xf=-30.0, vxf=30.0)
     base.update(kw)
     return TrafficState.from_arrays(**base)
-
-
-def _random_states(rng: np.random.Generator, n: int) -> TrafficState:
-    """Random three-vehicle states around the lane change (E at x = 0)."""
-    return TrafficState.from_arrays(
-        x=np.zeros(n),
-        y=rng.uniform(0, 3.5, n),
-        vx=rng.uniform(5, 35, n),
-        vy=rng.uniform(-1, 1, n),
-        xl=rng.uniform(5, 40, n),
-        vxl=rng.uniform(5, 35, n),
-        xf=-rng.uniform(5, 40, n),
-        vxf=rng.uniform(5, 35, n),
-    )
 
 
 def test_proceed_when_safe_keeps_the_planner_action() -> None:
@@ -123,7 +110,7 @@ def test_accepted_candidates_have_safe_predicted_states(
     rng: np.random.Generator,
 ) -> None:
     n = 3000
-    s = _random_states(rng, n)
+    s = uniform_states(rng, n)
     # Only the rows whose current state is safe (the supervisor's precondition).
     s = s.take(safe_evasion_vectorized(s, True, PHYS).safe)
     n = s.batch
@@ -353,16 +340,7 @@ def test_small_batch_candidate_path_equals_the_vectorized_one(
     rng: np.random.Generator,
 ) -> None:
     n = 3000
-    s = TrafficState.from_arrays(
-        x=np.zeros(n),
-        y=rng.uniform(0, 3.5, n),
-        vx=rng.uniform(0, 35, n),
-        vy=rng.uniform(-1.5, 1.5, n),
-        xl=rng.uniform(4, 40, n),
-        vxl=rng.uniform(0, 35, n),
-        xf=-rng.uniform(4, 40, n),
-        vxf=rng.uniform(0, 35, n),
-    )
+    s = uniform_states(rng, n, v=(0, 35), vy=(-1.5, 1.5), gap=(4, 40))
     ax, ay = rng.uniform(-9, 7, n), rng.uniform(-3, 3, n)
     aggr = rng.random(n) < 0.5
     for within in (True, False):
@@ -485,7 +463,7 @@ def test_assessment_used_only_to_avoid_an_abort(
     """``to-avoid-abort``: the worst case's choice wherever it is not an abort; the
     assessed (cautious) mode's choice only where the worst case would abort."""
     n = 4000
-    s = _random_states(rng, n)
+    s = uniform_states(rng, n)
     s = s.take(safe_evasion_vectorized(s, False, PHYS).safe)
     n = s.batch
     ax, ay = rng.uniform(-8, 6, n), rng.uniform(-3, 3, n)

@@ -1,0 +1,31 @@
+"""Helpers shared by the tests (not fixtures)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safin.sim.state import TrafficState
+
+
+def uniform_states(
+    rng: np.random.Generator,
+    n: int,
+    *,
+    y: tuple[float, float] = (0.0, 3.5),
+    v: tuple[float, float] = (5.0, 35.0),
+    vy: tuple[float, float] = (-1.0, 1.0),
+    gap: tuple[float, float] = (5.0, 40.0),
+) -> TrafficState:
+    """Random three-vehicle states with E at x = 0: p_y, the three speeds, v_y and the
+    centre gaps to L and F uniform in the given ranges (drawn in the order y, v_x, v_y,
+    Δp_l, v_{x,l}, Δp_f, v_{x,f})."""
+    return TrafficState.from_arrays(
+        x=np.zeros(n),
+        y=rng.uniform(*y, n),
+        vx=rng.uniform(*v, n),
+        vy=rng.uniform(*vy, n),
+        xl=rng.uniform(*gap, n),
+        vxl=rng.uniform(*v, n),
+        xf=-rng.uniform(*gap, n),
+        vxf=rng.uniform(*v, n),
+    )
