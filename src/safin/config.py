@@ -38,6 +38,15 @@ class Physics:
             a_{y,m} of the safe-evasion equations (SPEC 5) [m/s^2].
         a_th: Threshold of the aggressiveness rule (paper Eq. 'behavior') [m/s^2].
         tol: Safety tolerance: gaps must be at least p_m + tol (SPEC 5.2) [m].
+        latency: Reaction latency τ of the ego's actuation [s]: a command decided at
+            t acts from t + τ, and until then the commands already sent hold. 0 is
+            the ideal world; it must be a whole number of simulation steps
+            (checked by :class:`SimConfig`).
+        err_x: Bound on the perception error of the other vehicles' positions: the
+            true p_{x,l}, p_{x,f} lie within ±err_x of the measured ones [m].
+        err_v: Bound on the error of their measured speeds [m/s].
+        err_a: Bound on the error of their measured accelerations (the a*_{x,f}
+            of the assessment, L's a_{x,l}) [m/s^2]. The ego's own state is exact.
     """
 
     w_l: float = 3.5  # [m]
@@ -52,6 +61,10 @@ class Physics:
     a_y_evasion: float = 2.0  # [m/s^2]
     a_th: float = 0.5  # [m/s^2]
     tol: float = 1e-6  # [m]
+    latency: float = 0.0  # [s]
+    err_x: float = 0.0  # [m]
+    err_v: float = 0.0  # [m/s]
+    err_a: float = 0.0  # [m/s^2]
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -66,7 +79,7 @@ class Physics:
                 raise ValueError(
                     f"params.{name}: must be > 0, got {getattr(self, name)}"
                 )
-        for name in ("p_m", "a_th", "tol"):
+        for name in ("p_m", "a_th", "tol", "latency", "err_x", "err_v", "err_a"):
             if getattr(self, name) < 0:
                 raise ValueError(
                     f"params.{name}: must be >= 0, got {getattr(self, name)}"
@@ -92,6 +105,31 @@ class Physics:
     def to_dict(self) -> dict[str, float]:
         """All constants as a plain dict (for JSON beside outputs)."""
         return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @property
+    def exact_world(self) -> bool:
+        """No latency and no perception error: the paper's idealised world."""
+        return (
+            self.latency == 0 and self.err_x == 0 and self.err_v == 0 and self.err_a == 0
+        )
+
+    def nominal(self) -> Physics:
+        """The same constants with τ = 0 and exact perception (``safin-nominal``)."""
+        return dataclasses.replace(self, latency=0.0, err_x=0.0, err_v=0.0, err_a=0.0)
+
+    def latency_steps(self, dt: float) -> int:
+        """τ as a whole number of steps of ``dt``.
+
+        Raises:
+            ValueError: τ is not a multiple of dt (the message names ``params.latency``).
+        """
+        n = round(self.latency / dt)
+        if abs(n * dt - self.latency) > 1e-9 * max(1.0, self.latency):
+            raise ValueError(
+                f"params.latency: must be a multiple of the step dt = {dt:g} s, "
+                f"got {self.latency:g}"
+            )
+        return n
 
 
 def physics_from_overrides(
@@ -171,6 +209,7 @@ class SimConfig:
             raise ValueError(
                 f"horizon: must be positive and finite, got {self.horizon!r}"
             )
+        self.physics.latency_steps(self.dt)  # raises unless τ is a multiple of dt
         if self.horizon / self.dt > 1_000_000:
             raise ValueError(
                 f"horizon: {self.horizon} s is too many steps of {self.dt} s"

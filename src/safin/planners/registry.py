@@ -9,8 +9,15 @@ from safin.types import Planner
 
 if TYPE_CHECKING:
     from safin.safety.assessment import Assessment
+    from safin.safety.supervisor import Supervisor
 
-__all__ = ["ASSESS_CHOICES", "PLANNER_CHOICES", "make_assessment", "make_planner"]
+__all__ = [
+    "ASSESS_CHOICES",
+    "PLANNER_CHOICES",
+    "make_assessment",
+    "make_planner",
+    "supervisor_class",
+]
 
 PLANNER_CHOICES = (
     "mpc",
@@ -19,6 +26,7 @@ PLANNER_CHOICES = (
     "nn-paper",
     "safin",
     "safin-paper",
+    "safin-nominal",
     "lane-keep",
     "feedback",
 )
@@ -45,6 +53,19 @@ def make_assessment(name: str, phys: Physics) -> Assessment:
             f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {name!r}"
         )
     return build(name, phys)
+
+
+def supervisor_class(phys: Physics) -> type[Supervisor]:
+    """:class:`~safin.safety.supervisor.Supervisor` in the ideal world (τ = 0, exact
+    perception), else :class:`~safin.safety.robust.RobustSupervisor` (told the
+    world's latency and error bounds)."""
+    if phys.exact_world:
+        from safin.safety.supervisor import Supervisor
+
+        return Supervisor
+    from safin.safety.robust import RobustSupervisor
+
+    return RobustSupervisor
 
 
 def make_planner(
@@ -92,27 +113,26 @@ def make_planner(
         # 'nn': the seven inputs of the paper and L's acceleration (the default);
         # 'nn-paper': the paper's seven inputs only (README, 'Choices').
         return shipped_planner("paper" if name == "nn-paper" else "leader-accel")
-    if name in ("safin", "safin-paper"):
+    if name in ("safin", "safin-paper", "safin-nominal"):
         from safin.planners.neural import shipped_planner
-        from safin.safety.supervisor import Supervisor
 
         # 'safin': the a_x search and the assessment relied on only to avoid an
-        # abort; 'safin-paper': SPEC 6 as written (README, 'Choices').
+        # abort; 'safin-paper': SPEC 6 as written (README, 'Choices');
+        # 'safin-nominal': 'safin' assuming τ = 0 and exact perception.
         paper = name == "safin-paper"
-        return Supervisor(
+        told = phys.nominal() if name == "safin-nominal" else phys
+        return supervisor_class(told)(
             shipped_planner(),
-            phys,
-            make_assessment(assess, phys),
+            told,
+            make_assessment(assess, told),
             dt=dt,
             ax_search=() if paper else AX_SEARCH,
             assessment_use="always" if paper else "to-avoid-abort",
         )
     if name.startswith("safin:"):
         # The supervisor under any other planner, e.g. safin:onnx:model.onnx, safin:mpc.
-        from safin.safety.supervisor import Supervisor
-
         inner = make_planner(name[len("safin:") :], phys, assess=assess, dt=dt)
-        return Supervisor(
+        return supervisor_class(phys)(
             inner,
             phys,
             make_assessment(assess, phys),

@@ -5,10 +5,19 @@ at t_k, the planner sees an :class:`Observation` of that state and returns the e
 accelerations, and all three vehicles integrate synchronously over dt (exact
 zero-order hold, longitudinal speeds clipped at 0 inside the step). A scenario whose
 ego collides is frozen from then on (brax-style masked update), not dropped.
+
+The world's reaction latency τ = ``physics.latency`` (n = τ/dt steps): the planner's
+output at step k acts over step k + n; until then the outputs already sent act (a
+queue of n committed commands is part of the world's state; at t = 0 it holds n steps
+of a_x = a_y = 0). With τ = 0 the output acts at once, bit for bit as without the
+queue. Perception errors (:mod:`safin.sim.perception`): with a ``perception`` model
+the planner observes measured L and F states and accelerations; the true ones drive
+the simulation and the metrics.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import cast
@@ -19,6 +28,7 @@ from safin.config import Physics, SimConfig
 from safin.sim.behavior import Behavior, Kind
 from safin.sim.dynamics import integrate, integrate_clipped, integrate_command
 from safin.sim.idm import NOT_IDM, follower_idm_accel, idm_accel
+from safin.sim.perception import Perception
 from safin.sim.scenario import ScenarioBatch
 from safin.sim.state import STATE_FIELDS, Observation, TrafficState
 from safin.types import BoolB, FloatB, Planner, PlanStep
@@ -283,6 +293,7 @@ def rollout(
     record: bool = True,
     chunk_size: int | None = None,
     progress: Callable[[int], None] | None = None,
+    perception: Perception | None = None,
 ) -> RolloutResult:
     """Simulate every scenario of the batch for the config's horizon (SPEC 2, 7).
 
@@ -295,13 +306,14 @@ def rollout(
             memory, cache-friendly); the planner is reset for every chunk. None: one
             chunk.
         progress: Called with the number of scenarios finished after each chunk.
+        perception: The world's perception errors (None: exact); reset per chunk.
 
     Returns:
         The per-scenario :class:`Outcome`, and the :class:`Trajectory` if recorded.
     """
     b = scenarios.batch
     if chunk_size is None or chunk_size >= b:
-        res = _rollout_chunk(planner, scenarios, record)
+        res = _rollout_chunk(planner, scenarios, record, perception)
         if progress is not None:
             progress(b)
         return res
@@ -311,7 +323,10 @@ def rollout(
     for start in range(0, b, chunk_size):
         parts.append(
             _rollout_chunk(
-                planner, scenarios.take(slice(start, start + chunk_size)), record
+                planner,
+                scenarios.take(slice(start, start + chunk_size)),
+                record,
+                perception,
             )
         )
         if progress is not None:
@@ -352,7 +367,10 @@ def _concat_traj(parts: list[Trajectory]) -> Trajectory:
 
 
 def _rollout_chunk(
-    planner: Planner | Callable[[Observation], object], sc: ScenarioBatch, record: bool
+    planner: Planner | Callable[[Observation], object],
+    sc: ScenarioBatch,
+    record: bool,
+    perception: Perception | None = None,
 ) -> RolloutResult:
     cfg, phys = sc.cfg, sc.cfg.physics
     dt, n_steps = cfg.dt, cfg.n_steps
@@ -367,6 +385,12 @@ def _rollout_chunk(
     reset = getattr(planner, "reset", None)
     if callable(reset):
         reset(b)
+    if perception is not None:
+        perception.reset(b)
+    # The committed commands of the world's latency: n steps of (0, 0) at t = 0.
+    n_lat = phys.latency_steps(dt)
+    zero = np.zeros(b)
+    queue: deque[object] = deque((zero, zero) for _ in range(n_lat))
 
     # Metrics accumulators, (B,).
     hit_l, hit_f = _overlap(s, w_l, w_v, l_v)
@@ -396,9 +420,19 @@ def _rollout_chunk(
     for k in range(n_steps):
         t = k * dt
         al, af = traffic_accels(s, t, leader, follower, cfg, v_m_leader)
-        obs = Observation(state=s, t=t, af=af, al=al, f_mode=f_mode)
+        if perception is None:
+            obs = Observation(state=s, t=t, af=af, al=al, f_mode=f_mode)
+        else:
+            s_m, al_m, af_m = perception(k, t, s, al, af)
+            obs = Observation(state=s_m, t=t, af=af_m, al=al_m, f_mode=f_mode)
         t_next = (k + 1) * dt
-        new, ax, ay, info = advance(sc, s, planner(obs), al, af, t_next)
+        out = planner(obs)
+        if n_lat:
+            queue.append(out)
+            new, ax, ay, _ = advance(sc, s, queue.popleft(), al, af, t_next)
+            info = out.info if isinstance(out, PlanStep) else {}
+        else:
+            new, ax, ay, info = advance(sc, s, out, al, af, t_next)
         y_prev = s.y
         s = new.where(alive, s)
 

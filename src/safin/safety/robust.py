@@ -1,0 +1,487 @@
+"""The safe-evasion guarantee under reaction latency and bounded perception error.
+
+The analysis of :mod:`safin.safety.evasion` assumes that the ego's command acts at once
+and that L's and F's states are known exactly. This module lifts it to a world with a
+reaction latency τ = ``phys.latency`` (a command decided at t acts from t + τ; the n =
+τ/δt commands already sent hold until then) and measured states of L and F whose truth
+lies within ±``err_x`` (positions) and ±``err_v`` (speeds) of the measurement. The
+ego's own state (its odometry) is assumed exact.
+
+**Worst corner (proof by monotonicity).** Let the true state of L be (p_l, v_l) in the
+box [p̂_l ± e_x] × [v̂_l ± e_v] (speeds >= 0) and that of F (p_f, v_f) in its box. The
+worst-case motions of the analysis are
+
+    p_L(t) = p_l + v_l τ_L − D τ_L²/2,  τ_L = min(t, v_l/D)            (L brakes at D)
+    p_F(t) = p_f + v_f t + a_{x,f,a} t²/2                             (F aggressive)
+    p_F(t) = p_f + v_f τ_F − a_{x,f,d} τ_F²/2,  τ_F = min(t, v_f/a_{x,f,d})  (cautious)
+
+Each is non-decreasing in the start position (∂/∂p = 1) and in the start speed
+(∂p_L/∂v_l = τ_L >= 0 on both branches: t where still moving, v_l/D after the stop;
+likewise for F; the aggressive one has ∂/∂v_f = t >= 0), pointwise in t. The ego's
+motion (through the committed commands, then the evasion with any t_2) does not
+depend on L or F, and neither does the lateral window [t_in, t_yf] in which the gaps
+count. Hence, pointwise in t and in t_2, the L gap p_L(t) − p_E(t; t_2) is smallest at
+the box's *lower* corner of L (p̂_l − e_x, max(v̂_l − e_v, 0)) and the F gap
+p_E(t; t_2) − p_F(t) smallest at the *upper* corner of F (p̂_f + e_x, v̂_f + e_v). So
+the set of t_2 whose evasion keeps both gaps >= p_m + tol at the corner is a subset
+of that set for every true state in the box (the feasible t_2 set shrinks
+monotonically towards the corner), and a state judged safe at the corner is safe for
+every state in the box, with the same t_2 (:func:`worst_corner`).
+
+**Latency.** With the commands C_1..C_n committed over [t, t + τ), the ego's state at
+t + τ is known exactly (integrate C_1..C_n), and L and F at their worst case over
+[t, t + τ] from the corner give componentwise bounds (L: lower, F: upper) on their true
+states at t + τ: a vehicle whose acceleration is >= −D is at every later time at or
+ahead of, and at least as fast as, the one braking at D from a state at or behind it
+(and symmetrically for F with a_{x,f,a}). By the same monotonicity, the evasion found
+from the predicted state P(t) = (ego at t + τ, L and F at their worst at t + τ) is
+safe for the true state at t + τ (:func:`predict_through`). The supervisor therefore
+runs the unchanged analysis on P(t): a candidate for [t + τ, t + τ + δt] is accepted
+when, held for δt from P(t), it keeps a safe evasion and the in-step gaps; else it
+aborts with the evasion of P(t), which starts executing exactly at t + τ.
+
+**Induction.** The invariant at t is "P(t) has a safe evasion" (the gaps over
+[t, t + τ] along C_1..C_n were checked when those commands were accepted). At t + δt
+the committed commands are C_2..C_n, u (u the decision at t), and the supervisor's
+corner is at least as favourable as the one-step worst-case prediction from the
+corner at t, because it intersects the new measurement box with that prediction
+(:class:`IntervalObserver`: the lower bound of L is max(measured − e, previous lower
+bound braked at D for δt), the upper bound of F min(measured + e, previous upper
+bound accelerated at a_{x,f,a})). The worst case is a semigroup (braking for τ after
+braking for δt is braking for τ + δt), so P(t + δt) is componentwise at least as
+favourable as the state one step of u after P(t), which has a safe evasion (u was
+accepted, or u is the first step of P(t)'s evasion, whose continuation is safe). By
+monotonicity P(t + δt) has a safe evasion: the abort decided at any t executes
+exactly from t + τ. Without the observer a fresh measurement could place the corner
+up to 2 e_x behind the prediction and break the induction.
+
+The assumptions are those of the analysis (L brakes at most at D, F accelerates at
+most at a_{x,f,a}, or the cautious bound when the assessment is relied on) plus the
+error bounds. The assessment is made robust too (:class:`RobustAssessment`). With
+τ = 0 and no errors every function here reduces to the plain analysis.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from safin.config import Physics
+from safin.safety.assessment import AlwaysAggressive, Learned, classify
+from safin.safety.evasion import safe_evasion, step_min_gap
+from safin.safety.supervisor import Supervisor
+from safin.safety.verdict import EvasionResult, aggressive_mask
+from safin.sim.dynamics import hold_command, integrate_clipped, integrate_command
+from safin.sim.state import Observation, TrafficState
+from safin.types import BoolB, EgoCommand, FloatB, PlanStep
+
+__all__ = [
+    "IntervalObserver",
+    "RobustAssessment",
+    "RobustSupervisor",
+    "RobustVerdict",
+    "box_corners",
+    "hold_commands",
+    "predict_through",
+    "robust_safe_evasion",
+    "worst_corner",
+]
+
+
+def worst_corner(state: TrafficState, phys: Physics) -> TrafficState:
+    """The corner of the perception box the analysis must assume (module docstring).
+
+    L at its lower corner (p̂_l − e_x, max(v̂_l − e_v, 0)), F at its upper corner
+    (p̂_f + e_x, v̂_f + e_v); the ego unchanged (its state is exact).
+
+    Args:
+        state: (B,) measured states.
+        phys: Constants (err_x, err_v).
+    """
+    ex, ev = phys.err_x, phys.err_v
+    if ex == 0 and ev == 0:
+        return state
+    return state.replace(
+        xl=state.xl - ex,
+        vxl=np.maximum(state.vxl - ev, 0.0),
+        xf=state.xf + ex,
+        vxf=state.vxf + ev,
+    )
+
+
+def hold_commands(ax: FloatB, ay: FloatB, dt: float) -> list[EgoCommand]:
+    """Committed commands that each hold one (a_x, a_y) for a step.
+
+    Args:
+        ax: (B, n) longitudinal accelerations of the n committed steps [m/s^2].
+        ay: (B, n) lateral accelerations [m/s^2].
+        dt: Step [s].
+    """
+    ax = np.asarray(ax, dtype=np.float64)
+    ay = np.asarray(ay, dtype=np.float64)
+    return [
+        hold_command(np.ascontiguousarray(ax[:, j]), np.ascontiguousarray(ay[:, j]), dt)
+        for j in range(ax.shape[1])
+    ]
+
+
+def predict_through(
+    state: TrafficState,
+    committed: Sequence[EgoCommand],
+    aggressive: BoolB | bool,
+    dt: float,
+    phys: Physics,
+) -> TrafficState:
+    """The state after the committed commands: P(t) of the module docstring.
+
+    The ego integrated exactly through each committed step
+    (:func:`~safin.sim.dynamics.integrate_command`); L braking at D and F at its
+    mode's worst case (a_{x,f,a}, or −a_{x,f,d}; speeds clipped at 0) over the same
+    steps. Pass :func:`worst_corner` of the measurement as ``state``.
+
+    Args:
+        state: (B,) states at t.
+        committed: The n commands acting over [t, t + n δt), oldest first.
+        aggressive: (B,) or scalar F mode over those steps.
+        dt: Step [s].
+        phys: Constants.
+    """
+    s = state
+    if not committed:
+        return s
+    aggr = aggressive_mask(aggressive, s.batch)
+    acc_l = np.full(s.batch, -phys.a_x_d)
+    acc_f = np.where(aggr, phys.a_x_f_a, -phys.a_x_f_d)
+    x, vx, y, vy = s.x, s.vx, s.y, s.vy
+    xl, vxl, xf, vxf = s.xl, s.vxl, s.xf, s.vxf
+    for cmd in committed:
+        x, vx, y, vy = integrate_command(x, vx, y, vy, cmd)
+        xl, vxl = integrate_clipped(xl, vxl, acc_l, dt)
+        xf, vxf = integrate_clipped(xf, vxf, acc_f, dt)
+    return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+
+
+@dataclass(frozen=True, slots=True)
+class RobustVerdict:
+    """:func:`robust_safe_evasion`'s verdict; every array is ``(B,)``.
+
+    Attributes:
+        safe: A safe evasion exists from t + τ for every true state in the box, and
+            the gaps hold over [t, t + τ] along the committed commands.
+        committed_ok: The gaps hold over [t, t + τ] (true where τ = 0).
+        evasion: The analysis of the predicted state P(t) (times from t + τ).
+        predicted: P(t).
+    """
+
+    safe: BoolB
+    committed_ok: BoolB
+    evasion: EvasionResult
+    predicted: TrafficState
+
+
+def robust_safe_evasion(
+    state: TrafficState,
+    aggressive: BoolB | bool,
+    phys: Physics,
+    *,
+    committed_ax: FloatB | None = None,
+    committed_ay: FloatB | None = None,
+    dt: float = 0.1,
+) -> RobustVerdict:
+    """Safe evasion for every true state in the perception box, after the latency.
+
+    The stateless verdict (``safin check``, ``safin verify``): the worst corner of
+    the box (:func:`worst_corner`), the committed commands, each held for a step
+    (their in-step gaps checked with :func:`~safin.safety.evasion.step_min_gap`
+    from the worst-case state at the step's start), then
+    :func:`~safin.safety.evasion.safe_evasion` of the predicted state at t + τ.
+
+    Args:
+        state: (B,) measured states.
+        aggressive: (B,) or scalar F mode.
+        phys: Constants (latency, err_x, err_v and the analysis' ones).
+        committed_ax: (B, n) committed a_x of the n = τ/δt steps [m/s^2]; zeros
+            (the world's initial queue) when None.
+        committed_ay: (B, n) committed a_y [m/s^2]; zeros when None.
+        dt: Step [s].
+
+    Raises:
+        ValueError: The committed arrays do not have n = τ/δt columns.
+    """
+    n = phys.latency_steps(dt)
+    b = state.batch
+    aggr = aggressive_mask(aggressive, b)
+    cax = np.zeros((b, n)) if committed_ax is None else np.asarray(committed_ax)
+    cay = np.zeros((b, n)) if committed_ay is None else np.asarray(committed_ay)
+    for name, arr in (("ax", cax), ("ay", cay)):
+        if arr.shape != (b, n):
+            raise ValueError(
+                f"committed {name}: expected {n} committed steps per state "
+                f"(latency {phys.latency:g} s / dt {dt:g} s), got shape {arr.shape}"
+            )
+    s = worst_corner(state, phys)
+    ok = np.ones(b, dtype=bool)
+    for j in range(n):
+        m = step_min_gap(s, cax[:, j], cay[:, j], aggr, dt, phys)
+        ok &= m >= phys.tol * (1.0 - 1e-3)
+        s = predict_through(s, hold_commands(cax[:, j : j + 1], cay[:, j : j + 1], dt),
+                            aggr, dt, phys)  # fmt: skip
+    res = safe_evasion(s, aggr, phys)
+    return RobustVerdict(res.safe & ok, ok, res, s)
+
+
+# ------------------------------------------------------------------ the observer
+
+
+class IntervalObserver:
+    """Bounds on L's and F's true states that are carried from step to step.
+
+    Keeps the lower bound (p_l, v_l) of L and the upper bound (p_f, v_f) of F: at
+    each step the new measurement's box end (measured ∓ e) is intersected with the
+    previous bound propagated over δt at the extreme accelerations (L braking at D,
+    F accelerating at a_{x,f,a}; speeds clipped at 0). Both are valid bounds of the
+    truth, so is their componentwise max (min for F). This makes the supervisor's
+    corner at t + δt at least as favourable as its one-step prediction from t, which
+    the induction of the module docstring needs.
+
+    Args:
+        phys: Constants (err_x, err_v, a_x_d, a_x_f_a).
+        dt: Step between calls [s].
+    """
+
+    def __init__(self, phys: Physics, dt: float) -> None:
+        self.phys = phys
+        self.dt = float(dt)
+        self._bounds: tuple[FloatB, FloatB, FloatB, FloatB] | None = None
+
+    def reset(self) -> None:
+        """Forget the bounds (a new batch)."""
+        self._bounds = None
+
+    def __call__(self, measured: TrafficState) -> TrafficState:
+        """Update with one step's measurement; returns the worst-corner state."""
+        c = worst_corner(measured, self.phys)
+        if self._bounds is not None and self._bounds[0].shape == c.xl.shape:
+            xl, vxl, xf, vxf = self._bounds
+            b = c.batch
+            xl, vxl = integrate_clipped(xl, vxl, np.full(b, -self.phys.a_x_d), self.dt)
+            xf, vxf = integrate_clipped(
+                xf, vxf, np.full(b, self.phys.a_x_f_a), self.dt
+            )
+            c = c.replace(
+                xl=np.maximum(c.xl, xl),
+                vxl=np.maximum(c.vxl, vxl),
+                xf=np.minimum(c.xf, xf),
+                vxf=np.minimum(c.vxf, vxf),
+            )
+        self._bounds = (c.xl, c.vxl, c.xf, c.vxf)
+        return c
+
+
+# ------------------------------------------------------------------ the assessment
+
+
+def box_corners(state: TrafficState, phys: Physics) -> list[TrafficState]:
+    """The 16 corners of the perception box of (p_l, v_l, p_f, v_f) (speeds >= 0)."""
+    ex, ev = phys.err_x, phys.err_v
+    out = []
+    for sl in (-1.0, 1.0):
+        for svl in (-1.0, 1.0):
+            for sf in (-1.0, 1.0):
+                for svf in (-1.0, 1.0):
+                    out.append(
+                        state.replace(
+                            xl=state.xl + sl * ex,
+                            vxl=np.maximum(state.vxl + svl * ev, 0.0),
+                            xf=state.xf + sf * ex,
+                            vxf=np.maximum(state.vxf + svf * ev, 0.0),
+                        )
+                    )
+    return out
+
+
+class RobustAssessment:
+    """An assessment that says cautious only where every state in the box is cautious.
+
+    For the paper's threshold rule (:class:`~safin.safety.assessment.Learned`): F is
+    cautious only if the rule says cautious for both ends of the measured
+    acceleration's interval a*_{x,f} ± e_a and at each of the 16 corners of the state
+    box (the predicted a_1, a_0 evaluated there); else aggressive. In a*_{x,f} the
+    rule is exact: |a* − a_0| − |a* − a_1| is monotone in a* (a difference of two
+    shifted absolute values), so its minimum over the interval is at an end. In the
+    state it is exact for predictors monotone in each input, as IDM's a_1, a_0 are
+    (increasing in the gap and the leader's speed, decreasing in F's own); for the
+    learned approximation of IDM it is checked at the corners. Other assessments
+    (always aggressive, the simulator's oracle) do not read measured quantities and
+    are returned unchanged by :meth:`wrap`.
+
+    Args:
+        inner: The :class:`Learned` assessment.
+        phys: Constants (err_x, err_v, err_a).
+    """
+
+    def __init__(self, inner: Learned, phys: Physics) -> None:
+        self.inner = inner
+        self.phys = phys
+
+    @staticmethod
+    def wrap(assess: Any, phys: Physics) -> Any:
+        """``assess`` made robust where it reads measured states (:class:`Learned`)."""
+        if isinstance(assess, Learned) and (
+            phys.err_x > 0 or phys.err_v > 0 or phys.err_a > 0
+        ):
+            return RobustAssessment(assess, phys)
+        return assess
+
+    def __call__(self, obs: Observation) -> BoolB:
+        """True (aggressive) unless cautious over the whole box."""
+        inner, ea = self.inner, self.phys.err_a
+        cautious = ~np.asarray(inner(obs), dtype=bool)
+        rows = np.flatnonzero(cautious)
+        if rows.size == 0:
+            return ~cautious
+        sub = Observation(
+            state=obs.state.take(rows),
+            t=obs.t,
+            af=np.asarray(obs.af)[rows],
+            al=np.asarray(obs.al)[rows],
+            f_mode=np.asarray(obs.f_mode)[rows],
+        )
+        corners = box_corners(sub.state, self.phys)
+        k, m = len(corners), rows.size
+        big = TrafficState(
+            *(
+                np.concatenate([getattr(c, f) for c in corners])
+                for f in TrafficState.__dataclass_fields__
+            )
+        )
+        a1, a0 = inner.predict(
+            Observation(
+                state=big,
+                t=obs.t,
+                af=np.tile(sub.af, k),
+                al=np.tile(sub.al, k),
+                f_mode=np.tile(sub.f_mode, k),
+            )
+        )
+        ok = np.ones(m, dtype=bool)
+        for sign in (-1.0, 1.0):
+            af = np.tile(sub.af + sign * ea, k)
+            codes = classify(af, a1, a0, inner.a_th).reshape(k, m)
+            ok &= np.all(codes == 0, axis=0)
+        out = np.ones(obs.state.batch, dtype=bool)
+        out[rows] = ~ok
+        return out
+
+    def reset(self, batch: int) -> None:
+        """Forward ``reset`` to the wrapped assessment if it has one."""
+        reset = getattr(self.inner, "reset", None)
+        if callable(reset):
+            reset(batch)
+
+
+# ------------------------------------------------------------------ the supervisor
+
+
+class _Given:
+    """An assessment that returns the verdict computed beforehand (internal)."""
+
+    def __init__(self, inner: Callable[[Observation], BoolB]) -> None:
+        self.inner = inner
+        self.value: BoolB | None = None
+
+    def __call__(self, obs: Observation) -> BoolB:
+        assert self.value is not None
+        return self.value
+
+    def reset(self, batch: int) -> None:
+        reset = getattr(self.inner, "reset", None)
+        if callable(reset):
+            reset(batch)
+
+
+class RobustSupervisor(Supervisor):
+    """The supervisor of :class:`~safin.safety.supervisor.Supervisor` for a world with
+    reaction latency and perception errors (the module docstring has the proof).
+
+    At every step: the worst corner of the perception box, intersected with the
+    previous step's bounds (:class:`IntervalObserver`); the assessment on the
+    measured observation, made robust (:class:`RobustAssessment`); the predicted
+    state P(t) at t + τ through the supervisor's own committed commands (it knows
+    its motion: the n last decisions, n = τ/δt, oldest first; at reset n holds of
+    a_x = a_y = 0, the world's initial queue) with F at its aggressive worst (sound
+    for both modes by monotonicity); then the unchanged proceed / hesitate / abort
+    rule on P(t). The returned step is the command for [t + τ, t + τ + δt]; the world
+    delays it by τ. With τ = 0 and no errors it equals :class:`Supervisor`.
+
+    Args:
+        planner: As for :class:`Supervisor`.
+        phys: Constants, including the world's latency and error bounds.
+        assess: As for :class:`Supervisor` (a :class:`Learned` one is made robust).
+        dt: Step [s]; τ must be a multiple of it.
+        **kwargs: Further :class:`Supervisor` options.
+    """
+
+    def __init__(
+        self,
+        planner: Callable[[Observation], Any],
+        phys: Physics,
+        assess: Any = None,
+        dt: float = 0.1,
+        **kwargs: Any,
+    ) -> None:
+        self.n_latency = phys.latency_steps(dt)
+        inner = AlwaysAggressive() if assess is None else assess
+        self._given = _Given(RobustAssessment.wrap(inner, phys))
+        super().__init__(planner, phys, self._given, dt, **kwargs)
+        self.observer = IntervalObserver(phys, dt)
+        self._queue: deque[EgoCommand] = deque()
+
+    def reset(self, batch: int) -> None:
+        """Reset the planner, the assessment, the observer and the committed queue."""
+        super().reset(batch)
+        self.observer.reset()
+        zero = np.zeros(batch)
+        self._queue = deque(
+            hold_command(zero, zero, self.dt) for _ in range(self.n_latency)
+        )
+
+    def filter(
+        self,
+        obs: Observation,
+        ax_nn: FloatB,
+        ay_nn: FloatB,
+        info: dict[str, np.ndarray] | None = None,
+    ) -> PlanStep:
+        """One robust step: analyse P(t) and return the command for t + τ."""
+        b = obs.state.batch
+        if len(self._queue) != self.n_latency or (
+            self._queue and self._queue[0].ax.shape[0] != b
+        ):
+            self.reset(b)
+        self._given.value = aggressive_mask(self._given.inner(obs), b)
+        corner = self.observer(obs.state)
+        pred = predict_through(corner, list(self._queue), True, self.dt, self.phys)
+        obs_p = Observation(
+            state=pred,
+            t=obs.t + self.n_latency * self.dt,
+            af=obs.af,
+            al=obs.al,
+            f_mode=obs.f_mode,
+        )
+        step = super().filter(obs_p, ax_nn, ay_nn, info)
+        if self.n_latency:
+            cmd = step.command
+            if cmd is None:
+                cmd = hold_command(
+                    np.asarray(step.ax, dtype=np.float64),
+                    np.asarray(step.ay, dtype=np.float64),
+                    self.dt,
+                )
+            self._queue.popleft()
+            self._queue.append(cmd)
+        return step
