@@ -31,6 +31,31 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _params_arg(p: argparse.ArgumentParser) -> None:
+    """``--params JSON``: the world's constants, the keys of a scenario's ``params``."""
+    p.add_argument(
+        "--params",
+        default=None,
+        metavar="JSON",
+        help="constants by name, the keys of a scenario file's params, e.g. "
+        "'{\"latency\": 0.2, \"err_x\": 0.5, \"err_v\": 0.5}' (latency [s], a "
+        "multiple of dt; err_x [m], err_v [m/s], err_a [m/s^2]: perception error "
+        "bounds of L and F)",
+    )
+
+
+def _noise_arg(p: argparse.ArgumentParser) -> None:
+    """``--noise``: how the world's perception errors are drawn within the bounds."""
+    p.add_argument(
+        "--noise",
+        choices=("none", "uniform", "bias", "adversarial"),
+        default="uniform",
+        help="perception errors within err_x/err_v/err_a: none, uniform (i.i.d. per "
+        "step), bias (slowly varying), adversarial (the falsifier searches them; "
+        "elsewhere the optimistic corner); default uniform (no effect without bounds)",
+    )
+
+
 def _out_path(value: str) -> Path:
     p = Path(value)
     if p.exists() and p.is_dir():
@@ -42,6 +67,7 @@ def _out_path(value: str) -> Path:
 
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
+    from safin.experiments.check import parse_params_dict
     from safin.experiments.simulate import simulate_files
 
     if a.batch is None and a.scenario is None:
@@ -57,6 +83,9 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         assess=a.assess,
         out=out,
         plot=plot,
+        params=parse_params_dict(a.params),
+        noise=a.noise,
+        seed=a.seed,
     )
     print(summary)
     return 0
@@ -77,6 +106,9 @@ def _add_simulate(sub: Any) -> None:
     p.add_argument(
         "--plot", metavar="FIG.png", help="draw the run (first scenario with --batch)"
     )
+    _params_arg(p)
+    _noise_arg(p)
+    p.add_argument("--seed", type=int, default=0, help="seed of the perception errors")
     p.set_defaults(handler=_cmd_simulate)
 
 
@@ -139,6 +171,8 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     if a.what == "table1":
         from safin.experiments.table1 import DEFAULT_METHODS, Table1Config, run_table1
 
+        from safin.experiments.check import parse_params_dict
+
         cfg = Table1Config(
             n=a.n if a.n is not None else 200_000,
             seed=a.seed,
@@ -146,9 +180,26 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             methods=a.methods or DEFAULT_METHODS,
             a_y_evasion=a.a_y_evasion or (2.0,),
             jobs=a.jobs,
+            params=tuple(sorted(parse_params_dict(a.params).items())),
+            noise=a.noise,
         )
         run_table1(cfg, out, progress=not a.quiet, backend=a.backend, address=a.address)
         print(f"wrote {out / 'table1.csv'} and {out / 'table1.md'}")
+        return 0
+    if a.what == "robustness":
+        from safin.experiments.robustness import RobustnessConfig, run_robustness
+
+        rcfg = RobustnessConfig(
+            n=a.n if a.n is not None else 200_000,
+            seed=a.seed,
+            classes=a.classes or (1, 2, 3, 4),
+            latencies=a.latencies or (0.0, 0.1, 0.2, 0.3),
+            errors=a.errors or (0.0, 0.25, 0.5, 1.0),
+            noise=a.noise,
+            jobs=a.jobs,
+        )
+        run_robustness(rcfg, out, progress=not a.quiet)
+        print(f"wrote {out / 'robustness.csv'}, robustness.md and robustness.png")
         return 0
     if a.what == "realworld":
         from safin.experiments.realworld_replay import (
@@ -216,7 +267,10 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
 
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
-    p.add_argument("what", choices=("table1", "table2", "figures", "realworld", "all"))
+    p.add_argument(
+        "what",
+        choices=("table1", "table2", "figures", "realworld", "robustness", "all"),
+    )
     p.add_argument(
         "--n",
         type=_positive_int,
@@ -250,6 +304,21 @@ def _add_reproduce(sub: Any) -> None:
         "--data", default=None, help="realworld: directory of NGSIM/CommonRoad files"
     )
     _add_backend_args(p, "chunks")
+    _params_arg(p)
+    _noise_arg(p)
+    p.add_argument(
+        "--latencies",
+        type=_float_list,
+        default=None,
+        help="robustness: latencies τ [s] (default 0,0.1,0.2,0.3)",
+    )
+    p.add_argument(
+        "--errors",
+        type=_float_list,
+        default=None,
+        help="robustness: error bounds e, err_x = e [m] = err_v [m/s] "
+        "(default 0,0.25,0.5,1)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(handler=_cmd_reproduce)
 
@@ -553,11 +622,7 @@ def _add_check(sub: Any) -> None:
     )
     p.add_argument("--mode", required=True, choices=("aggressive", "cautious"))
     p.add_argument("--out", required=True, metavar="OUT.csv")
-    p.add_argument(
-        "--params",
-        default=None,
-        help="constants by name, e.g. '{\"a_y_evasion\": 1.0}'",
-    )
+    _params_arg(p)
     p.set_defaults(handler=_cmd_check)
 
 
@@ -565,9 +630,15 @@ def _cmd_verify(a: argparse.Namespace) -> int:
     from safin.experiments.check import parse_params
     from safin.safety.verify import format_table, verify
 
-    table = verify(a.n, a.seed, parse_params(a.params))
+    phys = parse_params(a.params)
+    if phys.exact_world:
+        table = verify(a.n, a.seed, phys)
+    else:
+        from safin.safety.verify_robust import verify_robust
+
+        table = verify_robust(a.n, a.seed, phys)
     print(format_table(table))
-    bad = sum(r.false_safe for r in table.rows if r.analysis == "exact")
+    bad = sum(r.false_safe for r in table.rows if r.analysis in ("exact", "robust"))
     return 1 if bad else 0
 
 
@@ -579,7 +650,7 @@ def _add_verify(sub: Any) -> None:
         "--n", type=_positive_int, default=20_000, help="random states per mode"
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--params", default=None, help="constants by name (JSON object)")
+    _params_arg(p)
     p.set_defaults(handler=_cmd_verify)
 
 

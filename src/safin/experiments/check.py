@@ -15,13 +15,36 @@ from safin.config import Physics, physics_from_overrides
 from safin.io import atomic_write_text
 from safin.sim.state import STATE_FIELDS
 
-__all__ = ["check_file", "parse_params", "read_states_csv"]
+__all__ = [
+    "check_file",
+    "committed_columns",
+    "parse_params",
+    "parse_params_dict",
+    "read_states_csv",
+]
 
 
-def parse_params(text: str | None) -> Physics:
-    """Physics from a ``--params`` JSON object (names as in SPEC 1)."""
+def committed_columns(n: int) -> list[str]:
+    """Names of the optional committed-command columns for n = latency/dt steps.
+
+    ``ax_1, ay_1, ..., ax_n, ay_n`` [m/s^2]: the ego's commands already sent, held
+    over [t + (j−1) dt, t + j dt) for j = 1..n (j = 1 acts first).
+    """
+    return [f"a{c}_{j}" for j in range(1, n + 1) for c in ("x", "y")]
+
+
+def parse_params_dict(text: str | None) -> dict[str, float]:
+    """The ``--params`` JSON object as a validated dict of constants.
+
+    The keys are those of a scenario file's ``params`` (the :class:`Physics` fields,
+    incl. ``latency``, ``err_x``, ``err_v``, ``err_a``).
+
+    Raises:
+        ValueError: Bad JSON, a non-number, an unknown name or an invalid value (a
+            negative latency or error bound); the message names the field.
+    """
     if text is None:
-        return Physics()
+        return {}
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as e:
@@ -31,7 +54,13 @@ def parse_params(text: str | None) -> Physics:
     for k, v in obj.items():
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise ValueError(f"params.{k}: expected a number, got {json.dumps(v)}")
-    return physics_from_overrides(obj)
+    physics_from_overrides(obj)  # validates names and values
+    return {k: float(v) for k, v in obj.items()}
+
+
+def parse_params(text: str | None) -> Physics:
+    """Physics from a ``--params`` JSON object (names as in a scenario's ``params``)."""
+    return physics_from_overrides(parse_params_dict(text))
 
 
 def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]:
@@ -100,7 +129,10 @@ def check_file(
         raise ValueError(f"--mode: expected aggressive or cautious, got {mode!r}")
     phys = parse_params(params)
     header, rows, m = read_states_csv(states)
-    res = check_states(m, mode, phys)
+    if phys.exact_world:
+        res = check_states(m, mode, phys)
+    else:
+        res = _check_robust(states, header, rows, m, mode, phys)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow([*header, "safe", "t_yf", "t2", "margin"])
@@ -120,3 +152,60 @@ def check_file(
         )
     atomic_write_text(out, buf.getvalue())
     return {"states": len(rows), "safe": int(np.sum(res["safe"]))}
+
+
+def _check_robust(
+    path: Path,
+    header: list[str],
+    rows: list[list[str]],
+    m: np.ndarray,
+    mode: str,
+    phys: Physics,
+    dt: float = 0.1,
+) -> dict[str, np.ndarray]:
+    """The robust verdict (latency, perception box) of logged measured states.
+
+    The committed commands are read from the columns of :func:`committed_columns`
+    where present (all of them), else taken as zeros (the world's initial queue).
+    """
+    from safin.safety.robust import robust_safe_evasion
+    from safin.sim.state import TrafficState
+
+    n = phys.latency_steps(dt)
+    cols = committed_columns(n)
+    present = [c for c in cols if c in header]
+    if present and len(present) != len(cols):
+        missing = [c for c in cols if c not in header]
+        raise ValueError(
+            f"{path}:1: missing committed-command column(s) {', '.join(missing)} "
+            f"(latency {phys.latency:g} s needs {','.join(cols)})"
+        )
+    c = np.zeros((len(rows), 2 * n))
+    if present:
+        for k, name in enumerate(cols):
+            i = header.index(name)
+            for line, row in enumerate(rows, start=2):
+                try:
+                    v = float(row[i])
+                except ValueError:
+                    raise ValueError(
+                        f"{path}:{line}: column {name}: not a number: {row[i]!r}"
+                    ) from None
+                if not math.isfinite(v):
+                    raise ValueError(
+                        f"{path}:{line}: column {name}: must be finite, got {row[i]}"
+                    )
+                c[line - 2, k] = v
+    state = TrafficState.from_matrix(m)
+    state.validate()
+    v = robust_safe_evasion(
+        state, mode == "aggressive", phys,
+        committed_ax=c[:, 0::2], committed_ay=c[:, 1::2], dt=dt,
+    )  # fmt: skip
+    ev = v.evasion
+    return {
+        "safe": v.safe,
+        "t_yf": ev.t_yf,
+        "t2": np.where(v.safe, ev.t2_best, np.nan),
+        "margin": np.where(v.committed_ok, ev.margin, -np.inf),
+    }

@@ -6,27 +6,48 @@ from pathlib import Path
 
 import numpy as np
 
+from safin.config import physics_from_overrides
 from safin.io import atomic_write_text, dumps_line, result_to_dict, write_json
 from safin.planners.registry import make_planner
+from safin.sim.perception import make_perception
 from safin.sim.rollout import RolloutResult, rollout
 from safin.sim.scenario import (
     ScenarioBatch,
     group_by_config,
     load_scenario_file,
     load_scenario_lines,
+    with_physics,
 )
 
 __all__ = ["run_scenarios", "simulate_files"]
 
 
 def run_scenarios(
-    batches: list[ScenarioBatch], planner: str, assess: str = "learned"
+    batches: list[ScenarioBatch],
+    planner: str,
+    assess: str = "learned",
+    *,
+    params: dict[str, float] | None = None,
+    noise: str = "uniform",
+    seed: int = 0,
 ) -> list[tuple[RolloutResult, int, ScenarioBatch]]:
-    """Simulate one-row batches, grouped by config; returns (result, row, group) per input."""
+    """Simulate one-row batches, grouped by config; returns (result, row, group) per input.
+
+    ``params`` override every scenario's ``params`` (the world's constants, incl.
+    latency and error bounds; the planner is told them); ``noise`` draws the
+    perception errors (:mod:`safin.sim.perception`, seeded by ``seed``).
+    """
+    if params:
+        batches = [
+            with_physics(b, **physics_from_overrides(params, b.cfg.physics).to_dict())
+            for b in batches
+        ]
     out: list[tuple[RolloutResult, int, ScenarioBatch] | None] = [None] * len(batches)
-    for idx, group in group_by_config(batches):
-        pl = make_planner(planner, group.cfg.physics, assess=assess, dt=group.cfg.dt)
-        res = rollout(pl, group, record=True)
+    for g, (idx, group) in enumerate(group_by_config(batches)):
+        phys = group.cfg.physics
+        pl = make_planner(planner, phys, assess=assess, dt=group.cfg.dt)
+        perc = make_perception(noise, phys, np.random.SeedSequence([seed, g]))
+        res = rollout(pl, group, record=True, perception=perc)
         for row, i in enumerate(idx):
             out[i] = (res, row, group)
     return [o for o in out if o is not None]
@@ -40,6 +61,9 @@ def simulate_files(
     assess: str,
     out: Path | None,
     plot: Path | None,
+    params: dict[str, float] | None = None,
+    noise: str = "uniform",
+    seed: int = 0,
 ) -> str:
     """Run ``safin simulate``; returns the one-line summary printed to the user.
 
@@ -51,7 +75,9 @@ def simulate_files(
         batches = load_scenario_lines(batch)
     else:
         raise ValueError("give a scenario file or a batch file")
-    runs = run_scenarios(batches, planner, assess)
+    runs = run_scenarios(
+        batches, planner, assess, params=params, noise=noise, seed=seed
+    )
     results = []
     for res, row, group in runs:
         name = group.names[row] if group.names else f"scenario-{row}"

@@ -69,6 +69,9 @@ METHODS: dict[str, MethodSpec] = {
         "SafIn NN (F always aggressive)", "safin", "aggressive"
     ),
     "safin-oracle": MethodSpec("SafIn NN (oracle assessment)", "safin", "oracle"),
+    "safin-nominal": MethodSpec(
+        "SafIn NN assuming τ = 0 and exact perception", "safin-nominal", "learned"
+    ),
     "safin-nn-paper": MethodSpec(
         "SafIn over only NN with the paper's 7 inputs", "safin:nn-paper", "learned"
     ),
@@ -137,6 +140,11 @@ class Table1Config:
             both readings, 1 and 2 m/s^2); methods without a supervisor run once.
         chunk: Scenarios per unit of work (a multiple of the sampling block or less).
         jobs: Worker processes (0: one per CPU core).
+        params: The world's constants by name (a scenario file's ``params``, e.g.
+            latency and error bounds), as (name, value) pairs; the SafIn methods are
+            told them (``safin-nominal`` assumes τ = 0 and exact perception).
+        noise: How the world's perception errors are drawn
+            (:data:`~safin.sim.perception.NOISE_MODES`).
     """
 
     n: int = 200_000
@@ -146,8 +154,18 @@ class Table1Config:
     a_y_evasion: tuple[float, ...] = (2.0,)
     chunk: int = SAMPLE_BLOCK
     jobs: int = 0
+    params: tuple[tuple[str, float], ...] = ()
+    noise: str = "uniform"
 
     def __post_init__(self) -> None:
+        from safin.config import physics_from_overrides
+        from safin.sim.perception import NOISE_MODES
+
+        physics_from_overrides(dict(self.params)).latency_steps(SimConfig().dt)
+        if self.noise not in NOISE_MODES:
+            raise ValueError(
+                f"--noise: expected one of {', '.join(NOISE_MODES)}, got {self.noise!r}"
+            )
         if self.n <= 0:
             raise ValueError(f"--n: must be positive, got {self.n}")
         for c in self.classes:
@@ -207,25 +225,39 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
 
 
 def run_chunk(
-    cls: int, method: str, a_y_evasion: float, seed: int, start: int, n: int
+    cls: int,
+    method: str,
+    a_y_evasion: float,
+    seed: int,
+    start: int,
+    n: int,
+    params: tuple[tuple[str, float], ...] = (),
+    noise: str = "uniform",
 ) -> tuple[bytes, float]:
     """Simulate scenarios ``start .. start+n-1`` of a class under a method.
+
+    ``params`` set the world's constants (after ``a_y_evasion``); the perception
+    errors of ``noise`` are seeded by (seed, class, start).
 
     Returns:
         The chunk's per-scenario results as npz bytes, and the compute time [s].
     """
+    from safin.config import physics_from_overrides
     from safin.planners.registry import make_planner
+    from safin.sim.perception import make_perception
     from safin.sim.rollout import rollout
 
     t0 = time.perf_counter()
     cfg = SimConfig()
-    cfg = dataclasses.replace(
-        cfg, physics=dataclasses.replace(cfg.physics, a_y_evasion=a_y_evasion)
-    )
+    phys = dataclasses.replace(cfg.physics, a_y_evasion=a_y_evasion)
+    cfg = dataclasses.replace(cfg, physics=physics_from_overrides(dict(params), phys))
     sc = sample_class(cls, n, seed, cfg, start=start)
     spec = METHODS.get(method, MethodSpec(method, method))
     planner = make_planner(spec.planner, cfg.physics, assess=spec.assess, dt=cfg.dt)
-    res = rollout(planner, sc, record=False)
+    perception = make_perception(
+        noise, cfg.physics, np.random.SeedSequence([seed, cls, start, 14])
+    )
+    res = rollout(planner, sc, record=False, perception=perception)
     o = res.outcome
     arrays: dict[str, np.ndarray] = {
         "collided": o.collided,
@@ -458,7 +490,7 @@ def method_weights(spec: MethodSpec) -> dict[str, str]:
     files: list[Path] = []
     if inner == "nn-paper":
         files += [shipped_path(PLANNER_X_FILE), shipped_path(PLANNER_Y_FILE)]
-    elif inner in ("nn", "safin", "safin-paper"):
+    elif inner in ("nn", "safin", "safin-paper", "safin-nominal"):
         files += [shipped_path(PLANNER_AL_X_FILE), shipped_path(PLANNER_AL_Y_FILE)]
     elif inner.startswith("onnx:"):
         files.append(Path(inner[len("onnx:") :]))
@@ -511,7 +543,11 @@ def _dir_name(row: str) -> str:
 def _config_key(cfg: Table1Config) -> str:
     from safin import __version__
 
-    blob = json.dumps({"seed": cfg.seed, "chunk": cfg.chunk, "version": __version__})
+    key: dict[str, Any] = {"seed": cfg.seed, "chunk": cfg.chunk, "version": __version__}
+    if cfg.params:  # the world (absent for the ideal world: old keys stay valid)
+        key["params"] = sorted(cfg.params)
+        key["noise"] = cfg.noise
+    blob = json.dumps(key)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -612,6 +648,7 @@ def run_table1(
             on_row(row)
 
     n_jobs = cfg.jobs or os.cpu_count() or 1
+    world = (cfg.params, cfg.noise)
     bar_factory = _bars(progress)
     pool = make_executor(backend, cfg.jobs, address)
     try:
@@ -622,7 +659,9 @@ def run_table1(
             t0 = time.perf_counter()
             if pool is None:
                 for s, n, p in todo:
-                    data, dt = run_chunk(job.cls, job.method, job.a_y, cfg.seed, s, n)
+                    data, dt = run_chunk(
+                        job.cls, job.method, job.a_y, cfg.seed, s, n, *world
+                    )
                     atomic_write_bytes(p, data)
                     job.compute_s += dt
                     bar(n)
@@ -633,8 +672,9 @@ def run_table1(
                     while queue and len(futs) < 2 * max(n_jobs, 2):
                         s, n, p = queue.pop(0)
                         f = pool.submit(
-                            run_chunk, job.cls, job.method, job.a_y, cfg.seed, s, n
-                        )
+                            run_chunk, job.cls, job.method, job.a_y, cfg.seed, s, n,
+                            *world,
+                        )  # fmt: skip
                         futs[f] = (n, p)
                     done, _ = wait(list(futs), return_when=FIRST_COMPLETED)
                     for f in done:

@@ -19,6 +19,14 @@ or brakes at a_{x,f,d} until it stops). The oracle shares no algebra with
   independently on its time grid).
 
 No tolerance is added: the oracle demands gaps >= p_m, the analysis >= p_m + tol.
+
+Latency and perception error (:func:`oracle_safe_delayed`): for one *true* state, the
+ego is stepped through the committed commands on a fine time grid (constant
+accelerations, speed clipped at 0, integrated sub-step by sub-step), L and F at their
+worst case alongside, the gaps checked at every grid point where the ego overlaps the
+target lane, and the state reached at t + τ judged by :func:`oracle_safe`. A measured
+state is safe for the brute force only if that holds for every sampled true state of
+its perception box (the caller samples them: corners and interior points).
 """
 
 from __future__ import annotations
@@ -32,7 +40,13 @@ from safin.config import Physics
 from safin.sim.state import TrafficState
 from safin.types import BoolB, FloatB
 
-__all__ = ["OracleResult", "oracle_lateral", "oracle_safe", "overlap_interval"]
+__all__ = [
+    "OracleResult",
+    "oracle_lateral",
+    "oracle_safe",
+    "oracle_safe_delayed",
+    "overlap_interval",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -253,3 +267,84 @@ def _oracle_chunk(
     best_a = np.where(overlaps, best_a, np.inf)
     best_c = np.where(overlaps, best_c, np.inf)
     return best_a, best_c, arg_a, arg_c
+
+
+def _substep(p: FloatB, v: FloatB, a: FloatB | float, h: float) -> tuple[FloatB, FloatB]:
+    """One sub-step of constant a; a vehicle that would reverse stops and stays."""
+    v_end = v + a * h
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p_stop = p + np.where(v_end < 0.0, v * v / (-2.0 * np.minimum(a, -1e-300)), 0.0)
+    p_end = np.where(v_end < 0.0, p_stop, p + v * h + 0.5 * a * h * h)
+    return np.asarray(p_end), np.asarray(np.maximum(v_end, 0.0))
+
+
+def oracle_safe_delayed(
+    state: TrafficState,
+    phys: Physics,
+    committed_ax: FloatB,
+    committed_ay: FloatB,
+    dt: float,
+    *,
+    dt_max: float = 0.002,
+    **kwargs: object,
+) -> OracleResult:
+    """Brute force with the ego's committed commands acting first (latency).
+
+    Over [0, n δt] the ego holds (committed_ax[:, j], committed_ay[:, j]) on step j,
+    on a grid of spacing <= ``dt_max``; L brakes at D, F accelerates at a_{x,f,a}
+    (aggressive) or brakes at a_{x,f,d} (cautious); at every grid point with
+    p_y > y_s both gaps must be >= p_m. The states reached at n δt (one per F mode)
+    are then judged by :func:`oracle_safe` (its keyword arguments pass through).
+    ``state`` is one true state per row (the perception box is the caller's).
+
+    Returns:
+        The :class:`OracleResult` (margins of the final states, −inf where a gap
+        fails during the committed steps).
+    """
+    cax = np.asarray(committed_ax, dtype=np.float64)
+    cay = np.asarray(committed_ay, dtype=np.float64)
+    n = cax.shape[1] if cax.ndim == 2 else 0
+    if n == 0:
+        return oracle_safe(state, phys, dt_max=dt_max, **kwargs)  # type: ignore[arg-type]
+    s = state
+    m = max(int(np.ceil(dt / dt_max)), 1)
+    h = dt / m
+    ys, pm = phys.y_s, phys.p_m
+    x, vx, y, vy = s.x, s.vx, s.y, s.vy
+    xl, vxl = s.xl, s.vxl
+    fa, vfa = s.xf, s.vxf
+    fc, vfc = s.xf, s.vxf
+    ok_a = np.ones(s.batch, dtype=bool)
+    ok_c = np.ones(s.batch, dtype=bool)
+
+    def check() -> None:
+        inside = y > ys
+        gl = xl - x >= pm
+        ok_a[:] &= ~inside | (gl & (x - fa >= pm))
+        ok_c[:] &= ~inside | (gl & (x - fc >= pm))
+
+    check()
+    for j in range(n):
+        for _ in range(m):
+            x, vx = _substep(x, vx, cax[:, j], h)
+            y, vy = y + vy * h + 0.5 * cay[:, j] * h * h, vy + cay[:, j] * h
+            xl, vxl = _substep(xl, vxl, -phys.a_x_d, h)
+            fa, vfa = _substep(fa, vfa, phys.a_x_f_a, h)
+            fc, vfc = _substep(fc, vfc, -phys.a_x_f_d, h)
+            check()
+    ra = oracle_safe(
+        TrafficState(x, y, vx, vy, xl, vxl, fa, vfa), phys, dt_max=dt_max, **kwargs  # type: ignore[arg-type]
+    )
+    rc = oracle_safe(
+        TrafficState(x, y, vx, vy, xl, vxl, fc, vfc), phys, dt_max=dt_max, **kwargs  # type: ignore[arg-type]
+    )
+    ma = np.where(ok_a, ra.margin_aggressive, -np.inf)
+    mc = np.where(ok_c, rc.margin_cautious, -np.inf)
+    return OracleResult(
+        safe_aggressive=ma >= 0.0,
+        safe_cautious=mc >= 0.0,
+        margin_aggressive=ma,
+        margin_cautious=mc,
+        t2_aggressive=ra.t2_aggressive,
+        t2_cautious=rc.t2_cautious,
+    )

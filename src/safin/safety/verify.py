@@ -274,6 +274,12 @@ def format_table(table: VerifyTable) -> str:
         f"a_y_evasion = {p.a_y_evasion:g}, p_m = {p.p_m:g}, w_v = {p.w_v:g}, "
         f"tol = {p.tol:g}"
     )
+    if not p.exact_world:
+        head = head.replace("the exact boundary", "the robust verdict's boundary")
+        head += (
+            f"; latency = {p.latency:g} s, err_x = {p.err_x:g} m, "
+            f"err_v = {p.err_v:g} m/s (brute force over the perception box)"
+        )
     cols = (
         "analysis",
         "mode",

@@ -1,0 +1,177 @@
+"""Soundness of the robust verdict (latency, perception error) against brute force.
+
+:func:`verify_robust` draws measured states (the distribution of
+:func:`~safin.safety.verify.sample_states`, with a share moved next to the robust
+verdict's own boundary) and, where τ > 0, random committed commands
+(a_x ~ U[−a_x_d, a_x_a], a_y ~ U[−a_y_plan, a_y_plan] per step). It judges each state
+for both F modes with :func:`~safin.safety.robust.robust_safe_evasion`, and with the
+brute force of :func:`~safin.safety.oracle.oracle_safe_delayed` at every one of a set
+of *true* states in the perception box: its 16 corners (of p_l, v_l, p_f, v_f) and
+``interior`` uniform points. The brute force calls a measured state safe only if every
+sampled true state is safe, so
+
+* false-safe (the verdict says safe, some sampled truth is unsafe) is a real
+  soundness failure;
+* false-unsafe (the verdict says unsafe, every sampled truth is safe) is an upper
+  bound on the conservatism (more samples can only lower it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safin.config import Physics
+from safin.safety.oracle import oracle_safe_delayed
+from safin.safety.robust import box_corners, robust_safe_evasion
+from safin.safety.verify import MODES, VerifyRow, VerifyTable, sample_states
+from safin.sim.state import TrafficState
+
+__all__ = ["verify_robust"]
+
+
+def _bisect_robust(
+    s: TrafficState,
+    cax: np.ndarray,
+    cay: np.ndarray,
+    field: str,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    aggressive: np.ndarray,
+    phys: Physics,
+    dt: float,
+    iters: int = 40,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``field`` moved to where the robust verdict flips (safe at ``hi``)."""
+
+    def safe_at(val: np.ndarray) -> np.ndarray:
+        return robust_safe_evasion(
+            s.replace(**{field: val}), aggressive, phys,
+            committed_ax=cax, committed_ay=cay, dt=dt,
+        ).safe  # fmt: skip
+
+    ok = safe_at(hi) & ~safe_at(lo)
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        sm = safe_at(mid)
+        hi = np.where(sm, mid, hi)
+        lo = np.where(sm, lo, mid)
+    return 0.5 * (lo + hi), ok
+
+
+def _truths(
+    s: TrafficState, phys: Physics, interior: int, rng: np.random.Generator
+) -> list[TrafficState]:
+    """The sampled true states of each row's perception box."""
+    out = box_corners(s, phys)
+    ex, ev = phys.err_x, phys.err_v
+    for _ in range(interior):
+        u = rng.uniform(-1.0, 1.0, (4, s.batch))
+        out.append(
+            s.replace(
+                xl=s.xl + u[0] * ex,
+                vxl=np.maximum(s.vxl + u[1] * ev, 0.0),
+                xf=s.xf + u[2] * ex,
+                vxf=np.maximum(s.vxf + u[3] * ev, 0.0),
+            )
+        )
+    return out
+
+
+def verify_robust(
+    n: int,
+    seed: int,
+    phys: Physics,
+    *,
+    dt: float = 0.1,
+    interior: int = 4,
+    near_fraction: float = 0.3,
+    band: float = 0.05,
+    dt_max: float = 0.002,
+    n_t2: int = 25,
+) -> VerifyTable:
+    """The robust verdict against the brute force over the perception box.
+
+    Args:
+        n: Measured states (the same for both F modes).
+        seed: Seed of the states, commands and interior samples.
+        phys: Constants, with the latency and error bounds to verify.
+        dt: Step [s] (τ must be a multiple of it).
+        interior: Uniform interior samples of each box, besides its 16 corners.
+        near_fraction: Share of states moved to within ±``band`` of the robust
+            boundary (of the L gap or the F gap, alternately, for either mode).
+        band: Half-width of that band [m].
+        dt_max: Brute-force time-grid spacing [s].
+        n_t2: Brute-force t_2 grid size.
+
+    Returns:
+        A :class:`~safin.safety.verify.VerifyTable` with rows ``robust`` per mode.
+    """
+    if n <= 0:
+        raise ValueError(f"n: must be a positive number of states, got {n}")
+    k = phys.latency_steps(dt)
+    rng = np.random.default_rng(seed)
+    s, _ = sample_states(n, rng, phys, near_fraction=0.0)
+    cax = rng.uniform(-phys.a_x_d, phys.a_x_a, (n, k))
+    cay = rng.uniform(-phys.a_y_plan, phys.a_y_plan, (n, k))
+    near = np.zeros(n, dtype=bool)
+    n_near = round(near_fraction * n)
+    if n_near:
+        idx = rng.choice(n, size=n_near, replace=False)
+        sub = s.take(idx)
+        aggr = np.arange(n_near) % 2 == 0
+        by_leader = (np.arange(n_near) // 2) % 2 == 0
+        c_x, c_y = cax[idx], cay[idx]
+        xl_b, ok_l = _bisect_robust(
+            sub, c_x, c_y, "xl", sub.x - 10.0, sub.x + 200.0, aggr, phys, dt
+        )
+        xf_b, ok_f = _bisect_robust(
+            sub, c_x, c_y, "xf", sub.x + 10.0, sub.x - 200.0, aggr, phys, dt
+        )
+        off = rng.uniform(-band, band, n_near)
+        xl = s.xl.copy()
+        xf = s.xf.copy()
+        xl[idx] = np.where(by_leader & ok_l, xl_b + off, sub.xl)
+        xf[idx] = np.where(~by_leader & ok_f, xf_b - off, sub.xf)
+        s = s.replace(xl=xl, xf=xf)
+        near[idx[(by_leader & ok_l) | (~by_leader & ok_f)]] = True
+    verdict = {
+        m: robust_safe_evasion(
+            s, m == "aggressive", phys, committed_ax=cax, committed_ay=cay, dt=dt
+        )
+        for m in MODES
+    }
+    # The brute force: safe only if safe at every sampled true state; rows already
+    # unsafe in both modes are not judged again.
+    o_safe = {m: np.ones(n, dtype=bool) for m in MODES}
+    worst = {m: np.full(n, np.inf) for m in MODES}
+    extra = verdict["aggressive"].evasion.t2_best  # t_2 depends on L only
+    for truth in _truths(s, phys, interior, rng):
+        rows = np.flatnonzero(o_safe["aggressive"] | o_safe["cautious"])
+        if rows.size == 0:
+            break
+        orc = oracle_safe_delayed(
+            truth.take(rows), phys, cax[rows], cay[rows], dt,
+            dt_max=dt_max, n_t2=n_t2, extra_t2=[extra[rows]],
+        )  # fmt: skip
+        for m in MODES:
+            agg = m == "aggressive"
+            o_safe[m][rows] &= orc.safe(agg)
+            worst[m][rows] = np.minimum(worst[m][rows], orc.margin(agg))
+    out = []
+    for m in MODES:
+        says = verdict[m].safe
+        fs = says & ~o_safe[m]
+        fu = ~says & o_safe[m]
+        out.append(
+            VerifyRow(
+                analysis="robust",
+                mode=m,
+                n=n,
+                oracle_safe=int(o_safe[m].sum()),
+                analysis_safe=int(says.sum()),
+                false_safe=int(fs.sum()),
+                false_unsafe=int(fu.sum()),
+                worst_violation=float(np.min(worst[m][fs])) if fs.any() else np.nan,
+            )
+        )
+    return VerifyTable(tuple(out), n, seed, phys, int(near.sum()), band)
