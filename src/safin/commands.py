@@ -44,15 +44,16 @@ def _params_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _noise_arg(p: argparse.ArgumentParser) -> None:
+def _noise_arg(p: argparse.ArgumentParser, default: str = "uniform") -> None:
     """``--noise``: how the world's perception errors are drawn within the bounds."""
     p.add_argument(
         "--noise",
         choices=("none", "uniform", "bias", "adversarial"),
-        default="uniform",
+        default=default,
         help="perception errors within err_x/err_v/err_a: none, uniform (i.i.d. per "
         "step), bias (slowly varying), adversarial (the falsifier searches them; "
-        "elsewhere the optimistic corner); default uniform (no effect without bounds)",
+        f"elsewhere the optimistic corner); default {default} (no effect without "
+        "error bounds)",
     )
 
 
@@ -519,6 +520,7 @@ def _range(value: str) -> tuple[float, float]:
 
 
 def _cmd_falsify(a: argparse.Namespace) -> int:
+    from safin.experiments.check import parse_params_dict
     from safin.experiments.falsify import FalsifyConfig, falsify
 
     out = Path(a.out)
@@ -538,6 +540,9 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
         top_k=a.top_k,
         seed=a.seed,
         a_y_evasion=a.a_y_evasion,
+        params=tuple(sorted(parse_params_dict(a.params).items())),
+        noise=a.noise,
+        error_segments=a.error_segments,
     )
     s = falsify(cfg, out, progress=not a.quiet)
     print(
@@ -597,6 +602,14 @@ def _add_falsify(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--a-y-evasion", type=float, default=2.0)
+    _params_arg(p)
+    _noise_arg(p, default="adversarial")
+    p.add_argument(
+        "--error-segments",
+        type=_positive_int,
+        default=2,
+        help="adversarial noise: piecewise-constant segments of the searched errors",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_falsify)
 

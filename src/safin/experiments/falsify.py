@@ -19,6 +19,14 @@ Each generation is one vectorized rollout of the whole population. When a run of
 CMA-ES stalls it restarts (IPOP: population doubled) until the simulation budget is
 spent. The worst scenarios found are written as SPEC 11.1 scenario files that
 ``safin simulate`` replays to the same outcome.
+
+The world's constants come from ``params`` (a scenario file's keys, incl. the
+latency and the perception-error bounds; the planner is told them). With
+``noise="adversarial"`` and non-zero bounds the perception errors are search
+variables too: for each of ``error_segments`` equal intervals, six values in [−1, 1] (the
+errors of p_{x,l}, v_{x,l}, p_{x,f}, v_{x,f}, a_{x,l}, a_{x,f} in units of their
+bounds, :class:`~safin.sim.perception.ScheduledErrors`). A scenario file holds no
+error schedule: the worst scenarios' schedules are in ``summary.json``.
 """
 
 from __future__ import annotations
@@ -36,11 +44,12 @@ from safin.config import SimConfig
 from safin.io import run_metadata, write_json
 from safin.planners.registry import make_planner
 from safin.sim.behavior import Behavior
+from safin.sim.perception import CHANNELS, Perception, ScheduledErrors, make_perception
 from safin.sim.rollout import rollout
 from safin.sim.scenario import CLASSES, ScenarioBatch, scenario_to_dict
 from safin.sim.state import TrafficState
 
-__all__ = ["FalsifyConfig", "decode", "falsify", "margins"]
+__all__ = ["FalsifyConfig", "decode", "decode_errors", "falsify", "margins"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,6 +71,10 @@ class FalsifyConfig:
         top_k: Worst scenarios written as files.
         seed: Seed of the optimizer.
         a_y_evasion: Lateral limit of the evasion (SPEC 1) [m/s^2].
+        params: The world's constants by name, as (name, value) pairs.
+        noise: Perception errors (:data:`~safin.sim.perception.NOISE_MODES`);
+            ``adversarial`` makes them search variables.
+        error_segments: Piecewise-constant segments of the adversarial errors.
     """
 
     planner: str = "safin"
@@ -78,8 +91,22 @@ class FalsifyConfig:
     top_k: int = 5
     seed: int = 0
     a_y_evasion: float = 2.0
+    params: tuple[tuple[str, float], ...] = ()
+    noise: str = "adversarial"
+    error_segments: int = 2
 
     def __post_init__(self) -> None:
+        from safin.sim.perception import NOISE_MODES
+
+        if self.noise not in NOISE_MODES:
+            raise ValueError(
+                f"--noise: expected one of {', '.join(NOISE_MODES)}, got {self.noise!r}"
+            )
+        self.sim_config()  # validates the params
+        if not 1 <= self.error_segments <= 100:
+            raise ValueError(
+                f"--error-segments: expected 1..100, got {self.error_segments}"
+            )
         if self.budget <= 0:
             raise ValueError(f"--budget: must be positive, got {self.budget}")
         if self.cls not in CLASSES:
@@ -114,10 +141,24 @@ class FalsifyConfig:
         spec = CLASSES[self.cls]
         return (self.dp or spec.dp, self.dp_f or spec.dp_f, self.v or spec.v)
 
+    def sim_config(self) -> SimConfig:
+        """The world: default settings, ``a_y_evasion``, then ``params``."""
+        from safin.config import physics_from_overrides
+
+        phys = dataclasses.replace(SimConfig().physics, a_y_evasion=self.a_y_evasion)
+        return SimConfig(physics=physics_from_overrides(dict(self.params), phys))
+
+    @property
+    def searches_errors(self) -> bool:
+        """Whether the perception errors are search variables."""
+        p = self.sim_config().physics
+        return self.noise == "adversarial" and (p.err_x > 0 or p.err_v > 0 or p.err_a > 0)
+
     @property
     def dim(self) -> int:
         """Dimension of the search space."""
-        return 5 + 2 * self.segments
+        extra = 6 * self.error_segments if self.searches_errors else 0
+        return 5 + 2 * self.segments + extra
 
 
 def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
@@ -142,7 +183,7 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
     )
     k = cfg.segments
     times = np.arange(k) * (sim.horizon / k)
-    acc = lin(z[:, 5:], -phys.a_x_d, phys.a_x_a)
+    acc = lin(z[:, 5 : 5 + 2 * k], -phys.a_x_d, phys.a_x_a)
     leader = Behavior.schedule([times] * p, list(acc[:, :k]))
     follower = Behavior.schedule([times] * p, list(acc[:, k:]))
     return ScenarioBatch(
@@ -150,9 +191,26 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
     )
 
 
-def margins(sc: ScenarioBatch, planner: Any) -> tuple[np.ndarray, np.ndarray, Any]:
+def decode_errors(
+    z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig
+) -> Perception | None:
+    """The perception errors of points of the unit box (None: not searched).
+
+    Adversarial: the points' error coordinates as a schedule; other modes: the
+    seeded model of :func:`~safin.sim.perception.make_perception`.
+    """
+    if not cfg.searches_errors:
+        return make_perception(cfg.noise, sim.physics, cfg.seed)
+    k, m = cfg.segments, cfg.error_segments
+    u = 2.0 * np.clip(z[:, 5 + 2 * k :], 0.0, 1.0) - 1.0  # (P, 6m) in [-1, 1]
+    return ScheduledErrors(sim.physics, u.reshape(z.shape[0], m, 6), sim.horizon)
+
+
+def margins(
+    sc: ScenarioBatch, planner: Any, perception: Perception | None = None
+) -> tuple[np.ndarray, np.ndarray, Any]:
     """Smallest geometric and occupancy margins of each scenario over its run [m]."""
-    res = rollout(planner, sc, record=True)
+    res = rollout(planner, sc, record=True, perception=perception)
     tr = res.traj
     assert tr is not None
     ph = sc.cfg.physics
@@ -172,10 +230,7 @@ def falsify(
     """Run the search; write the worst scenarios and ``summary.json`` into ``out``."""
     from cmaes import CMA
 
-    sim = SimConfig()
-    sim = dataclasses.replace(
-        sim, physics=dataclasses.replace(sim.physics, a_y_evasion=cfg.a_y_evasion)
-    )
+    sim = cfg.sim_config()
     planner = make_planner(cfg.planner, sim.physics, assess=cfg.assess, dt=sim.dt)
     rng = np.random.default_rng(cfg.seed)
     spent, restarts, generations = 0, 0, 0
@@ -207,7 +262,9 @@ def falsify(
             while spent < cfg.budget and not opt.should_stop():
                 n = min(opt.population_size, cfg.budget - spent)
                 zs = np.stack([opt.ask() for _ in range(opt.population_size)])
-                geo, occ, _ = margins(decode(zs[:n], cfg, sim), planner)
+                geo, occ, _ = margins(
+                    decode(zs[:n], cfg, sim), planner, decode_errors(zs[:n], cfg, sim)
+                )
                 obj = geo if cfg.objective == "geometric" else occ
                 spent += n
                 generations += 1
@@ -243,8 +300,9 @@ def falsify(
             chosen.append((v, z))
         if len(chosen) == cfg.top_k:
             break
-    worst = decode(np.stack([z for _, z in chosen]), cfg, sim)
-    geo_w, occ_w, res_w = margins(worst, planner)
+    z_w = np.stack([z for _, z in chosen])
+    worst = decode(z_w, cfg, sim)
+    geo_w, occ_w, res_w = margins(worst, planner, decode_errors(z_w, cfg, sim))
     files = []
     summary: dict[str, Any] = {
         "planner": cfg.planner,
@@ -258,6 +316,8 @@ def falsify(
         "occupancy_violations_found": n_occ,
         "closest_geometric_margin_m": closest_geo,
         "closest_occupancy_margin_m": closest_occ,
+        "params": dict(cfg.params),
+        "noise": cfg.noise,
         "wall_s": round(wall, 1),
         "sims_per_s": round(spent / wall, 1) if wall > 0 else None,
     }
@@ -268,8 +328,17 @@ def falsify(
             d = scenario_to_dict(worst, i, name=f"falsify-{cfg.planner}-{name}")
             path = out / f"{name}.json"
             write_json(path, d)
+            entry: dict[str, Any] = {}
+            if cfg.searches_errors:
+                k, m = cfg.segments, cfg.error_segments
+                u = 2.0 * np.clip(z_w[i, 5 + 2 * k :], 0.0, 1.0) - 1.0
+                entry["errors_in_bounds_units"] = {
+                    "channels": list(CHANNELS),
+                    "segments": u.reshape(m, 6).round(4).tolist(),
+                }
             files.append(
                 {
+                    **entry,
                     "file": path.name,
                     "geometric_margin_m": float(geo_w[i]),
                     "occupancy_margin_m": float(occ_w[i]),
