@@ -170,9 +170,8 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
     if a.what == "table1":
-        from safin.experiments.table1 import DEFAULT_METHODS, Table1Config, run_table1
-
         from safin.experiments.check import parse_params_dict
+        from safin.experiments.table1 import DEFAULT_METHODS, Table1Config, run_table1
 
         cfg = Table1Config(
             n=a.n if a.n is not None else 200_000,

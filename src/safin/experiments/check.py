@@ -198,14 +198,14 @@ def _check_robust(
                 c[line - 2, k] = v
     state = TrafficState.from_matrix(m)
     state.validate()
-    v = robust_safe_evasion(
+    verdict = robust_safe_evasion(
         state, mode == "aggressive", phys,
         committed_ax=c[:, 0::2], committed_ay=c[:, 1::2], dt=dt,
     )  # fmt: skip
-    ev = v.evasion
+    ev = verdict.evasion
     return {
-        "safe": v.safe,
+        "safe": verdict.safe,
         "t_yf": ev.t_yf,
-        "t2": np.where(v.safe, ev.t2_best, np.nan),
-        "margin": np.where(v.committed_ok, ev.margin, -np.inf),
+        "t2": np.where(verdict.safe, ev.t2_best, np.nan),
+        "margin": np.where(verdict.committed_ok, ev.margin, -np.inf),
     }

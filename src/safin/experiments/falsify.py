@@ -152,7 +152,9 @@ class FalsifyConfig:
     def searches_errors(self) -> bool:
         """Whether the perception errors are search variables."""
         p = self.sim_config().physics
-        return self.noise == "adversarial" and (p.err_x > 0 or p.err_v > 0 or p.err_a > 0)
+        return self.noise == "adversarial" and (
+            p.err_x > 0 or p.err_v > 0 or p.err_a > 0
+        )
 
     @property
     def dim(self) -> int:

@@ -71,7 +71,9 @@ def run_robustness(
 ) -> list[dict[str, Any]]:
     """Run (or resume) every cell; write the table and the plot after each cell."""
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "run.json", run_metadata("reproduce robustness", dataclasses.asdict(cfg)))
+    write_json(
+        out / "run.json", run_metadata("reproduce robustness", dataclasses.asdict(cfg))
+    )
     rows: list[dict[str, Any]] = []
     for tau, err in cfg.cells():
         params: tuple[tuple[str, float], ...] = ()
@@ -91,7 +93,7 @@ def run_robustness(
         write_json(cell / "cell.json", {"latency": tau, "err": err})
         run_table1(tcfg, cell, progress=progress)
         rows = _all_rows(out)
-        write_outputs(rows, out)
+        write_outputs(rows, out, cfg.noise)
     return rows
 
 
@@ -117,23 +119,37 @@ _COLS = (
 )  # fmt: skip
 
 
-def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def write_outputs(
+    rows: list[dict[str, Any]], out: Path, noise: str = "uniform"
+) -> None:
     """``robustness.csv``, ``robustness.md`` and ``robustness.png`` from the rows."""
     rows = sorted(rows, key=lambda r: (r["class"], r["latency"], r["err"]))
     lines = [",".join(_COLS)]
     for r in rows:
-        lines.append(",".join("" if r.get(c) is None else f"{r.get(c):.6g}" if isinstance(r.get(c), float) else str(r.get(c)) for c in _COLS))  # fmt: skip
+        lines.append(",".join(_cell(r.get(c)) for c in _COLS))
     atomic_write_text(out / "robustness.csv", "\n".join(lines) + "\n")
     md = [
-        "# The price of robustness: `safin` (learned assessment) told the world's "
-        "latency and error bounds",
+        (
+            "# The price of robustness: `safin` (learned assessment) told the "
+            "world's latency and error bounds"
+        ),
         "",
-        "Uniform perception errors within ±e m (positions) and ±e m/s (speeds) of L "
-        "and F; τ the reaction latency. Success and collision rates in %, success "
-        "with its 95 % Wilson interval.",
+        (
+            f"Perception errors ({noise}) within ±e m (positions) and ±e m/s "
+            "(speeds) of L and F; τ the reaction latency. Success rate in %, with "
+            "its 95 % Wilson interval; collisions and occupancy violations counted."
+        ),
         "",
-        "| class | τ [s] | e | n | success [%] | collisions | occupancy violations "
-        "| final y [m] | abort share of steps |",
+        (
+            "| class | τ [s] | e | n | success [%] | collisions | occupancy "
+            "violations | final y [m] | abort share of steps |"
+        ),
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -161,13 +177,23 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> None:
     errs = sorted({r["err"] for r in rows})
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for c in classes:
-        by = {(r["latency"], r["err"]): 100 * r["success_rate"] for r in rows if r["class"] == c}
+        by = {
+            (r["latency"], r["err"]): 100 * r["success_rate"]
+            for r in rows
+            if r["class"] == c
+        }
         e0 = errs[0]
         xs = [t for t in taus if (t, e0) in by]
         line = ax1.plot(xs, [by[(t, e0)] for t in xs], "o-", label=f"class {c}")[0]
         t0 = taus[0]
         ys = [e for e in errs if (t0, e) in by]
-        ax2.plot(ys, [by[(t0, e)] for e in ys], "o-", color=line.get_color(), label=f"class {c}")
+        ax2.plot(
+            ys,
+            [by[(t0, e)] for e in ys],
+            "o-",
+            color=line.get_color(),
+            label=f"class {c}",
+        )
         if len(taus) > 1 and len(errs) > 1:
             t_hi = max(t for t in taus if any((t, e) in by for e in errs))
             ys2 = [e for e in errs if (t_hi, e) in by]

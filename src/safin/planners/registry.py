@@ -56,9 +56,12 @@ def make_assessment(name: str, phys: Physics) -> Assessment:
 
 
 def supervisor_class(phys: Physics) -> type[Supervisor]:
-    """:class:`~safin.safety.supervisor.Supervisor` in the ideal world (τ = 0, exact
+    """The supervisor class for a world: plain in the ideal one, else robust.
+
+    :class:`~safin.safety.supervisor.Supervisor` in the ideal world (τ = 0, exact
     perception), else :class:`~safin.safety.robust.RobustSupervisor` (told the
-    world's latency and error bounds)."""
+    world's latency and error bounds).
+    """
     if phys.exact_world:
         from safin.safety.supervisor import Supervisor
 

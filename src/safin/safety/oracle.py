@@ -269,7 +269,9 @@ def _oracle_chunk(
     return best_a, best_c, arg_a, arg_c
 
 
-def _substep(p: FloatB, v: FloatB, a: FloatB | float, h: float) -> tuple[FloatB, FloatB]:
+def _substep(
+    p: FloatB, v: FloatB, a: FloatB | float, h: float
+) -> tuple[FloatB, FloatB]:
     """One sub-step of constant a; a vehicle that would reverse stops and stays."""
     v_end = v + a * h
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -333,10 +335,16 @@ def oracle_safe_delayed(
             fc, vfc = _substep(fc, vfc, -phys.a_x_f_d, h)
             check()
     ra = oracle_safe(
-        TrafficState(x, y, vx, vy, xl, vxl, fa, vfa), phys, dt_max=dt_max, **kwargs  # type: ignore[arg-type]
+        TrafficState(x, y, vx, vy, xl, vxl, fa, vfa),
+        phys,
+        dt_max=dt_max,
+        **kwargs,  # type: ignore[arg-type]
     )
     rc = oracle_safe(
-        TrafficState(x, y, vx, vy, xl, vxl, fc, vfc), phys, dt_max=dt_max, **kwargs  # type: ignore[arg-type]
+        TrafficState(x, y, vx, vy, xl, vxl, fc, vfc),
+        phys,
+        dt_max=dt_max,
+        **kwargs,  # type: ignore[arg-type]
     )
     ma = np.where(ok_a, ra.margin_aggressive, -np.inf)
     mc = np.where(ok_c, rc.margin_cautious, -np.inf)

@@ -269,9 +269,7 @@ class IntervalObserver:
             xl, vxl, xf, vxf = self._bounds
             b = c.batch
             xl, vxl = integrate_clipped(xl, vxl, np.full(b, -self.phys.a_x_d), self.dt)
-            xf, vxf = integrate_clipped(
-                xf, vxf, np.full(b, self.phys.a_x_f_a), self.dt
-            )
+            xf, vxf = integrate_clipped(xf, vxf, np.full(b, self.phys.a_x_f_a), self.dt)
             c = c.replace(
                 xl=np.maximum(c.xl, xl),
                 vxl=np.maximum(c.vxl, vxl),
@@ -405,8 +403,10 @@ class _Given:
 
 
 class RobustSupervisor(Supervisor):
-    """The supervisor of :class:`~safin.safety.supervisor.Supervisor` for a world with
-    reaction latency and perception errors (the module docstring has the proof).
+    """The supervisor for a world with reaction latency and perception errors.
+
+    :class:`~safin.safety.supervisor.Supervisor` lifted as the module docstring
+    proves.
 
     At every step: the worst corner of the perception box, intersected with the
     previous step's bounds (:class:`IntervalObserver`); the assessment on the
