@@ -34,7 +34,9 @@ from safin.safety.robust import robust_safe_evasion
 from safin.sim.state import Observation, TrafficState
 
 
-def one_class(n: int, cls: int, jobs: int, params: dict[str, float], noise: str) -> None:
+def one_class(
+    n: int, cls: int, jobs: int, params: dict[str, float], noise: str
+) -> None:
     for label, p in (("ideal world", {}), ("world " + json.dumps(params), params)):
         cfg = Table1Config(
             n=n, classes=(cls,), methods=("safin",), jobs=jobs,
@@ -65,12 +67,29 @@ def single_state(params: dict[str, float], reps: int = 2000) -> None:
 
     sup = make_planner("safin", phys, assess="learned")
     sup.reset(1)
-    obs = Observation(s, 0.0, np.array([0.2]), np.array([0.0]), np.array([1], dtype=np.int8))
+    obs = Observation(
+        s, 0.0, np.array([0.2]), np.array([0.0]), np.array([1], dtype=np.int8)
+    )
 
     def step() -> None:
         sup(obs)
 
-    for name, fn in (("robust verdict", verdict), ("robust supervisor step", step)):
+    from safin.planners.basic import FeedbackLaneChange
+    from safin.safety.robust import RobustSupervisor
+    from safin.safety.supervisor import Supervisor
+
+    plain = Supervisor(FeedbackLaneChange(Physics()), Physics())
+    plain.reset(1)
+    rob = RobustSupervisor(FeedbackLaneChange(phys), phys)
+    rob.reset(1)
+
+    cases = (
+        ("robust verdict (robust_safe_evasion)", verdict),
+        ("plain supervisor step, feedback planner, F aggressive", lambda: plain(obs)),
+        ("robust supervisor step, feedback planner, F aggressive", lambda: rob(obs)),
+        ("robust safin step (NN planner, learned robust assessment)", step),
+    )
+    for name, fn in cases:
         times = []
         for _ in range(reps):
             t0 = time.perf_counter()
@@ -87,9 +106,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=200_000)
     ap.add_argument("--class", dest="cls", type=int, default=4)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument(
-        "--params", default='{"latency": 0.2, "err_x": 0.5, "err_v": 0.5}'
-    )
+    ap.add_argument("--params", default='{"latency": 0.2, "err_x": 0.5, "err_v": 0.5}')
     ap.add_argument("--noise", default="uniform")
     ap.add_argument("--skip-class", action="store_true", help="single state only")
     a = ap.parse_args()

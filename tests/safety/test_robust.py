@@ -217,3 +217,26 @@ def test_robust_assessment_is_cautious_only_over_the_whole_box() -> None:
         for d in (-0.3, 0.3):
             assert np.all(classify(af + d, a1c, a0c, 0.5)[~rob] == 0)
     assert RobustAssessment.wrap(inner, Physics()) is inner
+
+
+def test_scalar_path_equals_the_vectorized_verdict() -> None:
+    rng = np.random.default_rng(8)
+    n = 600
+    s = uniform_states(rng, n, y=(0.0, 3.5), v=(0.0, 35.0), gap=(5.0, 30.0))
+    phys = dataclasses.replace(Physics(), latency=0.3, err_x=0.5, err_v=0.5)
+    cax = rng.uniform(-6.0, 4.0, (n, 3))
+    cay = rng.uniform(-1.0, 1.0, (n, 3))
+    for aggr in (True, False):
+        big = robust_safe_evasion(s, aggr, phys, committed_ax=cax, committed_ay=cay)
+        for i in range(n):
+            one = robust_safe_evasion(
+                s.take([i]),
+                aggr,
+                phys,
+                committed_ax=cax[i : i + 1],
+                committed_ay=cay[i : i + 1],
+            )
+            assert one.safe[0] == big.safe[i], i
+            assert one.committed_ok[0] == big.committed_ok[i], i
+            np.testing.assert_allclose(one.predicted.xl, big.predicted.xl[i])
+            np.testing.assert_allclose(one.predicted.x, big.predicted.x[i])

@@ -72,7 +72,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.safety.assessment import AlwaysAggressive, Learned, classify
-from safin.safety.evasion import safe_evasion, step_min_gap
+from safin.safety.evasion import SCALAR_BATCH_MAX, safe_evasion, step_min_gap
 from safin.safety.supervisor import Supervisor
 from safin.safety.verdict import EvasionResult, aggressive_mask
 from safin.sim.dynamics import hold_command, integrate_clipped, integrate_command
@@ -223,6 +223,8 @@ def robust_safe_evasion(
                 f"committed {name}: expected {n} committed steps per state "
                 f"(latency {phys.latency:g} s / dt {dt:g} s), got shape {arr.shape}"
             )
+    if b <= SCALAR_BATCH_MAX:
+        return _robust_small(state, aggr, phys, cax, cay, dt)
     s = worst_corner(state, phys)
     ok = np.ones(b, dtype=bool)
     for j in range(n):
@@ -232,6 +234,68 @@ def robust_safe_evasion(
                             aggr, dt, phys)  # fmt: skip
     res = safe_evasion(s, aggr, phys)
     return RobustVerdict(res.safe & ok, ok, res, s)
+
+
+def _step(p: float, v: float, a: float, dt: float) -> tuple[float, float]:
+    """Scalar :func:`~safin.sim.dynamics.integrate_clipped` (same arithmetic)."""
+    v_new = v + a * dt
+    if v_new < 0.0:
+        return p + v * v / (-2.0 * a), 0.0
+    return p + v * dt + 0.5 * a * dt * dt, v_new
+
+
+def _robust_small(
+    state: TrafficState,
+    aggr: BoolB,
+    phys: Physics,
+    cax: np.ndarray,
+    cay: np.ndarray,
+    dt: float,
+) -> RobustVerdict:
+    """:func:`robust_safe_evasion` for a few rows on Python floats (latency path).
+
+    The same verdict: the gaps at each committed step's ends are compared directly,
+    and :func:`~safin.safety.evasion.step_min_gap` runs only where its minimum can
+    lie inside the step (the criterion of
+    :func:`~safin.safety.evasion.step_check_needed`).
+    """
+    s = worst_corner(state, phys)
+    ys, pm, d = phys.y_s, phys.p_m, phys.a_x_d
+    accept = phys.tol * (1.0 - 1e-3)
+    out = []
+    ok = np.ones(s.batch, dtype=bool)
+    for i, ag in enumerate(aggr.tolist()):
+        x, y, vx, vy = float(s.x[i]), float(s.y[i]), float(s.vx[i]), float(s.vy[i])
+        xl, vxl = float(s.xl[i]), float(s.vxl[i])
+        xf, vxf = float(s.xf[i]), float(s.vxf[i])
+        a_f = phys.a_x_f_a if ag else -phys.a_x_f_d
+        good = not (y >= ys and min(xl - x, x - xf) - pm < accept)
+        for j in range(cax.shape[1]):
+            a_x, a_y = float(cax[i, j]), float(cay[i, j])
+            x1, vx1 = _step(x, vx, a_x, dt)
+            y1, vy1 = y + vy * dt + 0.5 * a_y * dt * dt, vy + a_y * dt
+            xl1, vxl1 = _step(xl, vxl, -d, dt)
+            xf1, vxf1 = _step(xf, vxf, a_f, dt)
+            if good and y1 >= ys and min(xl1 - x1, x1 - xf1) - pm < accept:
+                good = False
+            in0, in1 = y > ys, y1 > ys
+            bump = a_y < 0.0 and 0.0 < -vy / a_y < dt and y - vy * vy / (2 * a_y) > ys
+            turn = (vxl - vx < 0.0 <= vxl1 - vx1) or (vx - vxf < 0.0 <= vx1 - vxf1)
+            if good and (in0 != in1 or (not in0 and bump) or ((in0 or in1) and turn)):
+                row = TrafficState.from_arrays(
+                    x=x, y=y, vx=vx, vy=vy, xl=xl, vxl=vxl, xf=xf, vxf=vxf
+                )
+                m = step_min_gap(
+                    row, np.array([a_x]), np.array([a_y]), bool(ag), dt, phys
+                )
+                good = bool(m[0] >= accept)
+            x, vx, y, vy, xl, vxl, xf, vxf = x1, vx1, y1, vy1, xl1, vxl1, xf1, vxf1
+        ok[i] = good
+        out.append((x, y, vx, vy, xl, vxl, xf, vxf))
+    cols = list(zip(*out, strict=True))
+    pred = TrafficState(*(np.array(c, dtype=np.float64) for c in cols))
+    res = safe_evasion(pred, aggr, phys)
+    return RobustVerdict(res.safe & ok, ok, res, pred)
 
 
 # ------------------------------------------------------------------ the observer
