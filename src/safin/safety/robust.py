@@ -55,6 +55,10 @@ monotonicity P(t + δt) has a safe evasion: the abort decided at any t executes
 exactly from t + τ. Without the observer a fresh measurement could place the corner
 up to 2 e_x behind the prediction and break the induction.
 
+The base case is the initial state with its initial queue (τ/δt holds of a_x = a_y =
+0 in the simulator): it must have the property, as the initial state must for τ = 0;
+an ego that starts in its own lane at rest laterally does.
+
 The assumptions are those of the analysis (L brakes at most at D, F accelerates at
 most at a_{x,f,a}, or the cautious bound when the assessment is relied on) plus the
 error bounds. The assessment is made robust too (:class:`RobustAssessment`). With
