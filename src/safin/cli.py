@@ -7,6 +7,8 @@ Exit status: 0 on success, 2 on bad input with a one-line message naming what is
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import NoReturn
@@ -25,6 +27,38 @@ class _Parser(argparse.ArgumentParser):
 
 
 Handler = Callable[[argparse.Namespace], int]
+
+OPTIONAL_DEPENDENCIES = {
+    "onnx": ("onnx", "onnx"),
+    "onnxruntime": ("onnxruntime", "onnx"),
+    "ray": ("Ray", "ray"),
+    "torch": ("PyTorch", "train"),
+    "gymnasium": ("gymnasium", "envs"),
+    "highway_env": ("highway-env", "highway"),
+    "stable_baselines3": ("stable-baselines3", "sb3"),
+    "libsumo": ("libsumo (Eclipse SUMO)", "sumo"),
+    "traci": ("traci (Eclipse SUMO)", "sumo"),
+    "sumo": ("Eclipse SUMO", "sumo"),
+    "sumolib": ("sumolib (Eclipse SUMO)", "sumo"),
+}
+"""Top-level module -> (what it is, the safin extra that installs it)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C: completed work is kept."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+def missing_dependency_message(exc: ImportError) -> str | None:
+    """One line for a missing optional dependency, or None if it is not one."""
+    name = (exc.name or "").split(".")[0]
+    if name not in OPTIONAL_DEPENDENCIES:
+        return None
+    what, extra = OPTIONAL_DEPENDENCIES[name]
+    return f"needs {what}, which is not installed (pip install 'safin[{extra}]')"
 
 
 # ----------------------------------------------------------------------- main
@@ -48,12 +82,21 @@ def _build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     parser = _build_parser()
+    previous = None
+    args: argparse.Namespace | None = None
+    with contextlib.suppress(ValueError):  # not the main thread: leave SIGTERM
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         args = parser.parse_args(list(argv) if argv is not None else None)
         handler: Handler | None = getattr(args, "handler", None)
         if handler is None:
             parser.print_help()
             return 2
+        weights = getattr(args, "weights", None)
+        if weights:
+            from safin.planners.neural import use_weights
+
+            use_weights(tuple(weights))
         return handler(args)
     except (
         UsageError,
@@ -61,16 +104,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         FileNotFoundError,
         IsADirectoryError,
         PermissionError,
+        FileExistsError,
+        ConnectionError,
     ) as e:
         msg = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
         print(f"safin: error: {msg}", file=sys.stderr)
         return 2
+    except ImportError as e:
+        missing = missing_dependency_message(e)
+        if missing is None:
+            raise
+        cmd = getattr(args, "command", None)
+        print(f"safin: error: {cmd + ': ' if cmd else ''}{missing}", file=sys.stderr)
+        return 2
+    except Terminated:
+        print(
+            "safin: terminated (completed work is kept; rerun to resume)",
+            file=sys.stderr,
+        )
+        return 143
     except KeyboardInterrupt:
         print(
             "safin: interrupted (completed work is kept; rerun to resume)",
             file=sys.stderr,
         )
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -31,11 +31,46 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _out_path(value: str) -> Path:
+def _out_path(value: str, force: bool = False, what: str = "--out") -> Path:
+    """An output file path: not a directory, and not an earlier result unless force."""
+    from safin.io import refuse_overwrite
+
     p = Path(value)
     if p.exists() and p.is_dir():
         raise UsageError(f"{value}: is a directory, expected a file path")
+    refuse_overwrite(p, force=force, what=what)
     return p
+
+
+def _out_dir(value: str, force: bool = False) -> Path:
+    """An output directory of a command that cannot resume: empty unless force."""
+    from safin.io import refuse_overwrite
+
+    p = Path(value)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"--out: {p} exists and is not a directory")
+    refuse_overwrite(p, force=force)
+    return p
+
+
+def _force_arg(p: argparse.ArgumentParser, what: str = "--out") -> None:
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help=f"overwrite an earlier result at {what} (default: refuse)",
+    )
+
+
+def _weights_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--weights",
+        metavar="DIR",
+        action="append",
+        default=None,
+        help="folder of retrained weights (what `safin train` writes), searched "
+        "before the shipped ones; repeatable, or comma-separated (default: "
+        "$SAFIN_WEIGHTS, then the shipped weights)",
+    )
 
 
 # ----------------------------------------------------------------------- simulate
@@ -48,8 +83,8 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         raise UsageError("simulate: give SCENARIO.json or --batch SCENARIOS.jsonl")
     if a.batch is not None and a.scenario is not None:
         raise UsageError("simulate: give either SCENARIO.json or --batch, not both")
-    out = _out_path(a.out) if a.out else None
-    plot = _out_path(a.plot) if a.plot else None
+    out = _out_path(a.out, a.force) if a.out else None
+    plot = _out_path(a.plot, a.force, "--plot") if a.plot else None
     summary = simulate_files(
         scenario=Path(a.scenario) if a.scenario else None,
         batch=Path(a.batch) if a.batch else None,
@@ -77,6 +112,8 @@ def _add_simulate(sub: Any) -> None:
     p.add_argument(
         "--plot", metavar="FIG.png", help="draw the run (first scenario with --batch)"
     )
+    _force_arg(p, "--out and --plot")
+    _weights_arg(p)
     p.set_defaults(handler=_cmd_simulate)
 
 
@@ -136,6 +173,15 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     out = Path(a.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
+    # Table 1 resumes from its chunk files; the other parts cannot resume, so they
+    # refuse to overwrite an earlier result (all of them are checked before any runs).
+    if a.what in ("table2", "figures", "realworld"):
+        _out_dir(a.out, a.force)
+    elif a.what == "all":
+        from safin.io import refuse_overwrite
+
+        for part in ("table2", "figures", "realworld"):
+            refuse_overwrite(out / part, force=a.force)
     if a.what == "table1":
         from safin.experiments.table1 import DEFAULT_METHODS, Table1Config, run_table1
 
@@ -161,7 +207,10 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
                 "reproduce realworld: --data DIR is required (CommonRoad NGSIM files)"
             )
         meta = reproduce_realworld(
-            Path(a.data), out, methods=a.methods or tuple(REALWORLD_METHODS)
+            Path(a.data),
+            out,
+            methods=a.methods or tuple(REALWORLD_METHODS),
+            progress=not a.quiet,
         )
         for s in meta["summary"]:
             print(
@@ -186,6 +235,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             table1_dir=out.parent / "table1"
             if (out.parent / "table1").is_dir()
             else None,
+            progress=not a.quiet,
         )
         for k, v in summary.items():
             print(
@@ -251,6 +301,13 @@ def _add_reproduce(sub: Any) -> None:
     )
     _add_backend_args(p, "chunks")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite an earlier table2, figures or realworld result in --out "
+        "(table1 always resumes from its chunk files)",
+    )
+    _weights_arg(p)
     p.set_defaults(handler=_cmd_reproduce)
 
 
@@ -288,6 +345,7 @@ def _cmd_synthesize(a: argparse.Namespace) -> int:
         synthesize_assessor_data,
     )
 
+    _out_dir(a.out, a.force)  # assessor data are written in one go: no resume
     ranges = {k: getattr(a, k) for k in ("dp_range", "v_range") if getattr(a, k)}
     try:
         acfg = AssessorDataConfig(**ranges)
@@ -351,6 +409,12 @@ def _add_synthesize(sub: Any) -> None:
     )
     _add_backend_args(p, "planner-data: shards")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="assessor-data: overwrite an earlier result in --out (planner-data "
+        "resumes a run with the same config and refuses another)",
+    )
     p.set_defaults(handler=_cmd_synthesize)
 
 
@@ -452,9 +516,7 @@ def _range(value: str) -> tuple[float, float]:
 def _cmd_falsify(a: argparse.Namespace) -> int:
     from safin.experiments.falsify import FalsifyConfig, falsify
 
-    out = Path(a.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out: {out} exists and is not a directory")
+    out = _out_dir(a.out, a.force)
     cfg = FalsifyConfig(
         planner=a.planner,
         assess=a.assess,
@@ -529,6 +591,8 @@ def _add_falsify(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--a-y-evasion", type=float, default=2.0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _force_arg(p)
+    _weights_arg(p)
     p.set_defaults(handler=_cmd_falsify)
 
 
@@ -538,7 +602,7 @@ def _add_falsify(sub: Any) -> None:
 def _cmd_check(a: argparse.Namespace) -> int:
     from safin.experiments.check import check_file
 
-    out = _out_path(a.out)
+    out = _out_path(a.out, a.force)
     r = check_file(Path(a.states), a.mode, out, a.params)
     print(
         f"{r['states']} states, {r['safe']} with a safe evasion ({a.mode} F); wrote {out}"
@@ -549,15 +613,24 @@ def _cmd_check(a: argparse.Namespace) -> int:
 def _add_check(sub: Any) -> None:
     p = sub.add_parser("check", help="safe-evasion verdict for each logged state")
     p.add_argument(
-        "states", metavar="STATES.csv", help="columns x,y,vx,vy,xl,vxl,xf,vxf"
+        "states",
+        metavar="STATES.csv",
+        help="columns x,y,vx,vy,xl,vxl,xf,vxf [m, m/s]: CSV, or Parquet (.parquet)",
     )
     p.add_argument("--mode", required=True, choices=("aggressive", "cautious"))
-    p.add_argument("--out", required=True, metavar="OUT.csv")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="OUT.csv",
+        help="the states with safe, t_yf, t2, margin; the format follows the "
+        "extension: .csv, .parquet, .jsonl (JSON lines)",
+    )
     p.add_argument(
         "--params",
         default=None,
         help="constants by name, e.g. '{\"a_y_evasion\": 1.0}'",
     )
+    _force_arg(p)
     p.set_defaults(handler=_cmd_check)
 
 
@@ -565,7 +638,7 @@ def _cmd_verify(a: argparse.Namespace) -> int:
     from safin.experiments.check import parse_params
     from safin.safety.verify import format_table, verify
 
-    table = verify(a.n, a.seed, parse_params(a.params))
+    table = verify(a.n, a.seed, parse_params(a.params), progress=not a.quiet)
     print(format_table(table))
     bad = sum(r.false_safe for r in table.rows if r.analysis == "exact")
     return 1 if bad else 0
@@ -580,6 +653,7 @@ def _add_verify(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--params", default=None, help="constants by name (JSON object)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_verify)
 
 
@@ -595,7 +669,7 @@ def _cmd_export(a: argparse.Namespace) -> int:
         ) from None
     from safin.planners.neural import shipped_planner
 
-    out = _out_path(a.out)
+    out = _out_path(a.out, a.force, "OUT.onnx")
     planner = shipped_planner("paper" if a.planner == "nn-paper" else "leader-accel")
     try:
         path = export_onnx(out, planner)
@@ -618,6 +692,8 @@ def _add_export(sub: Any) -> None:
         default="nn",
         help="which shipped planners: nn (8 inputs, with a_xl; default) or nn-paper",
     )
+    _force_arg(p, "OUT.onnx")
+    _weights_arg(p)
     p.set_defaults(handler=_cmd_export)
 
 
@@ -634,6 +710,8 @@ def _cmd_cosim(a: argparse.Namespace) -> int:
         )
     if a.n <= 0:
         raise UsageError(f"--n: expected a positive integer, got {a.n}")
+    if getattr(a, "out", None):
+        _out_dir(a.out, a.force)
     try:
         return cosim_main(a)
     except SumoError as e:
@@ -649,6 +727,8 @@ def _add_cosim(sub: Any) -> None:
     )
     q = inner.add_parser("sumo", help="episodes in Eclipse SUMO traffic")
     add_cosim_arguments(q)
+    _force_arg(q)
+    _weights_arg(q)
     q.set_defaults(handler=_cmd_cosim)
 
 

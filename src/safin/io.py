@@ -8,6 +8,7 @@ import os
 import platform
 import subprocess
 import tempfile
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,8 @@ __all__ = [
     "DECISION_NAMES",
     "atomic_write_bytes",
     "atomic_write_text",
+    "current_umask",
+    "refuse_overwrite",
     "result_to_dict",
     "run_metadata",
     "write_json",
@@ -28,14 +31,35 @@ __all__ = [
 DECISION_NAMES = ("proceed", "hesitate", "abort")
 """Names of the supervisor's decision codes 0, 1, 2 (SPEC 6)."""
 MODE_NAMES = {0: "cautious", 1: "aggressive"}
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's file-creation mask (read without changing it where possible)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    with _UMASK_LOCK:  # os.umask can only be read by setting it
+        old = os.umask(0o022)
+        os.umask(old)
+    return old
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file and rename (never half-written)."""
+    """Write ``data`` to ``path`` via a temporary file and rename (never half-written).
+
+    The file gets the mode an ordinary ``open(path, "w")`` would give it (0666 less
+    the umask), not the 0600 of the temporary file.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -44,6 +68,32 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def refuse_overwrite(path: str | Path, *, force: bool, what: str = "--out") -> None:
+    """Refuse to overwrite an earlier result: an existing file or a non-empty directory.
+
+    Commands that cannot resume call this before writing anything; ``force`` (the
+    ``--force`` flag) lets them overwrite.
+
+    Raises:
+        ValueError: ``path`` exists (a file) or holds files (a directory), and not
+            ``force``; the message names the path and the way out.
+    """
+    if force:
+        return
+    p = Path(path)
+    if p.is_dir():
+        if any(p.iterdir()):
+            raise ValueError(
+                f"{what}: {p} is not empty (an earlier result?); use --force to "
+                "overwrite, or another path"
+            )
+    elif p.exists():
+        raise ValueError(
+            f"{what}: {p} exists (an earlier result?); use --force to overwrite, "
+            "or another path"
+        )
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -176,6 +226,7 @@ def run_metadata(command: str, config: Mapping[str, Any]) -> dict[str, Any]:
         "config": dict(config),
         "safin_version": __version__,
         "commit": git_commit(),
+        "weights": os.environ.get("SAFIN_WEIGHTS") or None,
         "python": platform.python_version(),
         "numpy": np.__version__,
         "platform": platform.platform(),

@@ -6,16 +6,29 @@ import csv
 import io
 import json
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from safin.config import Physics, physics_from_overrides
-from safin.io import atomic_write_text
+from safin.io import atomic_write_bytes, atomic_write_text, dumps_line
 from safin.sim.state import STATE_FIELDS
 
-__all__ = ["check_file", "parse_params", "read_states_csv"]
+__all__ = [
+    "check_file",
+    "output_format",
+    "parse_params",
+    "read_states",
+    "read_states_csv",
+    "read_states_parquet",
+    "write_verdicts",
+]
+
+PARQUET_SUFFIXES = (".parquet", ".pq")
+VERDICT_NUMBERS = ("t_yf", "t2", "margin")
+"""The numeric verdict columns: t_yf [s], t2 [s], margin [m]."""
 
 
 def parse_params(text: str | None) -> Physics:
@@ -32,6 +45,21 @@ def parse_params(text: str | None) -> Physics:
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise ValueError(f"params.{k}: expected a number, got {json.dumps(v)}")
     return physics_from_overrides(obj)
+
+
+def _state_value(where: str, c: str, raw: Any) -> float:
+    """One state entry, checked: a finite number, speeds >= 0."""
+    if isinstance(raw, bool):
+        raise ValueError(f"{where}: column {c}: not a number: {raw!r}")
+    try:
+        f = float(raw)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: column {c}: not a number: {raw!r}") from None
+    if not math.isfinite(f):
+        raise ValueError(f"{where}: column {c}: must be finite, got {raw}")
+    if c in ("vx", "vxl", "vxf") and f < 0:
+        raise ValueError(f"{where}: column {c}: speeds must be >= 0, got {f:g}")
+    return f
 
 
 def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]:
@@ -66,23 +94,10 @@ def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]
             raise ValueError(
                 f"{path}:{line_no}: expected {len(header)} values, got {len(row)}"
             )
-        v = []
-        for c, i in zip(STATE_FIELDS, idx, strict=True):
-            try:
-                f = float(row[i])
-            except ValueError:
-                raise ValueError(
-                    f"{path}:{line_no}: column {c}: not a number: {row[i]!r}"
-                ) from None
-            if not math.isfinite(f):
-                raise ValueError(
-                    f"{path}:{line_no}: column {c}: must be finite, got {row[i]}"
-                )
-            if c in ("vx", "vxl", "vxf") and f < 0:
-                raise ValueError(
-                    f"{path}:{line_no}: column {c}: speeds must be >= 0, got {f:g}"
-                )
-            v.append(f)
+        v = [
+            _state_value(f"{path}:{line_no}", c, row[i])
+            for c, i in zip(STATE_FIELDS, idx, strict=True)
+        ]
         rows.append(row)
         vals.append(v)
     if not rows:
@@ -90,33 +105,134 @@ def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]
     return header, rows, np.asarray(vals, dtype=np.float64)
 
 
+def read_states_parquet(path: Path) -> tuple[dict[str, list[Any]], np.ndarray]:
+    """Read a Parquet file of states: its columns (in order) and the (B, 8) matrix.
+
+    Raises:
+        ValueError: Unreadable file, missing columns, or a bad value; the message
+            names the row (1-based, as ``row N``) and the column.
+    """
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except Exception as e:  # noqa: BLE001  (pyarrow has its own error types)
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise ValueError(
+            f"{path}: cannot read Parquet ({e.__class__.__name__}: {first})"
+        ) from None
+    missing = [c for c in STATE_FIELDS if c not in table.column_names]
+    if missing:
+        raise ValueError(
+            f"{path}: missing column(s) {', '.join(missing)} (need {','.join(STATE_FIELDS)})"
+        )
+    columns = {c: table.column(c).to_pylist() for c in table.column_names}
+    n = table.num_rows
+    if n == 0:
+        raise ValueError(f"{path}: no states")
+    vals = np.empty((n, len(STATE_FIELDS)))
+    for j, c in enumerate(STATE_FIELDS):
+        for i, raw in enumerate(columns[c]):
+            vals[i, j] = _state_value(f"{path}: row {i + 1}", c, raw)
+    return columns, vals
+
+
+def read_states(path: Path) -> tuple[dict[str, list[Any]], np.ndarray]:
+    """States from CSV or, by the extension ``.parquet``/``.pq``, Parquet.
+
+    Returns:
+        The file's columns in order (CSV values as their text) and the (B, 8)
+        matrix of x, y, vx, vy, xl, vxl, xf, vxf.
+    """
+    if path.suffix.lower() in PARQUET_SUFFIXES:
+        return read_states_parquet(path)
+    header, rows, m = read_states_csv(path)
+    return {h: [r[k] for r in rows] for k, h in enumerate(header)}, m
+
+
+def output_format(path: Path) -> str:
+    """``csv``, ``parquet`` or ``jsonl``, from the extension of ``path``.
+
+    ``.parquet``/``.pq`` is Parquet, ``.jsonl``/``.ndjson`` JSON lines, anything
+    else CSV.
+    """
+    suffix = path.suffix.lower()
+    if suffix in PARQUET_SUFFIXES:
+        return "parquet"
+    if suffix in (".jsonl", ".ndjson"):
+        return "jsonl"
+    return "csv"
+
+
+def write_verdicts(
+    out: Path, columns: Mapping[str, Sequence[Any]], res: Mapping[str, np.ndarray]
+) -> None:
+    """The input columns and ``safe``, ``t_yf``, ``t2``, ``margin``, atomically.
+
+    CSV: ``safe`` is 1/0, an undefined number (``t2`` of an unsafe state) is empty
+    and an infinite one ``inf``. Parquet: ``safe`` is boolean, the numbers float64
+    with NaN and inf as they are. JSON lines: ``safe`` is true/false, NaN and inf
+    are null.
+    """
+    fmt = output_format(out)
+    n = len(res["safe"])
+    verdict: dict[str, Any] = {
+        "safe": [bool(v) for v in res["safe"]],
+        **{k: [float(v) for v in res[k]] for k in VERDICT_NUMBERS},
+    }
+    names = [c for c in columns if c not in verdict]
+    if fmt == "parquet":
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        arrays = {c: pa.array(list(columns[c])) for c in names}
+        arrays["safe"] = pa.array(verdict["safe"], type=pa.bool_())
+        for k in VERDICT_NUMBERS:
+            arrays[k] = pa.array(verdict[k], type=pa.float64())
+        sink = pa.BufferOutputStream()
+        pq.write_table(pa.table(arrays), sink)
+        atomic_write_bytes(out, sink.getvalue().to_pybytes())
+        return
+    if fmt == "jsonl":
+        lines = []
+        for i in range(n):
+            obj = {c: columns[c][i] for c in names}
+            obj.update({k: verdict[k][i] for k in verdict})
+            lines.append(dumps_line(obj))
+        atomic_write_text(out, "\n".join(lines) + "\n")
+        return
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([*names, "safe", *VERDICT_NUMBERS])
+
+    def num(v: float) -> str:
+        return "" if math.isnan(v) else ("inf" if math.isinf(v) else repr(float(v)))
+
+    for i in range(n):
+        w.writerow(
+            [
+                *(columns[c][i] for c in names),
+                int(verdict["safe"][i]),
+                *(num(verdict[k][i]) for k in VERDICT_NUMBERS),
+            ]
+        )
+    atomic_write_text(out, buf.getvalue())
+
+
 def check_file(
     states: Path, mode: str, out: Path, params: str | None = None
 ) -> dict[str, Any]:
-    """Judge every state of ``states`` and write them with safe, t_yf, t2, margin."""
+    """Judge every state of ``states`` and write them with safe, t_yf, t2, margin.
+
+    ``states`` is CSV or Parquet, ``out`` is written in the format of its extension
+    (:func:`output_format`).
+    """
     from safin.safety.verify import check_states
 
     if mode not in ("aggressive", "cautious"):
         raise ValueError(f"--mode: expected aggressive or cautious, got {mode!r}")
     phys = parse_params(params)
-    header, rows, m = read_states_csv(states)
+    columns, m = read_states(states)
     res = check_states(m, mode, phys)
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow([*header, "safe", "t_yf", "t2", "margin"])
-
-    def num(v: float) -> str:
-        return "" if math.isnan(v) else ("inf" if math.isinf(v) else repr(float(v)))
-
-    for i, row in enumerate(rows):
-        w.writerow(
-            [
-                *row,
-                int(bool(res["safe"][i])),
-                num(res["t_yf"][i]),
-                num(res["t2"][i]),
-                num(res["margin"][i]),
-            ]
-        )
-    atomic_write_text(out, buf.getvalue())
-    return {"states": len(rows), "safe": int(np.sum(res["safe"]))}
+    write_verdicts(out, columns, res)
+    return {"states": int(m.shape[0]), "safe": int(np.sum(res["safe"]))}

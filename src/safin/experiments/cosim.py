@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from safin.experiments.table1 import wilson
+from safin.experiments.table1 import format_bound, wilson
 from safin.integrations.sumo import SumoCosim, SumoCosimConfig, sumo_version
 from safin.planners.registry import ASSESS_CHOICES, make_planner
 
@@ -222,7 +222,7 @@ def _fmt(key: str, v: Any) -> str:
     if v is None:
         return "-"
     if key == "collision_ci":
-        return f"[{v[0]:.1f}, {v[1]:.1f}]"
+        return f"[{format_bound(v[0], 1)}, {format_bound(v[1], 1)}]"
     if key == "collisions_lf":
         return " / ".join(str(x) for x in v)
     if key == "decisions":

@@ -187,14 +187,9 @@ def falsify(
     t0 = time.perf_counter()
     bar: Any = None
     if progress:
-        from tqdm import tqdm
+        from safin.progress import progress_bar
 
-        bar = tqdm(
-            total=cfg.budget,
-            desc=f"falsify {cfg.planner}",
-            unit="sim",
-            dynamic_ncols=True,
-        )
+        bar = progress_bar(total=cfg.budget, desc=f"falsify {cfg.planner}", unit="sim")
     try:
         while spent < cfg.budget:
             opt = CMA(

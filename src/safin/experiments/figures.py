@@ -251,18 +251,35 @@ def reproduce_figures(
     ),
     table1_dir: Path | None = None,
     gif: bool = True,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Write Fig. 3, Fig. 4, the animation and (if a Table 1 run is given) histograms.
+
+    ``progress`` shows a bar over the steps (each run, each figure).
 
     Returns:
         A summary of the example runs (collision, success, first abort time, ...).
     """
+    from safin.progress import progress_bar
+
     out.mkdir(parents=True, exist_ok=True)
+    hist = table1_dir is not None and (table1_dir / "parts").is_dir()
+    bar = progress_bar(
+        total=len(planners) + 2 + int(gif) + int(hist),
+        desc="figures",
+        unit="step",
+        disable=not progress,
+    )
     sc = example_scenario()
     phys = sc.cfg.physics
-    runs = {label: _run(name, assess, sc) for label, name, assess in planners}
+    runs = {}
+    for label, name, assess in planners:
+        runs[label] = _run(name, assess, sc)
+        bar.update(1)
     plot_fig3(runs, phys, out / "fig3_example_snapshots.png")
+    bar.update(1)
     plot_fig4(runs, phys, out / "fig4_example_y_v.png")
+    bar.update(1)
     summary: dict[str, Any] = {}
     for label, res in runs.items():
         o = res.outcome
@@ -292,6 +309,10 @@ def reproduce_figures(
                     f"{label}: illustrative example",
                 )
                 break
-    if table1_dir is not None and (table1_dir / "parts").is_dir():
+        bar.update(1)
+    if hist:
+        assert table1_dir is not None
         plot_histograms(table1_dir / "parts", out / "hist")
+        bar.update(1)
+    bar.close()
     return summary

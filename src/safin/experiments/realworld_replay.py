@@ -203,14 +203,25 @@ def reproduce_realworld(
     methods: Sequence[str] = tuple(REALWORLD_METHODS),
     horizon: float | None = None,
     figures: bool = True,
+    progress: bool = False,
 ) -> dict[str, Any]:
-    """Extract the events in ``data``, replay them, write CSV, summary and figures."""
+    """Extract the events in ``data``, replay them, write CSV, summary and figures.
+
+    ``progress`` shows a bar over the stages (extraction, replay, each figure).
+    """
+    from safin.progress import progress_bar
+
     if not data.is_dir():
         raise ValueError(f"--data: {data} is not a directory")
+    bar = progress_bar(total=2, desc="realworld", unit="step", disable=not progress)
     events = extract_events(data)
     if not events:
+        bar.close()
         raise ValueError(f"--data: no lane-change events found in {data}")
+    bar.total = 2 + (len(events) if figures else 0)
+    bar.update(1)
     rows, runs = replay_events(events, methods, horizon=horizon)
+    bar.update(1)
     summary = summarize(rows, methods)
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
@@ -253,6 +264,8 @@ def reproduce_realworld(
             plot_event(
                 ev, {m: runs[(i, m)] for m in methods}, fig_dir / f"{ev.name}.png"
             )
+            bar.update(1)
+    bar.close()
     meta = {"events": len(events), "summary": summary}
     write_json(
         out / "realworld.json",

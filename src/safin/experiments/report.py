@@ -53,14 +53,16 @@ def reproduce_all(
     run_table2(out / "table2", n_eval=n_table2, seed=2023)
     timings["table2"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fig = reproduce_figures(out / "figures", table1_dir=out / "table1")
+    fig = reproduce_figures(
+        out / "figures", table1_dir=out / "table1", progress=progress
+    )
     timings["figures"] = time.perf_counter() - t0
     real: dict[str, Any] | None = None
     if data is not None:
         from safin.experiments.realworld_replay import reproduce_realworld
 
         t0 = time.perf_counter()
-        real = reproduce_realworld(data, out / "realworld")
+        real = reproduce_realworld(data, out / "realworld", progress=progress)
         timings["realworld"] = time.perf_counter() - t0
 
     meta = run_metadata(

@@ -36,6 +36,7 @@ __all__ = [
     "MethodSpec",
     "Table1Config",
     "aggregate",
+    "format_bound",
     "method_weights",
     "run_table1",
     "wilson",
@@ -200,7 +201,28 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # k = 0 and k = n give exactly 0 and 1 (not 1e-17 or 1 - 1e-16)
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return (lo, hi)
+
+
+def format_bound(pct: float, decimals: int = 2) -> str:
+    """A confidence bound in %, printed so that only a bound of 0 reads as 0.
+
+    0 and 100 print as ``0`` and ``100``, bounds below 10^-decimals with two
+    significant digits (``0.0019``, not ``0.00``), the rest with ``decimals``
+    decimals.
+    """
+    if math.isnan(pct):
+        return "-"
+    if pct == 0.0:
+        return "0"
+    if pct == 100.0:
+        return "100"
+    if abs(pct) < 10.0**-decimals:
+        return f"{pct:.2g}"
+    return f"{pct:.{decimals}f}"
 
 
 # ------------------------------------------------------------------ one chunk (worker)
@@ -387,7 +409,7 @@ def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
         ) -> str:
             s = "-" if math.isnan(v) else format(v, fmt)
             if ci is not None and not math.isnan(v):
-                s += f" [{ci[0]:.2f}, {ci[1]:.2f}]"
+                s += f" [{format_bound(ci[0])}, {format_bound(ci[1])}]"
             if p is not None:
                 s += f" ({format(p, fmt)})"
             return s
@@ -683,11 +705,9 @@ def _bars(enabled: bool) -> Callable[[str, int, int], Callable[[int | None], Non
     def make(desc: str, total: int, initial: int) -> Callable[[int | None], None]:
         if not enabled:
             return lambda n: None
-        from tqdm import tqdm
+        from safin.progress import progress_bar
 
-        bar = tqdm(
-            total=total, initial=initial, desc=desc, unit="sim", dynamic_ncols=True
-        )
+        bar = progress_bar(total=total, initial=initial, desc=desc, unit="sim")
 
         def update(n: int | None) -> None:
             if n is None:

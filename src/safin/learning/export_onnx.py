@@ -13,10 +13,16 @@ is a branch:
 
 and the two (B, 1) outputs are concatenated. The weights are stored unfolded, as in
 the safetensors files, so the model can be inspected layer by layer.
+
+The model carries its own description as ONNX metadata (``metadata_props``, read with
+``onnx.load(path).metadata_props`` or onnxruntime's
+``InferenceSession.get_modelmeta().custom_metadata_map``): :data:`METADATA_KEYS`.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +30,43 @@ import numpy as np
 
 from safin.planners.neural import MLP, NNPlanner
 
-__all__ = ["OPSET", "build_model", "export_onnx"]
+__all__ = [
+    "FEATURE_DOC",
+    "METADATA_KEYS",
+    "OPSET",
+    "build_model",
+    "export_onnx",
+    "model_metadata",
+    "weights_sha256",
+]
+
+FEATURE_DOC = {
+    "p_y": ("m", "ego lateral position (0: centre of the original lane)"),
+    "v_x": ("m/s", "ego longitudinal speed"),
+    "v_y": ("m/s", "ego lateral speed (positive towards the target lane)"),
+    "dp_l": ("m", "p_x,l - p_x: leader centre ahead of the ego centre"),
+    "v_xl": ("m/s", "leader speed"),
+    "dp_f": ("m", "p_x - p_x,f: ego centre ahead of the follower centre"),
+    "v_xf": ("m/s", "follower speed"),
+    "a_xl": (
+        "m/s^2",
+        "leader acceleration as it acts (0 once the leader stands still)",
+    ),
+}
+"""Unit and meaning of each planner input, by the names of ``NNPlanner.inputs``."""
+
+METADATA_KEYS = (
+    "safin.version",
+    "safin.input_name",
+    "safin.input_order",
+    "safin.inputs",
+    "safin.output_name",
+    "safin.outputs",
+    "safin.weights_sha256",
+)
+"""Metadata of an exported model: the version, the input's name, its columns in
+order (comma-separated), each column's unit and meaning (JSON), the output's name
+and meaning (JSON), and the SHA-256 of the weights (JSON, per network)."""
 
 OPSET = 17
 """ONNX opset of the exported model (onnxruntime >= 1.14 runs it)."""
@@ -65,6 +107,64 @@ def _branch(mlp: MLP, prefix: str, inp: str) -> tuple[list[Any], list[Any], str]
     return nodes, inits, out
 
 
+def weights_sha256(mlp: MLP) -> str:
+    """SHA-256 of a network's weights.
+
+    Of its safetensors file if it came from one, else of its tensors in the file's
+    order (names, shapes and float32 bytes).
+    """
+    path = Path(mlp.name)
+    if path.suffix == ".safetensors" and path.is_file():
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    h = hashlib.sha256()
+    for k, v in mlp.tensors().items():
+        a = np.ascontiguousarray(v, np.float32)
+        h.update(f"{k}:{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def model_metadata(planner: NNPlanner) -> dict[str, str]:
+    """The ONNX metadata of a planner (:data:`METADATA_KEYS`), as strings."""
+    from safin import __version__
+
+    names = tuple(planner.inputs)
+    return {
+        "safin.version": __version__,
+        "safin.input_name": "features",
+        "safin.input_order": ",".join(names),
+        "safin.inputs": json.dumps(
+            [
+                {"name": n, "unit": FEATURE_DOC[n][0], "meaning": FEATURE_DOC[n][1]}
+                for n in names
+            ]
+        ),
+        "safin.output_name": "actions",
+        "safin.outputs": json.dumps(
+            [
+                {
+                    "name": "a_x",
+                    "unit": "m/s^2",
+                    "meaning": "ego longitudinal "
+                    "acceleration command (NN_x), positive speeds up",
+                },
+                {
+                    "name": "a_y",
+                    "unit": "m/s^2",
+                    "meaning": "ego lateral acceleration "
+                    "command (NN_y), positive towards the target lane",
+                },
+            ]
+        ),
+        "safin.weights_sha256": json.dumps(
+            {
+                "nn_x": weights_sha256(planner.nn_x),
+                "nn_y": weights_sha256(planner.nn_y),
+            }
+        ),
+    }
+
+
 def build_model(planner: NNPlanner, doc: str = "") -> Any:
     """The ONNX ``ModelProto`` of a planner (see the module docstring).
 
@@ -99,6 +199,7 @@ def build_model(planner: NNPlanner, doc: str = "") -> Any:
         opset_imports=[helper.make_opsetid("", OPSET)],
     )
     model.ir_version = 8  # readable by onnxruntime >= 1.14
+    helper.set_model_props(model, model_metadata(planner))
     checker.check_model(model)
     return model
 

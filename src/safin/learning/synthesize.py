@@ -218,14 +218,13 @@ def synthesize_planner_data(
     save_manifest()
     bar: Any = None
     if progress:
-        from tqdm import tqdm
+        from safin.progress import progress_bar
 
-        bar = tqdm(
+        bar = progress_bar(
             total=cfg.n_shards,
             initial=cfg.n_shards - len(todo),
             desc="planner data",
             unit="shard",
-            dynamic_ncols=True,
         )
     t0 = time.perf_counter()
 

@@ -478,6 +478,7 @@ def _train_models(
     from tqdm import tqdm
 
     from safin import __version__
+    from safin.progress import progress_bar
 
     torch = _torch()
     torch.set_num_threads(cfg.threads)
@@ -541,7 +542,7 @@ def _train_models(
         ]
         for m, s in zip(models, stopped, strict=True):
             m.train(not s)
-        bar = tqdm(
+        bar = progress_bar(
             range(0, order.size, cfg.batch_size),
             desc=f"epoch {epoch + 1}/{cfg.epochs}",
             disable=not cfg.progress,

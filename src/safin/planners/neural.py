@@ -55,6 +55,8 @@ __all__ = [
     "PLANNER_FEATURES_AL",
     "PLANNER_X_FILE",
     "PLANNER_Y_FILE",
+    "WEIGHTS_ENV",
+    "WEIGHT_FILES",
     "AssessorNet",
     "NNPlanner",
     "assessor_features",
@@ -68,6 +70,8 @@ __all__ = [
     "shipped_assessor",
     "shipped_path",
     "shipped_planner",
+    "use_weights",
+    "weights_dirs",
 ]
 
 Float32: Any = npt.NDArray[np.float32]
@@ -426,10 +430,12 @@ def save_mlp(
     """
     from safetensors.numpy import save_file
 
+    from safin.io import current_umask
+
     path = Path(path)
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     save_file(mlp.tensors(), str(tmp), metadata=dict(metadata) if metadata else None)
-    os.chmod(tmp, 0o644)  # safetensors creates 0600 files; weights are meant to ship
+    os.chmod(tmp, 0o666 & ~current_umask())  # safetensors creates 0600 files
     os.replace(tmp, path)
 
 
@@ -465,18 +471,70 @@ def load_mlp(
     return mlp
 
 
-def shipped_path(filename: str) -> Path:
-    """Path of a file shipped in the ``safin.data`` package directory.
+WEIGHTS_ENV = "SAFIN_WEIGHTS"
+"""Environment variable: folders of retrained weights, searched before ``safin/data``."""
+
+WEIGHT_FILES = (
+    PLANNER_AL_X_FILE,
+    PLANNER_AL_Y_FILE,
+    PLANNER_X_FILE,
+    PLANNER_Y_FILE,
+    ASSESSOR_FILE,
+    ASSESSOR_WIDE_FILE,
+)
+"""The weight files safin looks up by name (what ``safin train`` writes)."""
+
+
+def weights_dirs() -> tuple[Path, ...]:
+    """The folders named by ``SAFIN_WEIGHTS`` (``os.pathsep``-separated), in order."""
+    raw = os.environ.get(WEIGHTS_ENV, "")
+    return tuple(Path(p) for p in raw.split(os.pathsep) if p.strip())
+
+
+def use_weights(dirs: str | Path | tuple[str | Path, ...]) -> tuple[Path, ...]:
+    """Search ``dirs`` for weight files before the shipped ones (sets ``SAFIN_WEIGHTS``).
+
+    Each of :data:`WEIGHT_FILES` is taken from the first folder that holds it, and
+    from ``safin/data`` otherwise, so a folder written by one ``safin train`` run
+    (e.g. only ``planner_al_x.*``) replaces just those networks. Worker processes
+    inherit the variable.
 
     Raises:
-        ValueError: The file is not shipped with this installation.
+        ValueError: A folder does not exist or holds none of :data:`WEIGHT_FILES`.
     """
+    items = (dirs,) if isinstance(dirs, str | Path) else dirs
+    paths: list[Path] = []
+    for item in items:
+        for part in str(item).split(","):
+            if not part.strip():
+                continue
+            d = Path(part.strip())
+            if not d.is_dir():
+                raise ValueError(f"--weights: {d} is not a directory")
+            if not any((d / f).is_file() for f in WEIGHT_FILES):
+                raise ValueError(
+                    f"--weights: {d} holds none of {', '.join(WEIGHT_FILES)}"
+                )
+            paths.append(d.resolve())
+    os.environ[WEIGHTS_ENV] = os.pathsep.join(str(p) for p in paths)
+    return tuple(paths)
+
+
+def shipped_path(filename: str) -> Path:
+    """Path of a weight file: from ``SAFIN_WEIGHTS`` if there, else ``safin/data``.
+
+    Raises:
+        ValueError: The file is in neither place.
+    """
+    for d in weights_dirs():
+        if (d / filename).is_file():
+            return d / filename
     ref = importlib.resources.files("safin").joinpath("data", filename)
     path = Path(str(ref))
     if not path.is_file():
         raise ValueError(
             f"{filename}: not shipped in safin/data (train with `safin train`, then "
-            "copy the .safetensors and .json files there)"
+            "pass its output folder with --weights DIR or SAFIN_WEIGHTS)"
         )
     return path
 

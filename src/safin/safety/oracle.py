@@ -109,6 +109,7 @@ def oracle_safe(
     n_t2: int = 25,
     extra_t2: Sequence[FloatB] = (),
     chunk: int = 128,
+    progress: Callable[[int], None] | None = None,
 ) -> OracleResult:
     """Brute-force safety of each state for both F modes (SPEC 9).
 
@@ -119,6 +120,7 @@ def oracle_safe(
         n_t2: Uniform t_2 grid size over [0, t_end].
         extra_t2: Further (B,) t_2 candidates [s]; nan entries are ignored.
         chunk: Rows per vectorized block (memory ~ chunk x t_end/dt_max x 8 B x 12).
+        progress: Called with the number of rows after each block.
 
     Returns:
         The :class:`OracleResult`.
@@ -130,6 +132,8 @@ def oracle_safe(
         extras = [np.asarray(e, dtype=np.float64)[sl] for e in extra_t2]
         ma, mc, ta, tc = _oracle_chunk(state.take(sl), phys, dt_max, n_t2, extras)
         out["ma"][sl], out["mc"][sl], out["ta"][sl], out["tc"][sl] = ma, mc, ta, tc
+        if progress is not None:
+            progress(sl.stop - sl.start)
     return OracleResult(
         safe_aggressive=out["ma"] >= 0.0,
         safe_cautious=out["mc"] >= 0.0,

@@ -199,6 +199,7 @@ def verify(
     n_t2: int = 25,
     near_fraction: float = 0.3,
     band: float = 0.05,
+    progress: bool = False,
 ) -> VerifyTable:
     """Soundness of the exact and paper-faithful analyses against brute force (SPEC 9).
 
@@ -214,6 +215,7 @@ def verify(
         n_t2: Oracle t_2 grid size.
         near_fraction: Fraction of near-boundary states (see :func:`sample_states`).
         band: Half-width of the near-boundary band [m].
+        progress: Show a progress bar over the oracle's states.
 
     Returns:
         The :class:`VerifyTable`.
@@ -237,7 +239,14 @@ def verify(
         results[("exact", "aggressive")].t2_best,
         results[("paper-faithful", "aggressive")].t2_best,
     ]
-    orc = oracle_safe(s, phys, dt_max=dt_max, n_t2=n_t2, extra_t2=extras)
+    from safin.progress import progress_bar
+
+    with progress_bar(
+        total=n, desc="brute-force oracle", unit="state", disable=not progress
+    ) as bar:
+        orc = oracle_safe(
+            s, phys, dt_max=dt_max, n_t2=n_t2, extra_t2=extras, progress=bar.update
+        )
     rows = []
     for analysis in ("exact", "paper-faithful"):
         for mode in MODES:
