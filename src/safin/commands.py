@@ -426,6 +426,7 @@ def _cmd_train(a: argparse.Namespace) -> int:
     data = Path(a.data)
     if not data.is_dir():
         raise UsageError(f"--data: {data} is not a directory")
+    tr._torch()  # a missing PyTorch is reported before any data are read
     base = tr.PLANNER_TRAIN if a.what == "planners" else tr.ASSESSOR_TRAIN
     changes: dict[str, Any] = {"progress": not a.quiet}
     for name in (

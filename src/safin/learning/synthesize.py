@@ -216,6 +216,8 @@ def synthesize_planner_data(
         if j not in shards or not _shard_path(out, j).exists()
     ]
     save_manifest()
+    n_jobs = cfg.jobs or os.cpu_count() or 1
+    pool = make_executor(backend, cfg.jobs, address) if todo else None  # before the bar
     bar: Any = None
     if progress:
         from safin.progress import progress_bar
@@ -243,8 +245,6 @@ def synthesize_planner_data(
         if on_shard is not None:
             on_shard(j)
 
-    n_jobs = cfg.jobs or os.cpu_count() or 1
-    pool = make_executor(backend, cfg.jobs, address) if todo else None
     try:
         if pool is None:
             for j in todo:
