@@ -8,10 +8,10 @@ with the same P and A for the whole batch; only the vectors q_b, l_b, u_b and th
 hinge slopes h_b differ. The rows of A come in three contiguous blocks, each with an
 elementwise row function g_i whose proximal map is closed-form:
 
-- ``hinge`` rows (the first ``m_hinge``): g_i(r) = I_[l_i, u_i](r) + h_i·max(r, 0), a
+- ``hinge`` rows (the first ``m_hinge``): g_i(r) = I_{[l_i, u_i]}(r) + h_i·max(r, 0), a
   hard box plus a one-sided linear cost (the epigraph of the fuel term max(a, 0)·c(v),
   SPEC 4 trap 1, folded into the proximal step);
-- ``box`` rows (the next ``m_box``): g_i(r) = I_[l_i, u_i](r), hard bounds;
+- ``box`` rows (the next ``m_box``): g_i(r) = I_{[l_i, u_i]}(r), hard bounds;
 - ``soft`` rows (the last ``m_soft``): g_i(r) = w1_i·d + ½·w2_i·d², d = dist(r, [l_i, u_i]),
   the exact (L1) plus quadratic penalty of a slack variable, without the variable.
 

@@ -124,7 +124,7 @@ class EvasionResult:
             gap (the best one for the F gap too) where one exists, else 0 (brake at
             once); 0 where ``t_yf == 0``.
         margin: Smallest gap minus p_m along the evasion with ``t2_best`` over
-            [t_in, t_yf] [m]: >= 0.999 tol where safe (the L gap of an L-limited
+            [t_in, t_yf], in m: >= 0.999 tol where safe (the L gap of an L-limited
             evasion is tol, as t_2 aims it at p_m + tol), smaller where unsafe
             (negative unless the state misses only by the tolerance); +inf where
             ``t_yf == 0``. It is min(margin_leader, margin_follower). For how far
