@@ -189,3 +189,32 @@ def test_sigterm_stops_a_run_like_ctrl_c(tmp_path: Path) -> None:
     assert err.strip().splitlines() == [
         "safin: terminated (completed work is kept; rerun to resume)"
     ]
+
+
+def test_sigterm_stops_a_hanging_ray_connection(tmp_path: Path) -> None:
+    """An address that accepts TCP but never answers as Ray: SIGTERM ends the wait."""
+    pytest.importorskip("ray")
+    env = dict(
+        os.environ,
+        PYTHONPATH=str(REPO / "src"),
+        OMP_NUM_THREADS="1",
+        SAFIN_RAY_TIMEOUT="60",
+    )
+    args = ["reproduce", "table1", "--n", "4", "--backend", "ray", "--quiet"]
+    t0 = time.monotonic()
+    p = subprocess.Popen(
+        [sys.executable, "-m", "safin", *args, "--address", "10.255.255.1:6379"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+    )
+    time.sleep(4)
+    p.terminate()
+    _, err = p.communicate(timeout=30)
+    # Where the address is unreachable at once the command has already given up
+    # (exit 2); otherwise SIGTERM stops the wait (143). Either way: one line, fast.
+    assert p.returncode in (2, 143), err
+    assert len(err.strip().splitlines()) == 1, err
+    assert time.monotonic() - t0 < 30

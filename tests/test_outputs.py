@@ -161,6 +161,27 @@ def test_directory_outputs_refuse_then_force(
     assert len(list(out.iterdir())) > 1
 
 
+def test_cosim_refuses_an_earlier_result(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("traci")
+    (tmp_path / "old.json").write_text("{}")
+    assert main(["cosim", "sumo", "--n", "1", "--out", str(tmp_path)]) == 2
+    assert "not empty" in _one_line(capsys.readouterr().err)
+
+
+def test_figures_show_progress(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from safin.experiments.figures import reproduce_figures
+
+    reproduce_figures(tmp_path / "f", gif=False, progress=True)
+    err = capsys.readouterr().err
+    assert "figures" in err and "4/4" in err
+    reproduce_figures(tmp_path / "g", gif=False, progress=False)
+    assert capsys.readouterr().err == ""
+
+
 def test_reproduce_all_checks_every_part_before_running(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
