@@ -326,6 +326,12 @@ def test_check_parquet_bad_input_names_row_and_column(
     )
     assert "cannot read Parquet" in _one_line(capsys.readouterr().err)
     assert not out.exists()
+    st = tmp_path / "s.csv"
+    st.write_text(STATES)
+    js = tmp_path / "o.json"
+    assert main(["check", str(st), "--mode", "cautious", "--out", str(js)]) == 2
+    assert ".jsonl" in _one_line(capsys.readouterr().err)
+    assert not js.exists()
 
 
 # ------------------------------------------------------------------ confidence bounds

@@ -154,9 +154,18 @@ def output_format(path: Path) -> str:
     """``csv``, ``parquet`` or ``jsonl``, from the extension of ``path``.
 
     ``.parquet``/``.pq`` is Parquet, ``.jsonl``/``.ndjson`` JSON lines, anything
-    else CSV.
+    else CSV, except ``.json``, which is refused (one JSON document is not a
+    format of ``check``: use ``.jsonl``).
+
+    Raises:
+        ValueError: ``path`` ends in ``.json``.
     """
     suffix = path.suffix.lower()
+    if suffix == ".json":
+        raise ValueError(
+            f"--out: {path}: .json is not an output format of check "
+            "(use .csv, .parquet or .jsonl for JSON lines)"
+        )
     if suffix in PARQUET_SUFFIXES:
         return "parquet"
     if suffix in (".jsonl", ".ndjson"):
@@ -232,6 +241,7 @@ def check_file(
     if mode not in ("aggressive", "cautious"):
         raise ValueError(f"--mode: expected aggressive or cautious, got {mode!r}")
     phys = parse_params(params)
+    output_format(out)  # a bad extension is reported before any work
     columns, m = read_states(states)
     res = check_states(m, mode, phys)
     write_verdicts(out, columns, res)
