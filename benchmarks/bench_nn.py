@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/bench_nn.py [--n 200000] [--repeat 7] [--threads 2]
 
-Uses the shipped weights where present and random weights of the SPEC shapes
+Uses the shipped weights where present and random weights of the shapes of docs/method.md §3
 otherwise (speed does not depend on the values). Prints observations per second for
 (a) the full path from an Observation (feature extraction, float64 -> float32, three
 networks, float64 outputs) and (b) the networks alone on prepared float32 features.

@@ -1,4 +1,4 @@
-"""Benchmarks of the safety layer (SPEC 5, 6): throughput at scale and single-state latency.
+"""Benchmarks of the safety layer (docs/method.md §5, 6): throughput at scale and single-state latency.
 
 Run: ``python benchmarks/bench_safety.py [--n 200000] [--steps 100] [--chunk 200000]``.
 

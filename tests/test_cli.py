@@ -1,4 +1,4 @@
-"""The CLI in-process: simulate (SPEC 11.2) and bad input (exit 2, one line, nothing written)."""
+"""The CLI in-process: simulate (docs/formats.md §2) and bad input (exit 2, one line, nothing written)."""
 
 from __future__ import annotations
 

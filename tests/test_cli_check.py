@@ -1,4 +1,4 @@
-"""`safin check` and `safin verify` in-process (SPEC 11.2)."""
+"""`safin check` and `safin verify` in-process (docs/formats.md §2)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The ``safin`` command line: one entry point, thin handlers over library functions.
 
 Exit status: 0 on success, 2 on bad input with a one-line message naming what is wrong
-(SPEC 11.2), 1 on an unexpected internal error.
+(docs/formats.md §2), 1 on an unexpected internal error.
 """
 
 from __future__ import annotations

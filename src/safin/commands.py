@@ -99,7 +99,9 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 
 def _add_simulate(sub: Any) -> None:
     p = sub.add_parser("simulate", help="run one scenario file (or a JSON-lines batch)")
-    p.add_argument("scenario", nargs="?", help="scenario JSON file (SPEC 11.1)")
+    p.add_argument(
+        "scenario", nargs="?", help="scenario JSON file (docs/formats.md §1)"
+    )
     p.add_argument(
         "--batch", metavar="SCENARIOS.jsonl", help="one scenario object a line"
     )
@@ -386,7 +388,7 @@ def _add_synthesize(sub: Any) -> None:
         "--dp-range",
         type=_range,
         default=None,
-        help="assessor-data: LO,HI of the gaps [m] (default SPEC 3.2's 5,40; the "
+        help="assessor-data: LO,HI of the gaps [m] (default 5,40, the range of docs/method.md §3.2; the "
         "shipped wide-range assessor: 0,120)",
     )
     p.add_argument(
@@ -472,7 +474,7 @@ def _add_train(sub: Any) -> None:
         "--hidden",
         type=_int_list,
         default=None,
-        help="hidden layer widths, e.g. 32,32 (default: SPEC 3's 64,64,64 / 64,64)",
+        help="hidden layer widths, e.g. 32,32 (default: 64,64,64 / 64,64, docs/method.md §3)",
     )
     p.add_argument("--epochs", type=_positive_int, default=None)
     p.add_argument("--batch-size", type=_positive_int, default=None)

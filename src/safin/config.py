@@ -1,7 +1,7 @@
 """Typed, frozen configuration for safin.
 
-Every physical constant of SPEC section 1 lives in :class:`Physics` under the symbol
-name the SPEC uses, so that a scenario file's ``params`` block (SPEC 11.1) and
+Every physical constant of docs/method.md §1 lives in :class:`Physics` under the symbol
+name docs/method.md §1 uses, so that a scenario file's ``params`` block (docs/formats.md §1) and
 ``safin check --params`` can override any of them by name.
 """
 
@@ -22,7 +22,7 @@ __all__ = [
 
 @dataclass(frozen=True, slots=True)
 class Physics:
-    """Physical constants of the lane-change scenario (SPEC section 1).
+    """Physical constants of the lane-change scenario (docs/method.md §1).
 
     Attributes:
         w_l: Lane width, also the centre of the target lane [m].
@@ -35,9 +35,9 @@ class Physics:
         a_x_f_d: Deceleration a cautious F is assumed to reach at least [m/s^2].
         a_y_plan: Lateral acceleration limit of planned motion (MPC, hesitate) [m/s^2].
         a_y_evasion: Lateral acceleration limit of the evasion manoeuvre, the
-            a_{y,m} of the safe-evasion equations (SPEC 5) [m/s^2].
+            a_{y,m} of the safe-evasion equations (docs/method.md §5) [m/s^2].
         a_th: Threshold of the aggressiveness rule (paper Eq. 'behavior') [m/s^2].
-        tol: Safety tolerance: gaps must be at least p_m + tol (SPEC 5.2) [m].
+        tol: Safety tolerance: gaps must be at least p_m + tol (docs/method.md §5.2) [m].
     """
 
     w_l: float = 3.5  # [m]
@@ -86,7 +86,7 @@ class Physics:
 
     @property
     def y_border(self) -> float:
-        """The lane border, w_l / 2 [m]; success means ending at or above it (SPEC 7)."""
+        """The lane border, w_l / 2 [m]; success means ending at or above it (docs/method.md §7)."""
         return self.w_l / 2.0
 
     def to_dict(self) -> dict[str, float]:
@@ -101,7 +101,7 @@ def physics_from_overrides(
 
     Args:
         overrides: Mapping from constant name (a :class:`Physics` field) to value.
-        base: Starting constants; the SPEC defaults when None.
+        base: Starting constants; the defaults (docs/method.md §1) when None.
 
     Raises:
         ValueError: On an unknown name or an invalid value; the message names it.
@@ -120,7 +120,7 @@ def physics_from_overrides(
 
 @dataclass(frozen=True, slots=True)
 class IDMConfig:
-    """Fixed parts of the Intelligent Driver Model of SPEC 2.3.
+    """Fixed parts of the Intelligent Driver Model of docs/method.md §2.3.
 
     The per-vehicle parameters h_s and t_g are data (arrays), not configuration.
 
@@ -129,10 +129,10 @@ class IDMConfig:
         b: Comfortable deceleration b of IDM [m/s^2] (paper: a_{x,d}).
         delta: Free-road exponent δ [-].
         min_gap: Floor on the bumper gap s [m].
-        min_v_m: Floor on the desired speed v_m [m/s]. SPEC 2.3 floors it at 0.1 m/s;
-            with the paper's v_m = v_lead that makes an F behind a stopped vehicle
+        min_v_m: Floor on the desired speed v_m [m/s]. a floor of 0.1 m/s (the first reading of
+            the paper) with its v_m = v_lead that makes an F behind a stopped vehicle
             chatter between −6 and +3.8 m/s² and creep to a stop 27 m short of it
-            (SPEC 10.6). A floor of 1 m/s removes the chatter and stops F at h_s
+            (docs/method.md §10.6). A floor of 1 m/s removes the chatter and stops F at h_s
             (tests/sim/test_idm.py); it changes nothing while the leader moves
             faster than 1 m/s.
         a_min: Lower clip of the IDM output [m/s^2].

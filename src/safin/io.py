@@ -1,4 +1,4 @@
-"""Files safin writes: atomic writes, result objects (SPEC 11.2) and run metadata."""
+"""Files safin writes: atomic writes, result objects (docs/formats.md §2) and run metadata."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 DECISION_NAMES = ("proceed", "hesitate", "abort")
-"""Names of the supervisor's decision codes 0, 1, 2 (SPEC 6)."""
+"""Names of the supervisor's decision codes 0, 1, 2 (docs/method.md §6)."""
 MODE_NAMES = {0: "cautious", 1: "aggressive"}
 _UMASK_LOCK = threading.Lock()
 
@@ -136,7 +136,7 @@ def _fnum(v: float) -> float | None:
 def result_to_dict(
     res: RolloutResult, i: int, planner: str, name: str
 ) -> dict[str, Any]:
-    """Scenario ``i`` of a recorded rollout as a SPEC 11.2 RESULT object.
+    """Scenario ``i`` of a recorded rollout as a docs/formats.md §2 RESULT object.
 
     Time series are aligned with ``t`` (T+1 values). Actions (``ax``, ``ay``,
     ``decision``, ``mode``) apply from t_k to t_{k+1}, so their last value, and every

@@ -43,7 +43,7 @@ class EgoCommand:
 
     Phase k of the longitudinal command holds ``ax[:, k]`` from ``tx[:, k-1]`` (0 for
     k = 0) to ``tx[:, k]``; likewise laterally. The last end time must be the step dt.
-    This is how an evasion that switches acceleration inside a step (SPEC 2.1, 6.4) is
+    This is how an evasion that switches acceleration inside a step (docs/method.md §2.1, 6.4) is
     applied without the zero-order-hold error.
 
     Attributes:

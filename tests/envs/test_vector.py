@@ -125,7 +125,7 @@ def test_seeding_reproducible():
 
 def test_shield_prevents_collisions_of_a_reckless_agent():
     """A constant full lateral push collides often; under SafIn (F treated as
-    aggressive, the sampled F respect its worst case) never (SPEC 6)."""
+    aggressive, the sampled F respect its worst case) never (docs/method.md §6)."""
     b = 64
 
     def collisions(shield):

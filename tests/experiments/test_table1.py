@@ -41,11 +41,11 @@ def test_columns_and_values(tmp_path: Path) -> None:
     fb = [r for r in rows if r["method"] == "feedback"]
     lk = [r for r in rows if r["method"] == "lane-keep"]
     assert all(r["n"] == 2500 for r in rows)
-    # MPC-free baselines: success + collision = 1 (SPEC 7), lane keeping never collides.
+    # MPC-free baselines: success + collision = 1 (docs/method.md §7), lane keeping never collides.
     for r in fb:
         assert r["success_rate"] + r["collision_rate"] == pytest.approx(1.0)
     assert all(r["collision_rate"] == 0 and r["success_rate"] == 0 for r in lk)
-    # The harder class collides more (SPEC 8.1 calibration).
+    # The harder class collides more (docs/method.md §8.1 calibration).
     assert fb[1]["collision_rate"] > fb[0]["collision_rate"]
     md = (tmp_path / "table1.md").read_text()
     assert "| 1 |" in md and "(1.90)" not in md  # no paper cell for these methods

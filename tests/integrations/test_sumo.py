@@ -248,7 +248,7 @@ def test_empty_target_lane_gives_the_paper_crossing_time(sim) -> None:  # type: 
     lay = _layout_with([("o00", ORIGINAL_LANE, 250.0, 28.0)])
     rec = sim.run_episode(FeedbackLaneChange(PHYS), 0, layout=lay, record=True)
     assert not rec["collided"] and rec["success"]
-    # Bang-bang at a_y_plan = 1 crosses y = 1.75 at 1.9 s on the 0.1 s grid (SPEC 1).
+    # Bang-bang at a_y_plan = 1 crosses y = 1.75 at 1.9 s on the 0.1 s grid (docs/method.md §1).
     assert rec["lane_change_time"] == pytest.approx(1.9)
     assert rec["virtual_leader_steps"] == SHORT.n_steps + 1
     assert rec["max_track_y"] < 1e-6

@@ -1,4 +1,4 @@
-"""The assessor's IDM dataset (SPEC 3.2)."""
+"""The assessor's IDM dataset (docs/method.md §3.2)."""
 
 from __future__ import annotations
 

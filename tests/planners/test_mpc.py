@@ -1,4 +1,4 @@
-"""Closed-loop and constraint tests of the MPC lane-change planner (SPEC 4)."""
+"""Closed-loop and constraint tests of the MPC lane-change planner (docs/method.md §4)."""
 
 from __future__ import annotations
 

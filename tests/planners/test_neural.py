@@ -204,7 +204,7 @@ def test_nn_planner_uses_features_and_does_not_clip(rng, tmp_path):
     assert ax.shape == (b,) and ax.dtype == np.float64
     np.testing.assert_allclose(ax, 100 + 2 * (state.xl - state.x), rtol=1e-5)
     np.testing.assert_allclose(ay, -state.y, atol=1e-5)
-    assert ax.max() > 4.0  # not clipped (SPEC 2.1)
+    assert ax.max() > 4.0  # not clipped (docs/method.md §2.1)
     with pytest.raises(ValueError, match="expected 7 -> 1"):
         NNPlanner(random_mlp(rng, (5, 8, 2)), lin)
 

@@ -1,4 +1,4 @@
-"""The aggressiveness assessment (paper Eq. 'behavior', SPEC 3.2)."""
+"""The aggressiveness assessment (paper Eq. 'behavior', docs/method.md §3.2)."""
 
 from __future__ import annotations
 

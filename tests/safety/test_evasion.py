@@ -1,4 +1,4 @@
-"""The safe-evasion analysis (SPEC 5): closed forms, equivalences, physical cases."""
+"""The safe-evasion analysis (docs/method.md §5): closed forms, equivalences, physical cases."""
 
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ VARIANTS = {
 }
 
 
-# ---------------------------------------------------------------- lateral (SPEC 5.1)
+# ---------------------------------------------------------------- lateral (docs/method.md §5.1)
 
 
 def _lateral_profile(
@@ -141,7 +141,7 @@ def test_lateral_times_match_scalar_reference(rng: np.random.Generator) -> None:
     np.testing.assert_allclose(t_in, ref[:, 2], atol=1e-9)
 
 
-# --------------------------------------------------------- worst cases (SPEC 5.2)
+# --------------------------------------------------------- worst cases (docs/method.md §5.2)
 
 
 def test_worst_case_positions() -> None:
@@ -157,7 +157,7 @@ def test_worst_case_positions() -> None:
     assert p[0] == pytest.approx(10 + 2 + 14**2 / 12)
 
 
-# --------------------------------------------------- exact reductions (SPEC 5.3-5.6)
+# --------------------------------------------------- exact reductions (docs/method.md §5.3-5.6)
 
 
 def _dense_min(f, t_lo: np.ndarray, t_hi: np.ndarray, n: int = 4001) -> np.ndarray:

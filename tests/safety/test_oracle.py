@@ -1,4 +1,4 @@
-"""Soundness against brute force (SPEC 9): the exact analysis never says safe wrongly."""
+"""Soundness against brute force (docs/method.md §9): the exact analysis never says safe wrongly."""
 
 from __future__ import annotations
 
@@ -72,7 +72,7 @@ def _check(n: int, seed: int, phys: Physics) -> None:
         assert exact.false_safe == 0, format_table(table)
         # Conservative only by brute-force grid artefacts.
         assert exact.false_unsafe <= max(2, n // 2000), format_table(table)
-    # SPEC 9: the naive cautious analogue of Eq. 4 is unsound, by metres.
+    # docs/method.md §9: the naive cautious analogue of Eq. 4 is unsound, by metres.
     paper = table.row("paper-faithful", "cautious")
     assert paper.false_safe > 0
     assert paper.worst_violation < -1.0
@@ -80,12 +80,12 @@ def _check(n: int, seed: int, phys: Physics) -> None:
 
 
 def test_zero_false_safe_20k_per_mode() -> None:
-    """20,000 random states, each judged for both modes (SPEC 9), a_y_evasion = 2."""
+    """20,000 random states, each judged for both modes (docs/method.md §9), a_y_evasion = 2."""
     _check(20_000, seed=2023, phys=PHYS)
 
 
 def test_zero_false_safe_quick_a_y_1() -> None:
-    """The a_y = 1 reading of SPEC 9 (longer evasions), 2,000 states."""
+    """The a_y = 1 reading of docs/method.md §9 (longer evasions), 2,000 states."""
     _check(2_000, seed=7, phys=dataclasses.replace(PHYS, a_y_evasion=1.0))
 
 

@@ -1,4 +1,4 @@
-"""The proceed / hesitate / abort supervisor (SPEC 6), alone and in closed loop."""
+"""The proceed / hesitate / abort supervisor (docs/method.md §6), alone and in closed loop."""
 
 from __future__ import annotations
 
@@ -253,7 +253,7 @@ def test_closed_loop_never_violates_under_arbitrary_traffic(
 ) -> None:
     """Random planner + supervisor(AlwaysAggressive); L and F drive arbitrary
     piecewise-constant accelerations in [−6, 4]: no occupancy violation, no collision,
-    and every visited state keeps a safe evasion (the induction of SPEC 6)."""
+    and every visited state keeps a safe evasion (the induction of docs/method.md §6)."""
     rng = np.random.default_rng(11)
     n = 1500
     phys = Physics(a_y_evasion=a_y_evasion)
@@ -295,7 +295,7 @@ def test_closed_loop_never_violates_under_arbitrary_traffic(
 
 
 def test_ax_search_keeps_safety_and_raises_success() -> None:
-    """The a_x search (an extension of SPEC 6) changes lanes more often, still safely."""
+    """The a_x search (an extension of docs/method.md §6) changes lanes more often, still safely."""
     from safin.planners.basic import FeedbackLaneChange
 
     cfg = SimConfig()
@@ -321,7 +321,7 @@ def test_ax_search_keeps_safety_and_raises_success() -> None:
 
 
 def test_closed_loop_on_the_paper_classes_with_idm_followers() -> None:
-    """SPEC 8.1 scenarios (IDM F, constant L): treating F as aggressive is the
+    """docs/method.md §8.1 scenarios (IDM F, constant L): treating F as aggressive is the
     unconditional guarantee."""
     from safin.planners.basic import FeedbackLaneChange
 
@@ -422,7 +422,7 @@ def test_no_occupancy_violation_even_between_the_steps(cautious: bool) -> None:
 
 
 def test_checking_only_the_next_instant_is_not_enough() -> None:
-    """Without the in-step check (SPEC 6 as written) the same runs violate p_m between
+    """Without the in-step check (the paper's check, docs/method.md §10.4) the same runs violate p_m between
     the 0.1 s instants (by up to ~0.8 m): the reason ``within_step`` is on."""
     assert _substep_violations(1000, seed=5, within_step=False, cautious=True) > 0
 

@@ -1,4 +1,4 @@
-"""Exact integration (SPEC 2.1)."""
+"""Exact integration (docs/method.md §2.1)."""
 
 from __future__ import annotations
 

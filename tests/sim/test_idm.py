@@ -1,4 +1,4 @@
-"""Physical-scenario and equivalence tests of the IDM (SPEC 2.3)."""
+"""Physical-scenario and equivalence tests of the IDM (docs/method.md §2.3)."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def test_free_road_is_free() -> None:
 
 
 def test_paper_v_m_brakes_at_equal_speed() -> None:
-    """With v_m = v_lead (SPEC 2.3 note) F brakes a little even when matching its leader."""
+    """With v_m = v_lead (docs/method.md §2.3 note) F brakes a little even when matching its leader."""
     a = idm_accel(
         np.array([1e6]),
         np.array([30.0]),

@@ -1,4 +1,4 @@
-"""The batched rollout against the scalar reference, and its metrics (SPEC 2, 7)."""
+"""The batched rollout against the scalar reference, and its metrics (docs/method.md §2, 7)."""
 
 from __future__ import annotations
 
@@ -81,7 +81,7 @@ def test_batched_equals_scalar_reference(cls: int) -> None:
 def test_aggressive_idm_behind_constant_leader_matches_spec() -> None:
     """Issue 2 'done when': an aggressive IDM F behind a braking L, to within centimetres.
 
-    The reference integrates SPEC 2.3's IDM with 100 substeps per 0.1 s step of ZOH
+    The reference integrates the IDM of docs/method.md §2.3 with 100 substeps per 0.1 s step of ZOH
     (the same model), and L in closed form.
     """
     cfg = SimConfig()
@@ -133,7 +133,7 @@ def test_collision_freezes_and_is_timed() -> None:
 
 
 def test_lane_change_time_is_grid_crossing() -> None:
-    """Bang-bang at a_y = 1 crosses y = 1.75 at t = 1.9 s on the 0.1 s grid (SPEC 1)."""
+    """Bang-bang at a_y = 1 crosses y = 1.75 at t = 1.9 s on the 0.1 s grid (docs/method.md §1)."""
     sc = _one(
         dict(x=0.0, y=0.0, vx=30.0, vy=0.0, xl=200.0, vxl=30.0, xf=-200.0, vxf=30.0),
         Behavior.constant([0.0]),
@@ -195,7 +195,7 @@ def test_sampler_is_reproducible_and_chunk_independent() -> None:
     np.testing.assert_array_equal(a.follower.mode[20_000:], b.follower.mode)
     c = sample_class(2, 100, seed=12)
     assert not np.array_equal(a.state0.xl[:100], c.state0.xl)
-    # Ranges of SPEC 8.1.
+    # Ranges of docs/method.md §8.1.
     s = a.state0
     assert s.xl.min() >= 7 and s.xl.max() <= 37
     assert (-s.xf).min() >= 7 and (-s.xf).max() <= 37

@@ -1,4 +1,4 @@
-"""Scenario files (SPEC 11.1): round trip and strict validation."""
+"""Scenario files (docs/formats.md §1): round trip and strict validation."""
 
 from __future__ import annotations
 

@@ -1,17 +1,17 @@
 """The batched lane-change task behind the gymnasium environments (no gymnasium here).
 
-:class:`LaneChangeCore` holds B independent episodes of the SPEC 2 simulation and
+:class:`LaneChangeCore` holds B independent episodes of the docs/method.md §2 simulation and
 advances them together through :func:`safin.sim.rollout.advance`; the single
 environment (:mod:`safin.envs.lane_change`) is the same core with B = 1, the vector
 environment (:mod:`safin.envs.vector`) the core with B = ``num_envs``.
 
 Task (documented choices):
 
-* Observation: the SPEC 3.1 planner inputs :meth:`Observation.features`
+* Observation: the docs/method.md §3.1 planner inputs :meth:`Observation.features`
   (p_y, v_x, v_y, Δp_l, v_{x,l}, Δp_f, v_{x,f}), float32, shape (7,) per episode.
 * Action: (a_x, a_y) [m/s^2] in [−a_x_d, a_x_a] × [−a_y_evasion, a_y_evasion] (clipped
-  to it). a_y_evasion is the largest lateral acceleration the SPEC admits (the
-  evasion's, SPEC 1), so the shield's abort manoeuvre is itself a valid action;
+  to it). a_y_evasion is the largest lateral acceleration the model admits (the
+  evasion's, docs/method.md §1), so the shield's abort manoeuvre is itself a valid action;
   staying under the comfort limit a_y_plan is left to the comfort term. With
   ``normalize_actions`` the agent acts in [−1, 1]^2, mapped affinely onto that box.
 * Reward per step (:func:`lane_change_reward`): potential-based progress
@@ -19,13 +19,13 @@ Task (documented choices):
   the lane change done; + ``success_bonus`` on success; − ``collision_penalty`` on a
   collision or leaving the road; − ``comfort`` · ((a_x / a_x_d)^2 + (a_y / a_y_plan)^2)
   on the applied accelerations; − ``intervention`` when the shield overrode the agent.
-* Termination: collision (SPEC 7 rectangle overlap with L or F), success (the ego
+* Termination: collision (docs/method.md §7 rectangle overlap with L or F), success (the ego
   entirely in the target lane: p_y ≥ w_l − y_s, i.e. p_y − w_v/2 ≥ w_l/2), or leaving
   the road (p_y < −w_l/2 or p_y > 3 w_l/2). Truncation: the SimConfig horizon
   (100 steps of 0.1 s by default).
-* Scenarios: drawn from the paper's classes (SPEC 8.1, :func:`sample_class`) in the
+* Scenarios: drawn from the paper's classes (docs/method.md §8.1, :func:`sample_class`) in the
   order of a stream fixed by the environment's seed, or cycled from a fixed
-  :class:`ScenarioBatch` / scenario file (SPEC 11.1).
+  :class:`ScenarioBatch` / scenario file (docs/formats.md §1).
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ class ScenarioSource:
 
     Args:
         cfg: Simulation config (sampled mode; a fixed batch brings its own).
-        classes: Classes to sample (SPEC 8.1), uniformly.
+        classes: Classes to sample (docs/method.md §8.1), uniformly.
         scenarios: A fixed batch or file; episodes cycle through its rows.
     """
 
@@ -371,7 +371,7 @@ class LaneChangeCore:
         return TrafficState.from_matrix(m)
 
     def observe(self) -> np.ndarray:
-        """(B, 7) float32 features of the current states (SPEC 3.1)."""
+        """(B, 7) float32 features of the current states (docs/method.md §3.1)."""
         s = self._state()
         return np.stack(
             [s.y, s.vx, s.vy, s.xl - s.x, s.vxl, s.x - s.xf, s.vxf], axis=1
@@ -461,7 +461,7 @@ class LaneChangeCore:
             info["mode"] = np.asarray(plan.info["mode"], dtype=np.int8)
             out = plan
             if self._time_dep and not np.all(t == t[0]):
-                out = (plan.ax, plan.ay)  # step means (SPEC 2.1 tolerance)
+                out = (plan.ax, plan.ay)  # step means (docs/method.md §2.1 tolerance)
         t_next: FloatB = t + dt
         new, ax, ay = self._advance(out, al, af, t_next)
         hit_l, hit_f = overlap(new, phys)

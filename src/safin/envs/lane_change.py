@@ -77,8 +77,8 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Args:
         cfg: Simulation config (dt, horizon, physics) of sampled scenarios.
-        classes: Experimental classes (SPEC 8.1) to draw scenarios from, uniformly.
-        scenarios: A fixed :class:`ScenarioBatch`, a scenario file (SPEC 11.1) or a
+        classes: Experimental classes (docs/method.md §8.1) to draw scenarios from, uniformly.
+        scenarios: A fixed :class:`ScenarioBatch`, a scenario file (docs/formats.md §1) or a
             ``.jsonl`` file of them, cycled through in order (``reset(options=
             {"scenario_index": i})`` picks one) instead of sampling.
         reward: Reward weights.

@@ -1,4 +1,4 @@
-"""The SafIn supervisor as a shield over an agent's actions (SPEC 6).
+"""The SafIn supervisor as a shield over an agent's actions (docs/method.md §6).
 
 An RL agent is not a :class:`~safin.types.Planner`: it produces its action outside
 the simulator's loop. :class:`AgentAction` turns a given action into a planner (it

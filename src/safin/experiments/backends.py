@@ -2,7 +2,7 @@
 
 Both backends are :class:`concurrent.futures.Executor` s, so an experiment submits
 chunk functions and waits on futures the same way whichever runs them. Chunks are
-pure functions of their arguments (the scenarios come from the seed, SPEC 8.1), so
+pure functions of their arguments (the scenarios come from the seed, docs/method.md §8.1), so
 the results are identical across backends, and a retried chunk gives the same bytes.
 """
 

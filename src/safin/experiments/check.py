@@ -1,4 +1,4 @@
-"""`safin check`: safe-evasion verdicts for logged states (SPEC 11.2)."""
+"""`safin check`: safe-evasion verdicts for logged states (docs/formats.md §2)."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ VERDICT_NUMBERS = ("t_yf", "t2", "margin")
 
 
 def parse_params(text: str | None) -> Physics:
-    """Physics from a ``--params`` JSON object (names as in SPEC 1)."""
+    """Physics from a ``--params`` JSON object (names as in docs/method.md §1)."""
     if text is None:
         return Physics()
     try:

@@ -4,8 +4,8 @@ Every planner runs the same episodes (episode i has seed ``seed + i``: the same 
 layout, the same SUMO driver types and the same SUMO random stream), on the road and
 traffic of :mod:`safin.integrations.sumo`. The table reports SUMO's own collision
 count, success (no collision and the ego's centre in the target lane at the end,
-p_y >= w_l / 2; SPEC 7) and the lane-changing time (last upward crossing of
-p_y = w_l / 2, successful runs; SPEC 7).
+p_y >= w_l / 2; docs/method.md §7) and the lane-changing time (last upward crossing of
+p_y = w_l / 2, successful runs; docs/method.md §7).
 
 Command line (wired by :mod:`safin.commands`)::
 
@@ -60,8 +60,8 @@ RECORD_FIELDS: dict[str, str] = {
     "lane_change_time": "last upward crossing of w_l / 2 [s]; null unless success",
     "final_y": "ego lateral position at the end (at the collision if any) [m]",
     "steps": "planner steps run",
-    "overlap_lf": "SPEC 7 rectangle overlap with the extracted L or F (safin geometry)",
-    "occupancy_violation": "SPEC 7 stricter criterion: p_y > y_s and |dp| < p_m",
+    "overlap_lf": "docs/method.md §7 rectangle overlap with the extracted L or F (safin geometry)",
+    "occupancy_violation": "docs/method.md §7 stricter criterion: p_y > y_s and |dp| < p_m",
     "min_gap_leader": "min p_xl - p_x while p_y > w_l - w_v [m]",
     "min_gap_follower": "min p_x - p_xf while p_y > w_l - w_v [m]",
     "min_af_in_target": "min acceleration of F while p_y > w_l - w_v [m/s^2]",
@@ -88,7 +88,7 @@ SUMMARY_COLUMNS: tuple[tuple[str, str], ...] = (
     ("success_pct", "success %"),
     ("lane_change_time", "lane-change time [s]"),
     ("final_y", "final y [m]"),
-    ("overlap_pct", "overlap % (SPEC 7)"),
+    ("overlap_pct", "overlap % (docs/method.md §7)"),
     ("occupancy_pct", "occupancy %"),
     ("decisions", "proceed / hesitate / abort %"),
     ("wall_per_episode", "wall s / episode"),

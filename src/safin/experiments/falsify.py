@@ -13,11 +13,11 @@ minimizing a continuous *safety margin*: over all steps, the smaller of
 
     geometric:  max(|p_o − p_x| − l_v, |p_y − w_l| − w_v),  o ∈ {L, F}     (< 0: collision)
     occupancy:  max(|p_o − p_x| − p_m, y_s − p_y)                           (< 0: the
-                stricter violation that the safe-evasion analysis rules out, SPEC 7)
+                stricter violation that the safe-evasion analysis rules out, docs/method.md §7)
 
 Each generation is one vectorized rollout of the whole population. When a run of
 CMA-ES stalls it restarts (IPOP: population doubled) until the simulation budget is
-spent. The worst scenarios found are written as SPEC 11.1 scenario files that
+spent. The worst scenarios found are written as docs/formats.md §1 scenario files that
 ``safin simulate`` replays to the same outcome.
 """
 
@@ -61,7 +61,7 @@ class FalsifyConfig:
         objective: ``geometric`` (collisions) or ``occupancy`` (the guarantee).
         top_k: Worst scenarios written as files.
         seed: Seed of the optimizer.
-        a_y_evasion: Lateral limit of the evasion (SPEC 1) [m/s^2].
+        a_y_evasion: Lateral limit of the evasion (docs/method.md §1) [m/s^2].
     """
 
     planner: str = "safin"

@@ -1,6 +1,6 @@
-"""The paper's illustrative example (Figs. 3-4, SPEC 8.3), its animation, and histograms.
+"""The paper's illustrative example (Figs. 3-4, docs/method.md §8.3), its animation, and histograms.
 
-Scenario (SPEC 8.3): all vehicles at 30 m/s, L 10 m ahead of E and F 10 m behind (an L-F
+Scenario (docs/method.md §8.3): all vehicles at 30 m/s, L 10 m ahead of E and F 10 m behind (an L-F
 gap of 20 m), L at constant speed. F is scripted: a = 0 until t = 2 s, then it
 accelerates at +4 m/s² to close the gap and settles about 17 m behind L at L's speed.
 The paper's wording ("until p_l − p_f ≤ 17 m, then keeps that distance") is not
@@ -31,7 +31,7 @@ DECISION_COLORS = ("tab:green", "tab:orange", "tab:red")
 
 
 def example_scenario(phys: Physics | None = None) -> ScenarioBatch:
-    """The illustrative example of SPEC 8.3 as a one-row batch."""
+    """The illustrative example of docs/method.md §8.3 as a one-row batch."""
     cfg = SimConfig(physics=phys or Physics())
     state = TrafficState.from_arrays(
         x=0.0, y=0.0, vx=30.0, vy=0.0, xl=10.0, vxl=30.0, xf=-10.0, vxf=30.0

@@ -1,10 +1,10 @@
 """Real-world lane changes: NGSIM US-101 recordings turned into safin scenarios.
 
 This module is the *extraction* half of the real-world experiment (the paper's
-section 4.2 replays 48 non-public Pony.ai scenarios; SPEC 8.4 says to replay any
-available logged L/F trajectories instead). It reads recordings, finds vehicles that
+section 4.2 replays 48 non-public Pony.ai scenarios; safin replays
+available logged L/F trajectories instead, docs/method.md §8.4). It reads recordings, finds vehicles that
 change lanes into a gap between a leader and a follower, and expresses each event in
-the paper's frame (SPEC 1) so that the logged L and F can be replayed against a planner.
+the paper's frame (docs/method.md §1) so that the logged L and F can be replayed against a planner.
 
 Pipeline::
 
@@ -12,7 +12,7 @@ Pipeline::
         -> Recording: tracks with a lane per sample + a LaneMap (centre lines, adjacency)
         -> scan_crossings(): every lane-to-adjacent-lane crossing, with diagnostics
         -> apply the ExtractionRules -> LaneChangeEvent (paper frame)
-        -> deduplicate() across files -> event_to_scenario_dict() (SPEC 11.1 JSON)
+        -> deduplicate() across files -> event_to_scenario_dict() (docs/formats.md §1 JSON)
 
 **Lanes.** CommonRoad: each sample's lanelet is found by point-in-polygon (the polygon
 is the left bound followed by the reversed right bound); a point outside every polygon
@@ -830,7 +830,7 @@ def _passes(c: Crossing, rules: ExtractionRules, dt: float) -> bool:
 
 @dataclass(frozen=True, eq=False)
 class LaneChangeEvent:
-    """One recorded lane change in the paper's frame (SPEC 1); arrays are ``(N,)``.
+    """One recorded lane change in the paper's frame (docs/method.md §1); arrays are ``(N,)``.
 
     x is along the original lane's centre line with E at x = 0 at the window start;
     y is the distance from that centre line, positive toward the target lane, whose
@@ -914,7 +914,7 @@ class LaneChangeEvent:
     def state0(
         self, ego_lateral: Literal["centre", "recorded"] = "centre"
     ) -> dict[str, float]:
-        """The SPEC 1 state at the window start, keyed like ``TrafficState`` fields.
+        """The docs/method.md §1 state at the window start, keyed like ``TrafficState`` fields.
 
         ``TrafficState.from_arrays(**event.state0())`` builds a one-row state.
 
@@ -1152,7 +1152,7 @@ def event_to_scenario_dict(
     ego_lateral: Literal["centre", "recorded"] = "centre",
     horizon: float | None = None,
 ) -> dict[str, Any]:
-    """A SPEC 11.1 scenario object that replays L and F of ``event``.
+    """A docs/formats.md §1 scenario object that replays L and F of ``event``.
 
     E starts at x = 0 with its recorded longitudinal speed; L and F start at their
     recorded positions and follow their logs (``"trajectory"`` behaviours, which the
@@ -1166,7 +1166,7 @@ def event_to_scenario_dict(
         sizes: ``"recorded"`` sets ``params.w_v`` to E's width and ``params.l_v`` and
             ``params.p_m`` to the larger of the two centre distances at which E
             touches L or F, (l_E + l_L)/2 and (l_E + l_F)/2 (rounded up to 1 cm), so
-            that a long truck is not treated as a 5 m car; ``"spec"`` keeps the SPEC
+            that a long truck is not treated as a 5 m car; ``"spec"`` keeps the default
             constants (l_v = p_m = 5 m, w_v = 2 m).
         ego_lateral: ``"centre"`` starts E in its lane centre with v_y = 0, as the
             paper's scenarios do; ``"recorded"`` uses E's recorded y and v_y at the

@@ -1,4 +1,4 @@
-"""`safin simulate`: run scenario files under a planner and write SPEC 11.2 results."""
+"""`safin simulate`: run scenario files under a planner and write docs/formats.md §2 results."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Table 1 of the paper at full scale: four classes x methods on the same scenarios.
 
 The scenarios of a class are drawn in blocks of :data:`~safin.sim.scenario.SAMPLE_BLOCK`
-from ``(seed, class, block)`` (SPEC 8.1), so every method sees the same scenarios and a
+from ``(seed, class, block)`` (docs/method.md §8.1), so every method sees the same scenarios and a
 chunk is the unit of work, of parallelism and of resumption: each finished chunk is
 written to ``OUT/parts/<method>/class<c>/chunk<j>.npz`` (atomically), a stopped run
 skips the chunks it finds, and the table is a pure function of the chunk files, so a
@@ -134,7 +134,7 @@ class Table1Config:
         seed: Seed of the scenario streams.
         classes: Classes to run.
         methods: Method ids (:data:`METHODS`).
-        a_y_evasion: Lateral limits of the evasion to run SafIn under (SPEC 1 asks for
+        a_y_evasion: Lateral limits of the evasion to run SafIn under (docs/method.md §10.1 reports
             both readings, 1 and 2 m/s^2); methods without a supervisor run once.
         chunk: Scenarios per unit of work (a multiple of the sampling block or less).
         jobs: Worker processes (0: one per CPU core).
@@ -287,7 +287,7 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
 
 
 def aggregate(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
-    """Table 1 metrics (SPEC 7) from per-scenario chunk results."""
+    """Table 1 metrics (docs/method.md §7) from per-scenario chunk results."""
     cat: dict[str, np.ndarray] = {}
     for k in parts[0]:
         if k.startswith("stat_"):

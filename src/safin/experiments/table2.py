@@ -1,4 +1,4 @@
-"""Table 2 of the paper: performance of the aggressiveness assessment (SPEC 8.2).
+"""Table 2 of the paper: performance of the aggressiveness assessment (docs/method.md §8.2).
 
 Protocol. Held-out entries are drawn like the assessor's training data
 (:func:`safin.learning.assessor_data.sample_assessor_entries`) but from their own seed
@@ -15,7 +15,7 @@ does not know h_s, t_g) and the rule of paper Eq. 'behavior' classifies F
 
 Difficulty by δa* = |a*_1 − a*_2|: easy if δa* > 0.5, medium if 0.25 < δa* ≤ 0.5, hard
 if δa* ≤ 0.25 [PAPER]. Uncertain rate = #uncertain / #entries of the class; error rate
-= #definite-but-wrong / #entries of the class [CHOICE of denominator, SPEC 8.2].
+= #definite-but-wrong / #entries of the class [CHOICE of denominator, docs/method.md §8.2].
 Rates in ``table2.csv`` are fractions (0–1); ``table2.md`` shows percentages beside the
 paper's.
 """
@@ -123,7 +123,7 @@ def table2(
     data: Mapping[str, np.ndarray] | None = None,
     data_cfg: AssessorDataConfig | None = None,
 ) -> list[Table2Row]:
-    """Compute Table 2 (SPEC 8.2) for a predictor of (a_1, a_0).
+    """Compute Table 2 (docs/method.md §8.2) for a predictor of (a_1, a_0).
 
     Args:
         predictor: Maps (B, 5) features (:data:`FEATURE_COLUMNS`) to (a_1, a_0), each

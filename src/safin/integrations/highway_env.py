@@ -5,11 +5,11 @@
 
 1. reads the ego, and its leader L and follower F in the *target lane* (the adjacent
    lane chosen at reset), from highway-env's road (``Road.neighbour_vehicles``);
-2. maps them to safin's frame (SPEC 1): x along the road (the original lane's
+2. maps them to safin's frame (docs/method.md §1): x along the road (the original lane's
    longitudinal coordinate of the vehicle centres), y lateral from the original lane's
    centre towards the target lane, v_x = v·cos ψ, v_y = v·sin ψ with ψ the heading
    relative to the lane (``to_safin_state``);
-3. filters the agent's (a_x, a_y) through the SafIn supervisor (SPEC 6) built for the
+3. filters the agent's (a_x, a_y) through the SafIn supervisor (docs/method.md §6) built for the
    constants of highway-env's vehicles plus margins (``highway_physics``);
 4. converts the result back to highway-env's action (``to_highway_action``).
 
@@ -45,8 +45,7 @@ from the point mass, and how the wrapper covers it:
   m/s² (= a_x_d) and accelerates at most at its COMFORT_ACC_MAX = 3 m/s² (≤ a_x_f_a =
   4), so the worst-case bounds hold for L and F as long as they are not crashed;
 * F's mode: highway-env's F ignores the ego until the ego's centre is in its lane, so
-  the default assessment is ``aggressive`` (the learned assessor is trained on SPEC
-  2.3's IDM, not on highway-env's).
+  the default assessment is ``aggressive`` (the learned assessor is trained on docs/method.md §2.3's IDM, not on highway-env's).
 
 What this does to the guarantee: it is no longer a proof. It holds up to the margins
 above and only for the situations SafIn models: it does not cover vehicles that
@@ -99,7 +98,7 @@ def highway_physics(
         vehicle_width: ``Vehicle.WIDTH`` [m].
         lateral_margin: Added to each side of the ego's width [m].
         longitudinal_margin: Added to the minimum centre gap p_m = length [m].
-        base: The other constants (accelerations, a_y limits); SPEC defaults if None.
+        base: The other constants (accelerations, a_y limits); the defaults of docs/method.md §1 if None.
 
     Raises:
         ValueError: Inflated width not below the lane width, or negative margins.
@@ -470,7 +469,7 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
             ax, ay = float(plan.ax[0]), float(plan.ay[0])
             extra["decision"] = int(plan.info["decision"][0])
             extra["mode"] = int(plan.info["mode"][0])
-            # The abort's "+A until t_2" assumes an empty original lane (SPEC 1):
+            # The abort's "+A until t_2" assumes an empty original lane (docs/method.md §1):
             # the own-lane cap keeps priority there (it only brakes harder, which
             # keeps the gap to L and may cost gap to F: a documented trade-off).
             ax = min(ax, cap)

@@ -17,7 +17,7 @@ collisions of partially overlapping vehicles. At every 0.1 s step:
    centre) whose centre is in the target lane (:func:`target_lane_neighbours`); their
    accelerations ``al``, ``af`` are SUMO's ``getAcceleration``.
 2. The planner returns (a_x, a_y) or a :class:`~safin.types.PlanStep`; safin integrates
-   the ego exactly over the step (:func:`integrate_ego`, SPEC 2.1).
+   the ego exactly over the step (:func:`integrate_ego`, docs/method.md §2.1).
 3. The ego follows that: longitudinally ``vehicle.setSpeed(v_x')`` with all of SUMO's
    speed checks off (``setSpeedMode(0)``) and SUMO's ballistic update
    (``--step-method.ballistic``), which reproduces the exact zero-order-hold position;
@@ -37,7 +37,7 @@ SUMO's ballistic average differs from the exact integral by at most |Δa|·dt²/
 1.25 cm for an abort. The error does not accumulate: every step starts from SUMO's
 position).
 
-Frame (SPEC 1): x along the road, measured from the ego's centre at the start of the
+Frame (docs/method.md §1): x along the road, measured from the ego's centre at the start of the
 episode; y the ego centre's lateral offset from the original lane's centre, positive
 towards the target lane (SUMO's ``lateral lane position + lane index · w_l``).
 
@@ -221,8 +221,8 @@ class DriverRanges:
         n_types: Number of driver types in the distribution.
         tau: Desired time headway [s].
         sigma: Driver imperfection (Krauss dawdling) [-].
-        accel: Maximum acceleration [m/s^2] (<= a_x_f_a = 4 keeps SPEC 5's
-            aggressive worst case an upper bound).
+        accel: Maximum acceleration [m/s^2] (<= a_x_f_a = 4 keeps the aggressive
+            worst case of docs/method.md §5.2 an upper bound).
         decel: Comfortable deceleration [m/s^2].
         emergency_decel: Physical deceleration limit [m/s^2].
         speed_factor: Desired speed / speed limit [-].
@@ -292,7 +292,7 @@ class TrafficConfig:
         warmup: SUMO-only time before the episode starts [s].
         keep_target_lane: Forbid SUMO's drivers to change from the target lane into
             the original lane (lane attribute ``changeRight``), so the ego's original
-            lane holds only the cars placed there, as in the paper (SPEC 1: "no vehicle
+            lane holds only the cars placed there, as in the paper (docs/method.md §1: "no vehicle
             in the original lane" near the ego). Drivers may still cut into the target
             lane from the original lane.
         drivers: Driver parameter ranges.
@@ -348,8 +348,8 @@ class SumoCosimConfig:
     """Settings of the co-simulation.
 
     Attributes:
-        dt: Step of SUMO and of the planner [s] (SPEC 1: 0.1 s).
-        horizon: Planner-controlled duration of an episode [s] (SPEC 1: 10 s).
+        dt: Step of SUMO and of the planner [s] (docs/method.md §1: 0.1 s).
+        horizon: Planner-controlled duration of an episode [s] (docs/method.md §1: 10 s).
         lateral_resolution: SUMO sub-lane width (``--lateral-resolution``) [m].
         backend: One of :data:`BACKENDS`.
         context_range: Radius of the ego's context subscription [m].
@@ -603,7 +603,7 @@ def routes_xml(
 ) -> str:
     """The ``.rou.xml`` text of an episode: the driver distribution, the ego, the traffic.
 
-    Every vehicle is l_v x w_v (SPEC 1) and departs at t = 0 at its layout position
+    Every vehicle is l_v x w_v (docs/method.md §1) and departs at t = 0 at its layout position
     (SUMO's ``departPos`` is the front bumper) with ``insertionChecks="none"``.
     The ego's ``maxSpeedLat`` / ``lcAccelLat`` are high so that ``changeSublane`` is
     executed in one step.
@@ -831,7 +831,7 @@ def target_lane_neighbours(
 def integrate_ego(
     state: TrafficState, out: object, dt: float
 ) -> tuple[FloatB, FloatB, FloatB, FloatB, FloatB, FloatB, Mapping[str, np.ndarray]]:
-    """Integrate the ego exactly over one step from a planner's output (SPEC 2.1).
+    """Integrate the ego exactly over one step from a planner's output (docs/method.md §2.1).
 
     The same rule as :func:`safin.sim.rollout.advance` for the ego: an
     :class:`~safin.types.EgoCommand` is integrated phase by phase, a plain
@@ -1217,7 +1217,7 @@ def _append_series(
 
 
 class _EpisodeMetrics:
-    """Accumulates one episode's metrics (SPEC 7 where they apply) step by step."""
+    """Accumulates one episode's metrics (docs/method.md §7 where they apply) step by step."""
 
     def __init__(self, phys: Physics) -> None:
         self.phys = phys

@@ -1,4 +1,4 @@
-"""The IDM dataset of the aggressiveness assessor (SPEC 3.2, paper section 3.2).
+"""The IDM dataset of the aggressiveness assessor (docs/method.md §3.2, paper section 3.2).
 
 Each entry is a random three-vehicle state with the ego E between F and L:
 Δp_l = p_{x,l} − p_x ~ U[5, 40] m, Δp_f = p_x − p_{x,f} ~ U[5, 40] m, and
@@ -8,9 +8,9 @@ entry, h_s ~ U[5, 8] m and t_g ~ U[1, 2] s, and
     a_1 = IDM(F, leader E):  gap = Δp_f − l_v,        v_lead = v_m = v_x      (cautious)
     a_0 = IDM(F, leader L):  gap = Δp_l + Δp_f − l_v, v_lead = v_m = v_{x,l}  (aggressive)
 
-with :func:`safin.sim.idm.idm_accel` (SPEC 2.3: v_m = ḣ + v_{x,f} = v_lead).
+with :func:`safin.sim.idm.idm_accel` (docs/method.md §2.3: v_m = ḣ + v_{x,f} = v_lead).
 
-Regression target [CHOICE]. SPEC 3.2: "the NN regresses the mean over IDM parameters".
+Regression target [CHOICE]. docs/method.md §3.2: "the NN regresses the mean over IDM parameters".
 Besides the single-sample a_1, a_0 (the "true" accelerations of that entry's F, used by
 Table 2), every entry stores ``a1_mean`` and ``a0_mean``: the mean of a_1, a_0 over
 (h_s, t_g) ~ U[5,8] × U[1,2], computed by a midpoint rule on a ``mean_grid`` ×
@@ -51,7 +51,7 @@ __all__ = [
 ]
 
 FEATURE_COLUMNS = ("dp_l", "dp_f", "v_x", "v_xl", "v_xf")
-"""The assessor's inputs, in order (SPEC 3.2)."""
+"""The assessor's inputs, in order (docs/method.md §3.2)."""
 TARGET_COLUMNS = ("a1_mean", "a0_mean")
 """The regression targets: mean over IDM parameters of a_1 and a_0."""
 ASSESSOR_COLUMNS = (*FEATURE_COLUMNS, "h_s", "t_g", "a1", "a0", *TARGET_COLUMNS)
@@ -60,7 +60,7 @@ ASSESSOR_COLUMNS = (*FEATURE_COLUMNS, "h_s", "t_g", "a1", "a0", *TARGET_COLUMNS)
 
 @dataclass(frozen=True, slots=True)
 class AssessorDataConfig:
-    """How the assessor's IDM dataset is drawn (SPEC 3.2)."""
+    """How the assessor's IDM dataset is drawn (docs/method.md §3.2)."""
 
     n: int = 1_000_000
     """Number of entries (the paper: one million)."""
@@ -110,7 +110,7 @@ def _idm_pair(
     t_g: np.ndarray | float,
     cfg: AssessorDataConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(a_1, a_0): F's IDM acceleration behind E and behind L (SPEC 2.3, 3.2).
+    """(a_1, a_0): F's IDM acceleration behind E and behind L (docs/method.md §2.3, 3.2).
 
     All arrays broadcast together; returns accelerations [m/s^2].
     """
@@ -123,7 +123,7 @@ def _idm_pair(
 def assessor_targets_mean(
     features: np.ndarray, cfg: AssessorDataConfig, chunk: int = 20_000
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Mean of a_1 and a_0 over (h_s, t_g) ~ U[h_s_range] × U[t_g_range] (SPEC 3.2).
+    """Mean of a_1 and a_0 over (h_s, t_g) ~ U[h_s_range] × U[t_g_range] (docs/method.md §3.2).
 
     Midpoint rule on a ``cfg.mean_grid`` × ``cfg.mean_grid`` grid.
 
@@ -154,7 +154,7 @@ def assessor_targets_mean(
 def sample_assessor_entries(
     n: int, rng: np.random.Generator, cfg: AssessorDataConfig | None = None
 ) -> dict[str, np.ndarray]:
-    """Draw ``n`` entries of the IDM dataset (SPEC 3.2), in memory.
+    """Draw ``n`` entries of the IDM dataset (docs/method.md §3.2), in memory.
 
     Args:
         n: Number of entries.

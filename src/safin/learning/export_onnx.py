@@ -190,7 +190,7 @@ def build_model(planner: NNPlanner, doc: str = "") -> Any:
         [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["B", 2])],
         initializer=[*ix, *iy],
         doc_string=doc
-        or f"safin planners NN_x, NN_y (SPEC 3.1): features (B,{n_in}) -> actions (B,2) "
+        or f"safin planners NN_x, NN_y (docs/method.md §3.1): features (B,{n_in}) -> actions (B,2) "
         "= (a_x, a_y) [m/s^2]",
     )
     model = helper.make_model(

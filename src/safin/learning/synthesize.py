@@ -1,7 +1,7 @@
-"""Training data for the neural planners: closed-loop MPC runs logged to Parquet (SPEC 3.1).
+"""Training data for the neural planners: closed-loop MPC runs logged to Parquet (docs/method.md §3.1).
 
 ``safin synthesize planner-data`` simulates ``n_sims`` scenarios of the paper's
-distribution (SPEC 8.1; the four classes in equal shares, F's mode and IDM parameters
+distribution (docs/method.md §8.1; the four classes in equal shares, F's mode and IDM parameters
 random) under the MPC and logs, at every step until the end or the collision, the eight
 state variables of the paper's table of NN inputs and the MPC's (a_x, a_y), with the
 scenario id, step, class, F mode and IDM parameters.

@@ -1,4 +1,4 @@
-"""Training of the planners NN_x, NN_y (SPEC 3.1) and the assessor (SPEC 3.2) in torch.
+"""Training of the planners NN_x, NN_y (docs/method.md §3.1) and the assessor (docs/method.md §3.2) in torch.
 
 The training loop reads top to bottom (CleanRL style): load columns as float32 numpy,
 standardise inputs and targets with training-split statistics, shuffle indices per
@@ -62,17 +62,17 @@ __all__ = [
 ]
 
 PLANNER_COLUMNS = ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf", "ax", "ay")
-"""Columns a planner-data shard must have (state of SPEC 11.1 order + MPC action)."""
+"""Columns a planner-data shard must have (state of docs/formats.md §1 order + MPC action)."""
 
 CHECKPOINT = "checkpoint.pt"
 
 
 @dataclass(frozen=True, slots=True)
 class TrainConfig:
-    """Hyper-parameters of one training run (SPEC 3.1 / 3.2)."""
+    """Hyper-parameters of one training run (docs/method.md §3.1 / 3.2)."""
 
     hidden: tuple[int, ...] = (64, 64, 64)
-    """Hidden layer widths (ReLU); SPEC 3.1: 64×64×64 planners, 64×64 assessor."""
+    """Hidden layer widths (ReLU); docs/method.md §3.1: 64×64×64 planners, 64×64 assessor."""
     lr: float = 1e-3
     """Adam learning rate."""
     batch_size: int = 1024
@@ -123,9 +123,9 @@ class TrainConfig:
 
 
 PLANNER_TRAIN = TrainConfig(hidden=(64, 64, 64))
-"""SPEC 3.1 planner settings: 7 → 64 → 64 → 64 → 1, Adam 1e-3, batch 1024, 20 epochs."""
+"""docs/method.md §3.1 planner settings: 7 → 64 → 64 → 64 → 1, Adam 1e-3, batch 1024, 20 epochs."""
 ASSESSOR_TRAIN = TrainConfig(hidden=(64, 64))
-"""SPEC 3.2 assessor settings: 5 → 64 → 64 → 2."""
+"""docs/method.md §3.2 assessor settings: 5 → 64 → 64 → 2."""
 
 
 # ------------------------------------------------------------------------------------
@@ -178,8 +178,7 @@ def planner_features(
 ) -> np.ndarray:
     """The planner inputs from state columns, as (B, len(inputs)) float64.
 
-    Columns (p_y, v_x, v_y, Δp_l = x_l − x, v_{x,l}, Δp_f = x − x_f, v_{x,f}) of SPEC
-    3.1, the same as :meth:`safin.sim.state.Observation.features`; with
+    Columns (p_y, v_x, v_y, Δp_l = x_l − x, v_{x,l}, Δp_f = x − x_f, v_{x,f}) of docs/method.md §3.1, the same as :meth:`safin.sim.state.Observation.features`; with
     ``inputs = PLANNER_FEATURES_AL`` also L's acceleration ``cols["al"]``.
     """
     if tuple(inputs) not in (PLANNER_FEATURES, PLANNER_FEATURES_AL):
@@ -208,7 +207,7 @@ def leader_accel_from_log(
     """L's acceleration over each logged step, from its logged speeds.
 
     a_{x,l}(k) = (v_{x,l}(k+1) − v_{x,l}(k)) / δt where row k+1 is the same simulation
-    one step later; this is the constant a_{x,l} of SPEC 2.2 (0 once L stands still,
+    one step later; this is the constant a_{x,l} of docs/method.md §2.2 (0 once L stands still,
     as the speed clip makes it). A row without a successor (the last logged step, or
     the step of a collision) repeats its predecessor's value (0 if it has none).
 
@@ -686,10 +685,10 @@ def train_planners(
     heads: Sequence[str] = ("x", "y"),
     inputs: Sequence[str] = PLANNER_FEATURES_AL,
 ) -> dict[str, dict[str, Any]]:
-    """Train NN_x and NN_y (SPEC 3.1) on MPC data; write their safetensors and JSON.
+    """Train NN_x and NN_y (docs/method.md §3.1) on MPC data; write their safetensors and JSON.
 
     With ``inputs = PLANNER_FEATURES_AL`` (the default) the networks also see L's
-    acceleration, which the MPC's "perfect model" uses (SPEC 4): files
+    acceleration, which the MPC's "perfect model" uses (docs/method.md §4): files
     ``planner_al_{x,y}``; with the paper's seven inputs :data:`PLANNER_FEATURES`:
     ``planner_{x,y}``.
 
@@ -739,7 +738,7 @@ def train_assessor(
     stop_after: int | None = None,
     name: str = Path(ASSESSOR_FILE).stem,
 ) -> dict[str, Any]:
-    """Train the assessor 5 → 64 → 64 → 2 (SPEC 3.2); write assessor.safetensors/json.
+    """Train the assessor 5 → 64 → 64 → 2 (docs/method.md §3.2); write assessor.safetensors/json.
 
     Targets are ``a1_mean``, ``a0_mean`` (the mean over IDM parameters, see
     :mod:`safin.learning.assessor_data`). The JSON also reports the validation RMSE

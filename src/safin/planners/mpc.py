@@ -1,10 +1,10 @@
-"""The MPC lane-change planner: the paper's 'MPC' baseline and data generator (SPEC 4).
+"""The MPC lane-change planner: the paper's 'MPC' baseline and data generator (docs/method.md §4).
 
 At every step the planner solves, for the whole batch at once, quadratic programs over
 the next N accelerations of the ego, applies the first, and warm-starts the next step
 from the shifted plan (receding horizon, closed loop).
 
-Model ("perfect", SPEC 4): the ego double integrator of :mod:`safin.sim.dynamics` with
+Model ("perfect", docs/method.md §4): the ego double integrator of :mod:`safin.sim.dynamics` with
 zero-order hold, p_{k+1} = p_0 + (k+1)·δt·v_0 + Σ_{j≤k} δt²·(k − j + ½)·a_j and
 v_{k+1} = v_0 + δt·Σ_{j≤k} a_j, per axis (:func:`horizon_matrices`). L is predicted
 with its true constant acceleration (stopping at v = 0), F at constant speed; the MPC
@@ -16,7 +16,7 @@ occupancy (what makes the full problem mixed-integer):
 1. **Lateral QP** over a_y (N variables):
    min Σ_k w_y·(p_{y,k+1} − w_l)² + w_u·a_{y,k}²  s.t. |a_y| ≤ a_y_plan and
    |a_{y,k} − a_{y,k−1}| ≤ jerk (k = 0 against the previously applied a_y). The
-   "lane-changing time" half of the objective (SPEC 4). Its plan says at which steps
+   "lane-changing time" half of the objective (docs/method.md §4). Its plan says at which steps
    the ego would occupy the target lane (p_{y,k+1} > y_s).
 2. **Longitudinal QP** over a_x (N variables):
    min Σ_k w_f·δt·[c(v_0)·max(a_{x,k}, 0) + b'(v_0)·(v_{x,k} − v_0)]
@@ -24,10 +24,10 @@ occupancy (what makes the full problem mixed-integer):
    s.t. −a_x_d ≤ a_x ≤ a_x_a, |Δa_x| ≤ jerk, v_{x,k+1} ≥ 0, and at every step of
    step 1's occupancy p_{x,f,k+1} + p_m ≤ p_{x,k+1} ≤ p_{x,l,k+1} − p_m, softened by
    the slack penalty w_slack·d + ½·w_slack2·d² (d the shortfall). The fuel term is
-   Kamal's polynomial with max(a, 0) (SPEC 4 trap 1: the epigraph variable z ≥ a,
+   Kamal's polynomial with max(a, 0) (docs/method.md §4 trap 1: the epigraph variable z ≥ a,
    z ≥ 0 of the standard form, which the exact OSQP reference keeps, is folded into
    the batched solver's proximal step), c and b linearised at the current speed v_0;
-   the speed tracking is the travel-time half of the objective (SPEC 4 trap 2).
+   the speed tracking is the travel-time half of the objective (docs/method.md §4 trap 2).
 3. **Lane decision** (``lane_decision="feasible"``): if no admissible plan reaches the
    gap window (a closed-form envelope test, :meth:`MPCPlanner.reachable_shortfall`),
    or the plan of step 2 still falls short by more than ``viol_tol``, the ego does not
@@ -85,13 +85,13 @@ __all__ = [
 ]
 
 KAMAL_B = (0.1569, 2.450e-2, -7.415e-4, 5.975e-5)
-"""Kamal et al. (2011) idle fuel coefficients b0..b3 [ml/s per (m/s)^i] (SPEC 4)."""
+"""Kamal et al. (2011) idle fuel coefficients b0..b3 [ml/s per (m/s)^i] (docs/method.md §4)."""
 KAMAL_C = (0.07224, 9.681e-2, 1.075e-3)
-"""Kamal et al. (2011) acceleration fuel coefficients c0..c2 (SPEC 4)."""
+"""Kamal et al. (2011) acceleration fuel coefficients c0..c2 (docs/method.md §4)."""
 
 
 def fuel_rate(v: FloatB, a: FloatB) -> FloatB:
-    """Kamal's fuel rate f(v, a) = Σ b_i v^i + max(a, 0)·Σ c_i v^i [ml/s] (SPEC 4).
+    """Kamal's fuel rate f(v, a) = Σ b_i v^i + max(a, 0)·Σ c_i v^i [ml/s] (docs/method.md §4).
 
     Args:
         v: (B,) speed [m/s].
@@ -113,20 +113,20 @@ def _lon_solver() -> ADMMSettings:
 
 @dataclass(frozen=True, slots=True)
 class MPCConfig:
-    """Settings of the MPC (SPEC 4; every value but the fuel model is a CHOICE).
+    """Settings of the MPC (docs/method.md §4; every value but the fuel model is a CHOICE).
 
     Attributes:
         horizon: N, steps of the planner's δt in the horizon (30 × 0.1 s = 3 s).
-        w_f: Weight of the fuel term (SPEC 4: 1) [1/ml].
-        w_y: Weight of the lateral tracking (p_y − w_l)² (SPEC 4: 10) [1/m²].
-        w_u: Weight of a_x² and a_y² (SPEC 4: 0.1) [s⁴/m²].
+        w_f: Weight of the fuel term (docs/method.md §4: 1) [1/ml].
+        w_y: Weight of the lateral tracking (p_y − w_l)² (docs/method.md §4: 10) [1/m²].
+        w_u: Weight of a_x² and a_y² (docs/method.md §4: 0.1) [s⁴/m²].
         w_v: Weight of the speed tracking (v_x − v_ref)², the travel-time half of the
             objective [s²/m²].
         speed_ref: ``"leader"``: v_ref is L's predicted speed (the flow of the target
             lane; observable, so an NN can learn the policy); ``"initial"``: the ego's
             speed at its first step after ``reset``.
         fuel_idle: Include the idle term b(v) linearised at v_0.
-        jerk: Largest change of a_x and of a_y per step (SPEC 4: 1.0) [m/s^2].
+        jerk: Largest change of a_x and of a_y per step (docs/method.md §4: 1.0) [m/s^2].
         w_slack: Linear (exact) penalty of a gap shortfall, per step [1/m].
         w_slack2: Quadratic penalty of a gap shortfall, per step [1/m²].
         viol_tol: Largest predicted gap shortfall with which the ego still enters the
@@ -183,7 +183,7 @@ class MPCConfig:
 
 
 def horizon_matrices(n: int, dt: float) -> tuple[FloatB, FloatB, FloatB]:
-    """Condensed double-integrator maps of an N-step zero-order-hold horizon (SPEC 2.1).
+    """Condensed double-integrator maps of an N-step zero-order-hold horizon (docs/method.md §2.1).
 
     Args:
         n: Horizon N.
@@ -336,7 +336,7 @@ class MPCPlanner:
 
     # ------------------------------------------------------------- predictions
     def predict_traffic(self, obs: Observation) -> tuple[FloatB, FloatB]:
-        """Predicted L and F positions at t + (k+1)·δt, k = 0..N−1 (SPEC 4).
+        """Predicted L and F positions at t + (k+1)·δt, k = 0..N−1 (docs/method.md §4).
 
         L keeps its current (true, constant) acceleration ``obs.al`` until it stops;
         F keeps its speed.

@@ -18,7 +18,7 @@ relu(g + c)·W = max(g, −c)·W + c·W: so every hidden layer costs one matmul 
 elementwise pass. Large batches are split over two threads (numpy releases the GIL in
 matmul and ufuncs) with OpenBLAS held to one thread meanwhile.
 
-Networks (SPEC 3):
+Networks (docs/method.md §3):
 - planners NN_x, NN_y: 7 → 64 → 64 → 64 → 1, inputs (p_y, v_x, v_y, Δp_l, v_{x,l},
   Δp_f, v_{x,f}) = :meth:`safin.sim.state.Observation.features`, outputs a_x, a_y.
 - assessor: 5 → 64 → 64 → 2, inputs (Δp_l, Δp_f, v_x, v_{x,l}, v_{x,f}), outputs
@@ -77,18 +77,18 @@ __all__ = [
 Float32: Any = npt.NDArray[np.float32]
 
 PLANNER_FEATURES = ("p_y", "v_x", "v_y", "dp_l", "v_xl", "dp_f", "v_xf")
-"""Input columns of the paper's NN_x and NN_y (SPEC 3.1), as :meth:`Observation.features`."""
+"""Input columns of the paper's NN_x and NN_y (docs/method.md §3.1), as :meth:`Observation.features`."""
 PLANNER_FEATURES_AL = (*PLANNER_FEATURES, "a_xl")
 """The same and L's acceleration a_{x,l}: the input the MPC's "perfect model" uses
-(SPEC 4), without which its a_x is ambiguous (see :class:`NNPlanner`)."""
+(docs/method.md §4), without which its a_x is ambiguous (see :class:`NNPlanner`)."""
 ASSESSOR_FEATURES = ("dp_l", "dp_f", "v_x", "v_xl", "v_xf")
-"""Input columns of the assessor (SPEC 3.2)."""
+"""Input columns of the assessor (docs/method.md §3.2)."""
 
 ASSESSOR_FILE = "assessor.safetensors"
-"""The assessor trained on the SPEC 3.2 ranges (Δp in [5, 40] m, v in [20, 40] m/s)."""
+"""The assessor trained on the docs/method.md §3.2 ranges (Δp in [5, 40] m, v in [20, 40] m/s)."""
 ASSESSOR_WIDE_FILE = "assessor_wide.safetensors"
 """The same network trained on wider ranges (Δp in [0, 120] m, v in [0, 50] m/s, 60
-epochs) for closed-loop use, where gaps and speeds leave the SPEC ranges."""
+epochs) for closed-loop use, where gaps and speeds leave the paper-scale ranges (docs/method.md §3.2)."""
 PLANNER_X_FILE = "planner_x.safetensors"
 """NN_x on the paper's seven inputs (``nn-paper``)."""
 PLANNER_Y_FILE = "planner_y.safetensors"
@@ -567,7 +567,7 @@ def _as_mlp(w: MLP | str | Path, n_in: int, n_out: int) -> MLP:
 def leader_accel_feature(obs: Observation) -> FloatB:
     """The input a_{x,l}: L's acceleration as it acts, 0 once L stands still braking.
 
-    ``obs.al`` is the acceleration L's behaviour commands; the speed clip of SPEC 2.2
+    ``obs.al`` is the acceleration L's behaviour commands; the speed clip of docs/method.md §2.2
     makes the effective value 0 at standstill, which is what the training data
     (:func:`safin.learning.train.leader_accel_from_log`) records.
     """
@@ -590,16 +590,16 @@ def planner_inputs(obs: Observation, n_in: int) -> np.ndarray:
 
 
 class NNPlanner:
-    """The "only NN" planner: a_x = NN_x(features), a_y = NN_y(features) (SPEC 3.1).
+    """The "only NN" planner: a_x = NN_x(features), a_y = NN_y(features) (docs/method.md §3.1).
 
     ``inputs`` names the feature columns: the paper's seven (:data:`PLANNER_FEATURES`,
     planner ``nn-paper``) or those and L's acceleration (:data:`PLANNER_FEATURES_AL`,
     planner ``nn``, the default). The MPC that generates the training data predicts L
-    with its true acceleration (SPEC 4, "perfect model"), so on the seven inputs alone
+    with its true acceleration (docs/method.md §4, "perfect model"), so on the seven inputs alone
     its a_x is ambiguous: on the same data NN_x's validation RMSE is 0.80 m/s² on
     seven inputs and 0.24 m/s² with a_{x,l}.
 
-    Outputs are NOT clipped to the physical limits (SPEC 2.1).
+    Outputs are NOT clipped to the physical limits (docs/method.md §2.1).
 
     Args:
         weights_x: NN_x (n_in → 1) as an :class:`MLP` or a safetensors path.
@@ -645,7 +645,7 @@ class NNPlanner:
 
 
 def assessor_features(state: TrafficState) -> np.ndarray:
-    """The assessor's 5 inputs (Δp_l, Δp_f, v_x, v_{x,l}, v_{x,f}) (SPEC 3.2).
+    """The assessor's 5 inputs (Δp_l, Δp_f, v_x, v_{x,l}, v_{x,f}) (docs/method.md §3.2).
 
     Args:
         state: Batch of traffic states.
@@ -659,7 +659,7 @@ def assessor_features(state: TrafficState) -> np.ndarray:
 
 
 class AssessorNet:
-    """Predicts F's acceleration if cautious (a_1) and if aggressive (a_0) (SPEC 3.2).
+    """Predicts F's acceleration if cautious (a_1) and if aggressive (a_0) (docs/method.md §3.2).
 
     The network regresses the mean over the IDM parameters h_s ~ U[5, 8] m and
     t_g ~ U[1, 2] s of a_1 = IDM(F, leader E) and a_0 = IDM(F, leader L).
@@ -709,7 +709,7 @@ def shipped_assessor(
 
     Args:
         filename: Which shipped assessor (default :data:`ASSESSOR_FILE`, trained on
-            the SPEC 3.2 ranges).
+            the docs/method.md §3.2 ranges).
         clip: Optional bounds on the predictions, see :class:`AssessorNet`.
     """
     return AssessorNet(load_shipped(filename, n_in=5, n_out=2), clip=clip)

@@ -1,6 +1,6 @@
 """Planners from ONNX models (needs ``pip install onnxruntime``).
 
-Convention (one model): input ``features``, float32, shape (B, 7) with the SPEC 3.1
+Convention (one model): input ``features``, float32, shape (B, 7) with the docs/method.md §3.1
 columns of :meth:`safin.sim.state.Observation.features` in physical units
 (p_y, v_x, v_y, Δp_l, v_{x,l}, Δp_f, v_{x,f}) [m, m/s], or shape (B, 8) with L's
 acceleration a_{x,l} [m/s^2] appended (a model whose second input dimension is 8; see
@@ -25,11 +25,11 @@ from safin.types import FloatB
 __all__ = ["INPUT_NAME", "N_FEATURES", "OUTPUT_NAME", "OnnxPlanner"]
 
 INPUT_NAME = "features"
-"""Name of the model input: (B, 7) float32 SPEC 3.1 features (or (B, 8), with a_{x,l})."""
+"""Name of the model input: (B, 7) float32 docs/method.md §3.1 features (or (B, 8), with a_{x,l})."""
 OUTPUT_NAME = "actions"
 """Name of the model output: (B, 2) float32 (a_x, a_y) [m/s^2]."""
 N_FEATURES = 7
-"""Columns of the SPEC 3.1 input; a model with 8 also gets a_{x,l}."""
+"""Columns of the docs/method.md §3.1 input; a model with 8 also gets a_{x,l}."""
 
 
 def _dim(d: Any) -> int | None:
@@ -37,7 +37,7 @@ def _dim(d: Any) -> int | None:
 
 
 class OnnxPlanner:
-    """Run an ONNX model with the SPEC 3.1 convention (module docstring) as a planner.
+    """Run an ONNX model with the docs/method.md §3.1 convention (module docstring) as a planner.
 
     Args:
         path: The ``.onnx`` file.

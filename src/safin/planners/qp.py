@@ -1,4 +1,4 @@
-"""A batched operator-splitting QP solver for many QPs that share P and A (SPEC 4).
+"""A batched operator-splitting QP solver for many QPs that share P and A (docs/method.md §4).
 
 Every problem b of a batch is
 
@@ -10,7 +10,7 @@ elementwise row function g_i whose proximal map is closed-form:
 
 - ``hinge`` rows (the first ``m_hinge``): g_i(r) = I_{[l_i, u_i]}(r) + h_i·max(r, 0), a
   hard box plus a one-sided linear cost (the epigraph of the fuel term max(a, 0)·c(v),
-  SPEC 4 trap 1, folded into the proximal step);
+  docs/method.md §4 trap 1, folded into the proximal step);
 - ``box`` rows (the next ``m_box``): g_i(r) = I_{[l_i, u_i]}(r), hard bounds;
 - ``soft`` rows (the last ``m_soft``): g_i(r) = w1_i·d + ½·w2_i·d², d = dist(r, [l_i, u_i]),
   the exact (L1) plus quadratic penalty of a slack variable, without the variable.

@@ -1,4 +1,4 @@
-"""Planner names of the command line (SPEC 11.2) and how to build them."""
+"""Planner names of the command line (docs/formats.md §2) and how to build them."""
 
 from __future__ import annotations
 
@@ -22,12 +22,12 @@ PLANNER_CHOICES = (
     "lane-keep",
     "feedback",
 )
-"""Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
+"""Built-in planners; ``onnx:PATH`` runs an ONNX model with the docs/method.md §3.1 inputs."""
 
 AX_SEARCH = (-6.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0, 4.0)
 """The a_x values [m/s^2] the ``safin`` supervisor tries in place of the planner's when a
 candidate is rejected (``Supervisor(ax_search=...)``); ``safin-paper`` keeps the
-planner's a_x, as SPEC 6 does."""
+planner's a_x, as the paper's rule does (docs/method.md §6.3, §10.7)."""
 ASSESS_CHOICES = ("learned", "aggressive", "oracle")
 """Assessment of F used by the SafIn supervisor."""
 
@@ -82,7 +82,7 @@ def make_planner(
         from safin.planners.mpc import MPCConfig, MPCPlanner
 
         # 'mpc' is the paper's baseline: it always attempts the lane change, so that
-        # success + collision = 100 % (SPEC 7). 'mpc-wait' also decides whether the gap
+        # success + collision = 100 % (docs/method.md §7). 'mpc-wait' also decides whether the gap
         # is reachable and otherwise waits at the edge of its own lane.
         decision = "always" if name == "mpc" else "feasible"
         return MPCPlanner(phys, MPCConfig(lane_decision=decision), dt=dt)
@@ -97,7 +97,7 @@ def make_planner(
         from safin.safety.supervisor import Supervisor
 
         # 'safin': the a_x search and the assessment relied on only to avoid an
-        # abort; 'safin-paper': SPEC 6 as written (README, 'Choices').
+        # abort; 'safin-paper': the paper's rule (docs/method.md §6.6, §10.3).
         paper = name == "safin-paper"
         return Supervisor(
             shipped_planner(),

@@ -1,4 +1,4 @@
-"""Aggressiveness assessment of the follower F (paper section 3.2, SPEC 3.2).
+"""Aggressiveness assessment of the follower F (paper section 3.2, docs/method.md §3.2).
 
 The paper's threshold rule (Eq. 'behavior') compares F's measured acceleration
 a*_{x,f} with the accelerations a_1 (if F were cautious: it follows E) and a_0 (if it
@@ -48,7 +48,7 @@ class Assessed(IntEnum):
 
 
 def classify(af: FloatB, a1: FloatB, a0: FloatB, a_th: float | FloatB) -> IntB:
-    """The paper's threshold rule, Eq. 'behavior' (paper section 3.2, SPEC 3.2).
+    """The paper's threshold rule, Eq. 'behavior' (paper section 3.2, docs/method.md §3.2).
 
     With d_1 = |a* − a_1| and d_0 = |a* − a_0|: cautious if d_1 < d_0 − a_th,
     aggressive if d_0 < d_1 − a_th, uncertain otherwise (also where any input is
@@ -74,7 +74,7 @@ def classify(af: FloatB, a1: FloatB, a0: FloatB, a_th: float | FloatB) -> IntB:
 
 
 def follower_features(obs: Observation) -> FloatB:
-    """The (B, 5) inputs of the F predictor (SPEC 3.2).
+    """The (B, 5) inputs of the F predictor (docs/method.md §3.2).
 
     Columns: Δp_l = p_{x,l} − p_x, Δp_f = p_x − p_{x,f}, v_x, v_{x,l}, v_{x,f}.
     """
@@ -93,7 +93,7 @@ class Assessment(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class AlwaysAggressive:
-    """Treat F as aggressive at every step: the unconditional guarantee (SPEC 6)."""
+    """Treat F as aggressive at every step: the unconditional guarantee (docs/method.md §6)."""
 
     def __call__(self, obs: Observation) -> BoolB:
         """All true."""
@@ -167,14 +167,14 @@ ASSESSMENT_NAMES = ("aggressive", "oracle", "cautious", "learned")
 def make_assessment(
     name: str, phys: Physics, predictor: Predictor | None = None
 ) -> Assessment:
-    """F's assessment by name (SPEC 3.2, 6): the one constructor every layer uses.
+    """F's assessment by name (docs/method.md §3.2, 6): the one constructor every layer uses.
 
     ``aggressive``: F always treated as aggressive (the unconditional guarantee);
     ``oracle``: F's true mode from the simulator; ``cautious``: always cautious (sound
     only if F really brakes at a_x_f_d); ``learned``: the paper's threshold rule with
     a_th = ``phys.a_th`` (uncertain counts as aggressive) over ``predictor``, by
     default the shipped wide-range assessor (``assessor_wide``, trained on Δp in
-    [0, 120] m and speeds in [0, 50] m/s: the SPEC-range one extrapolates with errors
+    [0, 120] m and speeds in [0, 50] m/s: the paper-range one extrapolates with errors
     of several m/s² at the low speeds that braking leaders produce in classes 2 and 4;
     README, 'Choices').
 

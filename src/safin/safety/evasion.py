@@ -1,11 +1,11 @@
-"""The safe-evasion analysis of SPEC 5 (paper section 3.3), exact and vectorized.
+"""The safe-evasion analysis of docs/method.md §5 (paper section 3.3), exact and vectorized.
 
 A state is *safe* when the ego has an evasion manoeuvre back to the original lane that
 keeps both centre gaps at least p_m + tol while it overlaps the target lane, against
-the worst case of L and F (SPEC 5.2):
+the worst case of L and F (docs/method.md §5.2):
 
 * lateral: a_y = −a on [0, t_1], +a on [t_1, t_yf], reaching p_y = y_s with v_y = 0
-  (SPEC 5.1; a = ``phys.a_y_evasion``);
+  (docs/method.md §5.1; a = ``phys.a_y_evasion``);
 * longitudinal: a_x = +A on [0, t_2], then −D until the ego stops (A = ``a_x_a``,
   D = ``a_x_d``), for the best t_2 ∈ [0, t_yf];
 * L brakes at D from t = 0 until it stops;
@@ -14,14 +14,14 @@ the worst case of L and F (SPEC 5.2):
 
 The gaps are checked on the window [t_in, t_yf] in which the ego overlaps the target
 lane: t_in = 0 for an ego already in it, t_in > 0 for an ego entering it (the exact
-variant of SPEC 5.1, which the brute force of SPEC 9 agrees with).
+variant of docs/method.md §5.1, which the brute force of docs/method.md §9 agrees with).
 
-Tolerance (SPEC 5.2): the search for the largest t_2 aims the leader gap at exactly
+Tolerance (docs/method.md §5.2): the search for the largest t_2 aims the leader gap at exactly
 p_m + tol, and a state is accepted when every gap is >= p_m + tol − ε with the
 rounding guard ε = tol/1000 (:data:`ROUNDING_SLACK`). The guard matters for the
 supervisor's induction: one step into a verified evasion whose acceleration phase
 ends inside the step, the continuation sits exactly on p_m + tol, and without ε
-~1e-15 m of rounding could reject it (SPEC 9: "a state sat on the boundary at
+~1e-15 m of rounding could reject it (docs/method.md §9: "a state sat on the boundary at
 −2.8e-14"). Every accepted evasion keeps its gaps >= p_m + 0.999 tol > p_m.
 
 The pieces live in one module each and are re-exported here: the worst-case motions
@@ -104,7 +104,7 @@ SCALAR_BATCH_MAX = 4
 _INF = np.inf
 
 
-# ------------------------------------------------ follower constraint (SPEC 5.5, 5.6)
+# ------------------------------------------------ follower constraint (docs/method.md §5.5, 5.6)
 
 
 def follower_min_gap(
@@ -115,19 +115,19 @@ def follower_min_gap(
     aggressive: bool,
     phys: Physics,
 ) -> FloatB:
-    """Smallest F gap p_E − p_F over [t_lo, t_yf] along the evasion (SPEC 5.5, 5.6).
+    """Smallest F gap p_E − p_F over [t_lo, t_yf] along the evasion (docs/method.md §5.5, 5.6).
 
-    Aggressive F (paper Eq. 4, SPEC 5.5): with a_{x,f,a} >= A the gap is concave
+    Aggressive F (paper Eq. 4, docs/method.md §5.5): with a_{x,f,a} >= A the gap is concave
     (g_F' = v_E − v_F constant on [0, t_2], then decreasing), so its minimum is at
     t_lo or t_yf; with a_{x,f,a} < A the vertex (v_f − v)/(A − a_{x,f,a}) on
     [0, t_2] is added.
 
-    Cautious F (SPEC 5.6, exact): with a_{x,f,d} = D the relative speed
+    Cautious F (docs/method.md §5.6, exact): with a_{x,f,d} = D the relative speed
     w = v_E − v_F increases on [0, t_2] and keeps its sign afterwards, so g_F is
     unimodal with its minimum at t = 0 if v >= v_f, at t* = (v_f − v)/(A + D) if
     t* <= t_2, and at F's stop t_Fs = v_f/D otherwise; that time is clipped to the
     window. For a_{x,f,d} != D every breakpoint and vertex of the piecewise-quadratic
-    gap is evaluated (the generic form of SPEC 5.6).
+    gap is evaluated (the generic form of docs/method.md §5.6).
 
     Args:
         state: (B,) states.
@@ -175,7 +175,7 @@ def follower_min_gap(
     return np.asarray(g, dtype=np.float64)
 
 
-# ----------------------------------------------------------------- the test (SPEC 5.7)
+# ----------------------------------------------------------------- the test (docs/method.md §5.7)
 
 
 def evasion_gaps(
@@ -186,7 +186,7 @@ def evasion_gaps(
     aggressive: BoolB,
     phys: Physics,
 ) -> tuple[FloatB, FloatB]:
-    """(:func:`leader_min_gap`, :func:`follower_min_gap`) in one pass (SPEC 5.3-5.6).
+    """(:func:`leader_min_gap`, :func:`follower_min_gap`) in one pass (docs/method.md §5.3-5.6).
 
     The same reductions, sharing the ego positions between the two constraints and
     handling a batch of mixed F modes without gathering rows; the general-limit
@@ -257,11 +257,11 @@ def evasion_gaps(
 def safe_evasion(
     state: TrafficState, aggressive: BoolB | bool, phys: Physics
 ) -> EvasionResult:
-    """Whether a safe evasion exists from each state (SPEC 5.7, paper section 3.3).
+    """Whether a safe evasion exists from each state (docs/method.md §5.7, paper section 3.3).
 
-    The algorithm of SPEC 5.7 with the exact pieces: lateral times (SPEC 5.1), the
-    largest L-safe t_2 in closed form (SPEC 5.3, 5.4), then F's constraint at that
-    t_2 (paper Eq. 4 / SPEC 5.5 aggressive, SPEC 5.6 cautious), over the window
+    The algorithm of docs/method.md §5.7 with the exact pieces: lateral times (docs/method.md §5.1), the
+    largest L-safe t_2 in closed form (docs/method.md §5.3, 5.4), then F's constraint at that
+    t_2 (paper Eq. 4 / docs/method.md §5.5 aggressive, docs/method.md §5.6 cautious), over the window
     [t_in, t_yf] in which the ego overlaps the target lane. Gaps must be >= p_m + tol
     (less the rounding guard of :data:`ROUNDING_SLACK`).
 
@@ -349,9 +349,9 @@ def robust_margin(
 ) -> FloatB:
     """Max over t_2 ∈ [0, t_yf] of (the smaller gap − p_m) along the evasion [m].
 
-    A robustness measure (SPEC 9's brute force reports the same quantity): by how much
+    A robustness measure (the brute force of docs/method.md §9 reports the same quantity): by how much
     the best-balanced evasion clears p_m. The L gap is non-increasing and the F gap
-    non-decreasing in t_2 (SPEC 5.4), so the maximum of their minimum is at t_2 = 0,
+    non-decreasing in t_2 (docs/method.md §5.4), so the maximum of their minimum is at t_2 = 0,
     at t_2 = t_yf, or where they cross, found by bisection; each gap is the exact
     reduction of :func:`evasion_gaps`. Not used by the supervisor (it is ~20x the
     cost of :func:`safe_evasion`).

@@ -51,7 +51,7 @@ def safe_evasion_fast_scalar(
         margin_follower), as in :class:`EvasionResult`.
     """
     a = phys.a_y_evasion
-    # Lateral times (SPEC 5.1).
+    # Lateral times (docs/method.md §5.1).
     d = y - phys.y_s
     r = 0.5 * vy * vy + a * d
     if (d <= 0.0 and vy <= 0.0) or r < 0.0:
@@ -76,7 +76,7 @@ def safe_evasion_fast_scalar(
         t1 = 0.0
     elif d < 0.0:
         t_lo = -2.0 * d / (vy + math.sqrt(2.0 * r))
-    # The largest L-safe t_2 (SPEC 5.4): the five pieces of t2_star.
+    # The largest L-safe t_2 (docs/method.md §5.4): the five pieces of t2_star.
     aa, dd = phys.a_x_a, phys.a_x_d
     m = phys.p_m + phys.tol
     slack = phys.tol * ROUNDING_SLACK
@@ -133,7 +133,7 @@ def safe_evasion_fast_scalar(
         elif c0 + hi * (c1 + hi * c2) < 0.0:
             ex = min(ex, min(max(_exit_root_scalar(c0, c1, c2), lo), hi))
     t2 = min(ex, t_yf) if feasible else 0.0
-    # Gaps along the evasion with t2 (SPEC 5.3, 5.5, 5.6).
+    # Gaps along the evasion with t2 (docs/method.md §5.3, 5.5, 5.6).
     v2 = v + aa * t2
 
     def p_e(t: float) -> float:

@@ -31,7 +31,7 @@ LATERAL_MARGIN = 1e-9  # [m]
 _INF = np.inf
 
 
-# ------------------------------------------------------ executing the evasion (SPEC 6.4)
+# ------------------------------------------------------ executing the evasion (docs/method.md §6.4)
 
 
 def executed_t1(vy: FloatB, t1: FloatB, t_yf: FloatB, phys: Physics) -> FloatB:
@@ -64,7 +64,7 @@ def evasion_state(
     phys: Physics,
     ax_free: FloatB | float = 0.0,
 ) -> tuple[FloatB, FloatB, FloatB, FloatB]:
-    """The exact ego state at time t along the executed evasion (SPEC 5.1, 5.2, 6.4).
+    """The exact ego state at time t along the executed evasion (docs/method.md §5.1, 5.2, 6.4).
 
     Laterally −a on [0, t_1'], +a on [t_1', t_e] (t_e of :func:`lateral_end_time`
     for t_1'), then 0. Where t_yf > 0 the −a phase is the analysed one lengthened by
@@ -75,7 +75,7 @@ def evasion_state(
     it. Where t_yf == 0, t_1' = t_1 (lateral braking to v_y = 0). Longitudinally,
     where t_yf > 0, +A on [0, t_2] then −D with the speed held at 0 once stopped;
     where t_yf == 0 the constant ``ax_free`` (speed clipped at 0), as the abort of
-    SPEC 6.4 keeps the planner's a_x.
+    docs/method.md §6.4 keeps the planner's a_x.
 
     Args:
         state: (B,) states at the start of the evasion.
@@ -129,12 +129,12 @@ def evasion_command(
     phys: Physics,
     ax_free: FloatB | float = 0.0,
 ) -> EgoCommand:
-    """One step of the evasion of ``res`` as an exact in-step command (SPEC 6.4).
+    """One step of the evasion of ``res`` as an exact in-step command (docs/method.md §6.4).
 
     Longitudinal phases (+A until min(t2_best, dt), then −D; the integrator holds the
     speed at 0 once stopped), lateral phases (−a until min(t_1', dt), +a until
     min(t_e, dt), then 0; t_1' of :func:`executed_t1`). Where t_yf == 0 the longitudinal command is ``ax_free``
-    held over the step and the lateral one brakes v_y to 0 at a (SPEC 6.4).
+    held over the step and the lateral one brakes v_y to 0 at a (docs/method.md §6.4).
     Integrating it with :func:`safin.sim.dynamics.integrate_command` gives
     :func:`evasion_state` at dt exactly.
 
@@ -171,7 +171,7 @@ def evasion_command(
     return EgoCommand(ax=ax, tx=tx, ay=ay, ty=ty)
 
 
-# ------------------------------------------------- inside one planner step (SPEC 6)
+# ------------------------------------------------- inside one planner step (docs/method.md §6)
 
 
 def _overlap_window(
@@ -212,10 +212,10 @@ def step_min_gap(
 ) -> FloatB:
     """Smallest worst-case gap minus p_m inside one step of held (a_x, a_y) [m].
 
-    The continuous-time complement of SPEC 6's check on the predicted next state:
+    The continuous-time complement of the check of docs/method.md §6 on the predicted next state:
     over the part of [0, dt] in which the ego overlaps the target lane (the hull of
     {p_y(s) > y_s}), with the ego holding (a_x, a_y) (speed clipped at 0), L braking
-    at D and F at its mode's worst case (SPEC 5.2). Each gap is piecewise quadratic
+    at D and F at its mode's worst case (docs/method.md §5.2). Each gap is piecewise quadratic
     with a continuous derivative (the relative speed, piecewise linear), so its
     minimum lies at the window ends, at a stop, or where the relative speed crosses
     0; all are evaluated.
@@ -276,7 +276,7 @@ def step_check_needed(
     dt: float,
     phys: Physics,
 ) -> BoolB:
-    """Rows whose in-step minimum gap may lie below the two verified ends (SPEC 6).
+    """Rows whose in-step minimum gap may lie below the two verified ends (docs/method.md §6).
 
     At s = 0 (if overlapping) the gaps are those of the current, already verified
     state; at s = dt (if overlapping) :func:`safe_evasion` of the predicted state

@@ -1,13 +1,13 @@
-"""Brute-force oracle of the safe-evasion question (SPEC 9), vectorized numpy.
+"""Brute-force oracle of the safe-evasion question (docs/method.md §9), vectorized numpy.
 
 A state is safe iff some t_2 keeps both centre gaps >= p_m at every time the ego
 overlaps the target lane (p_y > y_s) during the evasion, against the same worst cases
-as the analysis (SPEC 5.2: L brakes at D until it stops; F accelerates at a_{x,f,a},
+as the analysis (docs/method.md §5.2: L brakes at D until it stops; F accelerates at a_{x,f,a},
 or brakes at a_{x,f,d} until it stops). The oracle shares no algebra with
 :mod:`safin.safety.evasion`:
 
 * lateral: t_1 is found by bisection on the final height of the profile "−a until t_1,
-  then +a until v_y = 0 at t_end" (the time-optimal return of SPEC 5.1), and the
+  then +a until v_y = 0 at t_end" (the time-optimal return of docs/method.md §5.1), and the
   ends t_a, t_b of the overlap {p_y(t) > y_s} (one interval: the profile rises, then
   falls) by bisection on p_y(t) − y_s;
 * time: a grid over the closed overlap [t_a, t_b] with spacing <= ``dt_max`` (2 ms by
@@ -111,7 +111,7 @@ def oracle_safe(
     chunk: int = 128,
     progress: Callable[[int], None] | None = None,
 ) -> OracleResult:
-    """Brute-force safety of each state for both F modes (SPEC 9).
+    """Brute-force safety of each state for both F modes (docs/method.md §9).
 
     Args:
         state: (B,) states.

@@ -1,16 +1,16 @@
-"""Plain-Python scalar references of the safe-evasion analysis (SPEC 5, 9).
+"""Plain-Python scalar references of the safe-evasion analysis (docs/method.md §5, 9).
 
 Two analyses, one state at a time, with the ``math`` module and loops only:
 
-* :func:`safe_evasion_scalar`: the *exact* analysis of SPEC 5 computed in a way that
+* :func:`safe_evasion_scalar`: the *exact* analysis of docs/method.md §5 computed in a way that
   shares no algebra with :mod:`safin.safety.evasion`. The smallest gap over a window
   is found generically (the gap's derivative is the piecewise-linear relative speed;
   its minima lie at the window ends or where the relative speed turns from − to +),
   and the largest L-safe t_2 by bisection on that minimum, which is monotone in t_2
-  (SPEC 5.4 "Fallback"). It is slow (~1 ms a state) and used by the tests for the
+  (docs/method.md §5.4 "Fallback"). It is slow (~1 ms a state) and used by the tests for the
   batched == scalar equivalence.
-* :func:`paper_safe_evasion_scalar`: the *paper-faithful* variant of SPEC 9: C_1/C_2
-  (paper Eqs. 'leading vehicle brakes'), t_2 from them (SPEC 5.4 paper formulas),
+* :func:`paper_safe_evasion_scalar`: the *paper-faithful* variant of docs/method.md §9: C_1/C_2
+  (paper Eqs. 'leading vehicle brakes'), t_2 from them (docs/method.md §5.4 paper formulas),
   then Eq. 4 for an aggressive F and its naive analogue for a cautious F (the
   constraint evaluated at t_yf only). It is known to be unsound for a cautious F.
 
@@ -69,7 +69,7 @@ class ScalarEvasion:
 def lateral_times_scalar(
     y: float, vy: float, phys: Physics
 ) -> tuple[float, float, float]:
-    """(t_1, t_yf, t_in) of SPEC 5.1 for one state, by cases [s]."""
+    """(t_1, t_yf, t_in) of docs/method.md §5.1 for one state, by cases [s]."""
     a = phys.a_y_evasion
     d = y - phys.y_s
     if d <= 0.0 and vy <= 0.0:  # case 1: out of the target lane, moving away
@@ -88,7 +88,7 @@ def lateral_times_scalar(
 
 
 def _ego(p: float, v: float, t2: float, phys: Physics) -> _Motion:
-    """+A on [0, t_2], then −D until stopped (SPEC 5.2)."""
+    """+A on [0, t_2], then −D until stopped (docs/method.md §5.2)."""
     aa, d = phys.a_x_a, phys.a_x_d
     v2 = v + aa * t2
     p2 = p + v * t2 + 0.5 * aa * t2 * t2
@@ -197,7 +197,7 @@ def safe_evasion_scalar(
     aggressive: bool,
     phys: Physics,
 ) -> ScalarEvasion:
-    """The exact analysis of SPEC 5 for one state, by bisection over t_2 (SPEC 5.4).
+    """The exact analysis of docs/method.md §5 for one state, by bisection over t_2 (docs/method.md §5.4).
 
     Args:
         x: Ego position [m].
@@ -275,15 +275,15 @@ def paper_safe_evasion_scalar(
     aggressive: bool,
     phys: Physics,
 ) -> ScalarEvasion:
-    """The paper-faithful analysis of SPEC 9 for one state (known unsound if cautious).
+    """The paper-faithful analysis of docs/method.md §9 for one state (known unsound if cautious).
 
     Window [0, t_yf] (the paper has no t_in). L (paper Eqs. 'leading vehicle
     brakes'): if v_l >= v, braking alone is safe iff p_l − p >= p_m; otherwise C_1
     (t_xf = v/D >= t_yf) or C_2 (t_xf < t_yf) must be < 0. In both cases t_2 comes
     from the same regime: t_2 = t_yf − √(t_yf² + 2C_1/(A+D)) (t_yf if the radicand is
     negative) or t_2 = (−v + √(v² − 2AD C_2/(A+D)))/A, clipped to [0, t_yf]
-    (SPEC 5.4 paper formulas; for v_l >= v the paper gives no t_2, and this use of
-    them is the optimistic reading that SPEC 9 measured). F: paper Eq. 4 at t_yf with +a_{x,f,a} t_yf²/2 (aggressive), or the
+    (docs/method.md §5.4 paper formulas; for v_l >= v the paper gives no t_2, and this use of
+    them is the optimistic reading that docs/method.md §9 measured). F: paper Eq. 4 at t_yf with +a_{x,f,a} t_yf²/2 (aggressive), or the
     naive analogue with −a_{x,f,d} t_yf²/2 and no stop of F (cautious). The current
     gaps are also required where the ego is in the target lane. p_m is replaced by
     p_m + tol throughout, as in the exact analysis.

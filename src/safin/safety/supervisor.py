@@ -1,4 +1,4 @@
-"""Safety-driven behaviour adjustment: proceed / hesitate / abort (SPEC 6, paper 3.3).
+"""Safety-driven behaviour adjustment: proceed / hesitate / abort (docs/method.md §6, paper 3.3).
 
 :class:`Supervisor` wraps any planner (a callable returning ``(a_x, a_y)`` or a
 :class:`~safin.types.PlanStep`) and is itself a planner. At every step:
@@ -20,10 +20,10 @@
    then −D; where t_yf = 0, lateral braking at a_y_evasion with a_x^NN kept.
 
 Choices: the hesitate limit a_ym is ``phys.a_y_plan`` (it is planned, comfortable
-motion; SPEC 1 keeps a_y_evasion for the evasion and the abort); the abort uses the
+motion; docs/method.md §10.1 keeps a_y_evasion for the evasion and the abort); the abort uses the
 largest t_2 that keeps the L gap where one exists (the best one for F as well) and
 t_2 = 0 (brake at once) otherwise; and the in-step check (``within_step``, on by
-default) is an addition to SPEC 6, which checks the predicted state only: with a
+default) is an addition to docs/method.md §6, which checks the predicted state only: with a
 planner that exceeds the limits (a_x in [−8, 6] m/s²), checking only the 0.1 s
 instants let the gaps fall up to ~0.8 m below p_m between them (tests/safety).
 """
@@ -84,7 +84,7 @@ def candidate_safe(
     *,
     within_step: bool = True,
 ) -> BoolB:
-    """Whether holding (a_x, a_y) for dt keeps a safe evasion (SPEC 6 step 3).
+    """Whether holding (a_x, a_y) for dt keeps a safe evasion (docs/method.md §6 step 3).
 
     The predicted state (:func:`~safin.safety.evasion.predict_worst`) must pass
     :func:`~safin.safety.evasion.safe_evasion`; with ``within_step`` the worst-case
@@ -178,7 +178,7 @@ def _candidate_safe_small(
 
 
 class Supervisor:
-    """The proceed / hesitate / abort supervisor of SPEC 6 around any planner.
+    """The proceed / hesitate / abort supervisor of docs/method.md §6 around any planner.
 
     It is a :class:`~safin.types.Planner`: ``reset(batch)`` then ``sup(obs)`` every
     step, returning a :class:`~safin.types.PlanStep` whose ``info`` holds
@@ -201,13 +201,13 @@ class Supervisor:
         within_step: Also require the gaps to hold inside the step (continuous-time
             safety, not only at the 0.1 s instants).
         ax_search: Longitudinal accelerations [m/s^2] to try, in place of the
-            planner's a_x, when a candidate fails with it (an extension of SPEC 6: a
+            planner's a_x, when a candidate fails with it (an extension of docs/method.md §6: a
             minimally invasive filter). For each rejected row, the safe value closest
             to a_x^NN is taken, first with the planner's a_y (still *proceed*), then
             with the hesitate a_y; only if none is safe does the row abort. Empty:
             the paper's rule (a_x^NN kept). ``info["ax_adjusted"]`` marks the rows.
         assessment_use: How the assessment enters (:data:`ASSESSMENT_USES`).
-            ``"always"`` (SPEC 6): every candidate is checked under the assessed
+            ``"always"`` (docs/method.md §6): every candidate is checked under the assessed
             mode. ``"to-avoid-abort"``: candidates are checked with F aggressive
             first, and a cautious assessment is relied on only in the rows where
             that leaves nothing but an abort (an extension: the learned assessment
@@ -276,7 +276,7 @@ class Supervisor:
         return ax, ay, info
 
     def __call__(self, obs: Observation) -> PlanStep:
-        """One supervised step (SPEC 6) of the wrapped planner's action."""
+        """One supervised step (docs/method.md §6) of the wrapped planner's action."""
         ax_nn, ay_nn, info = self._plan(obs)
         return self.filter(obs, ax_nn, ay_nn, info)
 
@@ -345,7 +345,7 @@ class Supervisor:
     def _candidates(
         self, s: TrafficState, ax_nn: FloatB, ay_nn: FloatB, aggr: BoolB
     ) -> tuple[FloatB, FloatB, np.ndarray, BoolB]:
-        """Steps 3 of SPEC 6 (with the a_x search) under the F modes ``aggr``.
+        """Steps 3 of docs/method.md §6 (with the a_x search) under the F modes ``aggr``.
 
         Returns:
             (a_x, a_y, decision, adjusted), each (B,): the first safe candidate of

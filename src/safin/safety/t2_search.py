@@ -21,15 +21,15 @@ __all__ = ["leader_min_gap", "t2_star"]
 
 _INF = np.inf
 
-# --------------------------------------------------- leader constraint (SPEC 5.3, 5.4)
+# --------------------------------------------------- leader constraint (docs/method.md §5.3, 5.4)
 
 
 def leader_min_gap(
     state: TrafficState, t_lo: FloatB, t_yf: FloatB, t2: FloatB, phys: Physics
 ) -> FloatB:
-    """Smallest L gap over [t_lo, t_yf] along the evasion with t_2 (SPEC 5.3).
+    """Smallest L gap over [t_lo, t_yf] along the evasion with t_2 (docs/method.md §5.3).
 
-    The exact reduction of SPEC 5.3: g_L = p_L − p_E is concave until the first stop,
+    The exact reduction of docs/method.md §5.3: g_L = p_L − p_E is concave until the first stop,
     then non-increasing until the ego stops (L stopped first), then non-decreasing.
     Hence min g_L = min(g_L(t_lo), g_L(t_c)) with t_c = clip(t_Es, t_lo, t_yf) and
     t_Es = t_2 + (v + A t_2)/D, L evaluated at t_c moving or stopped.
@@ -75,11 +75,11 @@ def _exit_root(c0: FloatB, c1: FloatB, c2: float, c1_nonpositive: bool) -> Float
 def t2_star(
     state: TrafficState, t_lo: FloatB, t_yf: FloatB, phys: Physics
 ) -> tuple[FloatB, BoolB]:
-    """The largest t_2 ∈ [0, t_yf] keeping the L gap >= p_m + tol (SPEC 5.4), exact.
+    """The largest t_2 ∈ [0, t_yf] keeping the L gap >= p_m + tol (docs/method.md §5.4), exact.
 
     U(t_2) = min over [t_lo, t_yf] of g_L is non-increasing in t_2 (accelerating
     longer puts the ego further ahead at every time), so the safe t_2 form [0, t_2*]
-    with t_2* = inf{t_2 : U(t_2) < p_m + tol}. With the reduction of SPEC 5.3,
+    with t_2* = inf{t_2 : U(t_2) < p_m + tol}. With the reduction of docs/method.md §5.3,
     U = min(g_L(t_lo), g_L(t_c)) and {U < m} is the union of the exits of the
     quadratic pieces in t_2 (k = 1 + A/D, τ(t) = (t − v/D)/k the t_2 at which the
     ego stops at time t, m = p_m + tol):
@@ -95,10 +95,10 @@ def t2_star(
 
     where p_stop(t_2) = p + v²/(2D) + k (v t_2 + A t_2²/2) and p_brake(t) =
     p + v t − D t²/2. On its t_2-interval each piece is concave or convex decreasing,
-    so its first drop below m is one root of a quadratic (SPEC 5.4's closed forms,
+    so its first drop below m is one root of a quadratic (the closed forms of docs/method.md §5.4,
     generalised to t_lo > 0). No bisection is needed.
 
-    SPEC 5.4's regime (iii), the ego stopping in the window while L still moves
+    the regime of docs/method.md §5.4 (iii), the ego stopping in the window while L still moves
     (G0 + k (v_l − 2v) t_2 − (k/2)(D + 2A) t_2² = 0), never binds and is not
     evaluated: there g_L' = v_L − v_E is non-increasing up to the ego's stop and
     still v_L > 0 at it, so g_L increases on [t_lo, t_Es] and g_L(t_Es) > g_L(t_lo),

@@ -53,7 +53,7 @@ class EvasionResult:
             the lateral braking phase: v_y/a if v_y > 0, else 0 (then +a brakes a
             negative v_y to rest).
         t_yf: Time at which the evasion leaves the target lane, p_y = y_s [s]; 0
-            where the ego never (again) overlaps it (SPEC 5.1 special cases 1, 2).
+            where the ego never (again) overlaps it (docs/method.md §5.1 special cases 1, 2).
         t_in: Time at which the evasion enters the target lane [s]: 0 unless the
             ego is entering it (p_y < y_s, v_y > 0).
         t2: The largest safe t_2 (end of the +A phase) [s] where safe, nan where

@@ -1,6 +1,6 @@
-"""Soundness check of the safe-evasion analysis against brute force (SPEC 9).
+"""Soundness check of the safe-evasion analysis against brute force (docs/method.md §9).
 
-:func:`verify` draws random states (the distribution of SPEC 9, plus entering, slow
+:func:`verify` draws random states (the distribution of docs/method.md §9, plus entering, slow
 and near-boundary states), judges each for both F modes with the exact analysis
 (:func:`~safin.safety.evasion.safe_evasion`), the paper-faithful variant
 (:func:`~safin.safety.reference.paper_safe_evasion`) and the brute-force oracle
@@ -125,9 +125,9 @@ def sample_states(
     near_fraction: float = 0.3,
     band: float = 0.05,
 ) -> tuple[TrafficState, np.ndarray]:
-    """Random states for the soundness check (SPEC 9 and harder cases).
+    """Random states for the soundness check (docs/method.md §9 and harder cases).
 
-    Mixture: 45 % the SPEC 9 distribution (p_y ~ U[y_s, 3.5], v_y ~ U[−1, 1], the
+    Mixture: 45 % the docs/method.md §9 distribution (p_y ~ U[y_s, 3.5], v_y ~ U[−1, 1], the
     three speeds ~ U[15, 35] m/s, both gaps ~ U[p_m, 45] m); 15 % entering states
     (p_y ~ U[0, y_s], v_y ~ U[0, 2]); 10 % slow traffic (speeds ~ U[0, 15], gaps
     ~ U[p_m, 30]: stops inside the evasion). Then a fraction ``near_fraction`` of
@@ -201,7 +201,7 @@ def verify(
     band: float = 0.05,
     progress: bool = False,
 ) -> VerifyTable:
-    """Soundness of the exact and paper-faithful analyses against brute force (SPEC 9).
+    """Soundness of the exact and paper-faithful analyses against brute force (docs/method.md §9).
 
     The same n states are judged for both F modes. The oracle searches a uniform
     grid of ``n_t2`` values of t_2 plus the t_2 of both analyses, on a time grid of
@@ -210,7 +210,7 @@ def verify(
     Args:
         n: States (per mode; the same states serve both).
         seed: Seed of the state sample.
-        phys: Constants; the SPEC defaults when None.
+        phys: Constants; the defaults (docs/method.md §1) when None.
         dt_max: Oracle time-grid spacing [s].
         n_t2: Oracle t_2 grid size.
         near_fraction: Fraction of near-boundary states (see :func:`sample_states`).
@@ -275,7 +275,7 @@ def verify(
 
 
 def format_table(table: VerifyTable) -> str:
-    """The table of :func:`verify` as aligned text (the layout of SPEC 9)."""
+    """The table of :func:`verify` as aligned text (the layout of docs/method.md §9)."""
     p = table.physics
     head = (
         f"Safe-evasion soundness: {table.n} random states per mode (seed {table.seed}; "
@@ -315,12 +315,12 @@ def format_table(table: VerifyTable) -> str:
 def check_states(
     matrix: np.ndarray, mode: str, phys: Physics | None = None
 ) -> dict[str, np.ndarray]:
-    """Safe-evasion verdicts for logged states (``safin check``, SPEC 11.2).
+    """Safe-evasion verdicts for logged states (``safin check``, docs/formats.md §2).
 
     Args:
         matrix: (B, 8) states, columns x, y, vx, vy, xl, vxl, xf, vxf.
         mode: "aggressive" or "cautious".
-        phys: Constants; the SPEC defaults when None.
+        phys: Constants; the defaults (docs/method.md §1) when None.
 
     Returns:
         Columns ``safe`` (bool), ``t_yf`` [s], ``t2`` [s] (nan where unsafe),

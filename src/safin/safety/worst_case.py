@@ -25,20 +25,20 @@ __all__ = [
     "predict_worst",
 ]
 
-# ----------------------------------------------------------------- lateral (SPEC 5.1)
+# ----------------------------------------------------------------- lateral (docs/method.md §5.1)
 
 
 def lateral_times(
     y: FloatB, vy: FloatB, phys: Physics
 ) -> tuple[FloatB, FloatB, FloatB]:
-    """Lateral evasion times t_1, t_yf and the entry time t_in (SPEC 5.1).
+    """Lateral evasion times t_1, t_yf and the entry time t_in (docs/method.md §5.1).
 
     Solves the paper's Eq. 'lateral time' (−a on [0, t_1], +a on [t_1, t_yf], ending
     at p_y = y_s with v_y = 0):
 
         R = v_y²/2 + a (p_y − y_s),  t_1 = (v_y + √R)/a,  t_yf = (v_y + 2√R)/a,
 
-    with the special cases of SPEC 5.1: (1) p_y <= y_s and v_y <= 0, and (2) R < 0,
+    with the special cases of docs/method.md §5.1: (1) p_y <= y_s and v_y <= 0, and (2) R < 0,
     give t_yf = 0 (never in the target lane again; t_1 is then the lateral braking
     time max(v_y, 0)/a); (3) t_1 < 0 gives t_1 = 0 and +a only, t_yf the crossing of
     y_s: t_yf = 2 (p_y − y_s)/(−v_y + √(v_y² − 2a(p_y − y_s))). For an entering ego
@@ -55,7 +55,7 @@ def lateral_times(
     """
     a = phys.a_y_evasion
     d = y - phys.y_s  # (B,) height above y_s [m]
-    r = 0.5 * vy * vy + a * d  # (B,) R of SPEC 5.1 [m^2/s^2]
+    r = 0.5 * vy * vy + a * d  # (B,) R of docs/method.md §5.1 [m^2/s^2]
     out = ((d <= 0.0) & (vy <= 0.0)) | (r < 0.0)  # (B,) cases 1 and 2
     sq = np.sqrt(np.maximum(r, 0.0))  # (B,)
     t1 = (vy + sq) / a
@@ -82,7 +82,7 @@ def lateral_times(
 
 
 def lateral_end_time(vy: FloatB, t1: FloatB, phys: Physics) -> FloatB:
-    """End of the +a lateral phase, when v_y is back to 0 (SPEC 5.1, 6.4) [s].
+    """End of the +a lateral phase, when v_y is back to 0 (docs/method.md §5.1, 6.4) [s].
 
     t_e = t_1 + max(0, a t_1 − v_y)/a: equal to t_yf in the regular case, −v_y/a in
     case 3 and for a negative v_y with t_yf = 0, and t_1 for lateral braking of a
@@ -97,13 +97,13 @@ def lateral_end_time(vy: FloatB, t1: FloatB, phys: Physics) -> FloatB:
     return np.asarray(t1 + np.maximum(a * t1 - vy, 0.0) / a, dtype=np.float64)
 
 
-# ------------------------------------------------------------ worst cases (SPEC 5.2)
+# ------------------------------------------------------------ worst cases (docs/method.md §5.2)
 
 
 def leader_worst_position(
     xl: FloatB, vxl: FloatB, t: FloatB | float, phys: Physics
 ) -> FloatB:
-    """L braking at D from t = 0 until it stops (SPEC 5.2).
+    """L braking at D from t = 0 until it stops (docs/method.md §5.2).
 
     p_L(t) = p_l + v_l τ − D τ²/2 with τ = min(t, v_l/D).
 
@@ -121,7 +121,7 @@ def leader_worst_position(
 def follower_worst_position(
     xf: FloatB, vxf: FloatB, t: FloatB | float, aggressive: bool, phys: Physics
 ) -> FloatB:
-    """F's worst case (SPEC 5.2): +a_{x,f,a} for ever, or −a_{x,f,d} until it stops.
+    """F's worst case (docs/method.md §5.2): +a_{x,f,a} for ever, or −a_{x,f,d} until it stops.
 
     Aggressive: p_F(t) = p_f + v_f t + a_{x,f,a} t²/2 (paper Eq. 4). Cautious:
     p_F(t) = p_f + v_f τ − a_{x,f,d} τ²/2 with τ = min(t, v_f/a_{x,f,d}).
@@ -143,7 +143,7 @@ def follower_worst_position(
 def ego_evasion_position(
     x: FloatB, vx: FloatB, t: FloatB | float, t2: FloatB, phys: Physics
 ) -> FloatB:
-    """Ego position along the accelerate-then-brake profile (SPEC 5.2).
+    """Ego position along the accelerate-then-brake profile (docs/method.md §5.2).
 
     p_E(t) = p + v τ_a + A τ_a²/2 + v_2 τ_b − D τ_b²/2 with τ_a = min(t, t_2),
     v_2 = v + A t_2 and τ_b = clip(t − t_2, 0, v_2/D) (the ego stays stopped).
@@ -172,11 +172,11 @@ def predict_worst(
     dt: float,
     phys: Physics,
 ) -> TrafficState:
-    """The state after dt with the ego holding (a_x, a_y) and L, F at their worst (SPEC 6).
+    """The state after dt with the ego holding (a_x, a_y) and L, F at their worst (docs/method.md §6).
 
     L brakes at D (clipped at stop); F accelerates at a_{x,f,a} (aggressive) or brakes
     at a_{x,f,d} (cautious, clipped at stop). The ego's longitudinal speed is clipped
-    at 0 (SPEC 2.1).
+    at 0 (docs/method.md §2.1).
     """
     s = state
     x, vx = integrate_clipped(s.x, s.vx, ax, dt)

@@ -1,11 +1,11 @@
-"""Driver models of the leader L and the follower F, as data (SPEC 2.2, 2.3, 11.1).
+"""Driver models of the leader L and the follower F, as data (docs/method.md §2.2, 2.3, 11.1).
 
 A :class:`Behavior` describes one role (L or F) over a batch of B scenarios; the four
-kinds of SPEC 11.1 can be mixed row by row in one batch:
+kinds of docs/formats.md §1 can be mixed row by row in one batch:
 
 - ``constant``: one acceleration held for the whole run (speed clipped at 0);
 - ``idm``: the Intelligent Driver Model; F follows E when cautious and L when
-  aggressive (SPEC 2.3); an IDM leader drives on a free road towards ``v_m``;
+  aggressive (docs/method.md §2.3); an IDM leader drives on a free road towards ``v_m``;
 - ``schedule``: piecewise-constant accelerations, each from its time on;
 - ``trajectory``: a logged vehicle replayed (positions and speeds interpolated
   linearly in time, extrapolated at the last speed after the log ends), not reactive.
@@ -29,7 +29,7 @@ __all__ = ["Behavior", "Kind"]
 
 
 class Kind(IntEnum):
-    """Kinds of driver model (SPEC 11.1 ``behavior.type``)."""
+    """Kinds of driver model (docs/formats.md §1 ``behavior.type``)."""
 
     CONSTANT = 0
     IDM = 1

@@ -1,4 +1,4 @@
-"""Exact zero-order-hold integration of point-mass vehicles (SPEC 2.1, 2.2).
+"""Exact zero-order-hold integration of point-mass vehicles (docs/method.md §2.1, 2.2).
 
 Every vehicle is a double integrator per axis. Over a step of length dt with constant
 acceleration a, p ← p + v·dt + a·dt²/2 and v ← v + a·dt, except that a longitudinal
@@ -34,7 +34,7 @@ def integrate(
 def integrate_clipped(
     p: FloatB, v: FloatB, a: FloatB, dt: float | FloatB
 ) -> tuple[FloatB, FloatB]:
-    """Exact step with constant a and the speed clipped at 0 inside the step (SPEC 2.1).
+    """Exact step with constant a and the speed clipped at 0 inside the step (docs/method.md §2.1).
 
     If v + a·dt < 0 (only when braking), the vehicle stops at t_s = −v/a after covering
     v²/(−2a), and stays at rest. A vehicle at rest with a < 0 stays at rest.

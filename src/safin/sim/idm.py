@@ -1,4 +1,4 @@
-"""The Intelligent Driver Model of SPEC 2.3, vectorized (Treiber et al. 2000).
+"""The Intelligent Driver Model of docs/method.md §2.3, vectorized (Treiber et al. 2000).
 
 The paper drives the follower F by IDM with a = a_{x,a} = 4, b = a_{x,d} = 6,
 h_s ~ U[5, 8] m, t_g ~ U[1, 2] s and v_m = ḣ + v_{x,f} = v_lead. F follows E when it
@@ -56,7 +56,7 @@ def idm_accel(
     t_g: FloatB | float,
     cfg: IDMConfig,
 ) -> FloatB:
-    """IDM acceleration (SPEC 2.3), clipped to [a_min, a_max].
+    """IDM acceleration (docs/method.md §2.3), clipped to [a_min, a_max].
 
     a_IDM = a·[1 − (v/v_m)^δ − (s*/s)^2] with s the bumper gap floored at
     ``cfg.min_gap`` and v_m floored at ``cfg.min_v_m``. An infinite gap gives the
@@ -83,7 +83,7 @@ def idm_accel(
 
 
 def follower_leader(mode: np.ndarray, x: FloatB, xf: FloatB) -> BoolB:
-    """Whether F's IDM leader is the ego E (else L), per SPEC 2.3.
+    """Whether F's IDM leader is the ego E (else L), per docs/method.md §2.3.
 
     A cautious F (mode 0) follows E while E is ahead of it (x > x_f); otherwise, and
     always when aggressive (mode 1), it follows L. E's lateral position is ignored.
@@ -112,7 +112,7 @@ def follower_idm_accel(
     l_v: float,
     cfg: IDMConfig,
 ) -> FloatB:
-    """F's IDM acceleration with the paper's leader rule and v_m = v_lead (SPEC 2.3).
+    """F's IDM acceleration with the paper's leader rule and v_m = v_lead (docs/method.md §2.3).
 
     Args:
         x: (B,) ego position [m].

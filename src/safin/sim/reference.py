@@ -1,6 +1,6 @@
 """Plain-Python, one-scenario-at-a-time reference of the simulator (for tests and benchmarks).
 
-It re-implements SPEC 2.1-2.3 and 7 with the ``math`` module and scalar loops, written
+It re-implements docs/method.md §2.1-2.3 and 7 with the ``math`` module and scalar loops, written
 independently of the vectorized code, so that the batched simulator can be checked
 against it on random inputs (STYLE 2.7 'equivalence' tests).
 """
@@ -25,7 +25,7 @@ def idm_scalar(
     t_g: float,
     c: IDMConfig,
 ) -> float:
-    """IDM acceleration for one vehicle (SPEC 2.3), scalar."""
+    """IDM acceleration for one vehicle (docs/method.md §2.3), scalar."""
     s = max(gap, c.min_gap)
     vm = max(v_m, c.min_v_m)
     dyn = v * t_g + v * (v - v_lead) / (2.0 * math.sqrt(c.a * c.b))

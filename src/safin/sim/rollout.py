@@ -1,4 +1,4 @@
-"""Batched closed-loop simulation of the lane-change scenario (SPEC 2, 7).
+"""Batched closed-loop simulation of the lane-change scenario (docs/method.md §2, 7).
 
 At every step k (t_k = k·dt) the accelerations of L and F are computed from the state
 at t_k, the planner sees an :class:`Observation` of that state and returns the ego's
@@ -44,7 +44,7 @@ COLLIDED_FOLLOWER = 2
 
 @dataclass(frozen=True, slots=True)
 class Outcome:
-    """Per-scenario metrics of a rollout (SPEC 7); every field is ``(B,)``.
+    """Per-scenario metrics of a rollout (docs/method.md §7); every field is ``(B,)``.
 
     Attributes:
         collided: The ego's rectangle overlapped L's or F's at some step.
@@ -59,7 +59,7 @@ class Outcome:
         min_gap_follower: Smallest p_x − p_{x,f} while E laterally overlapped the
             target lane [m], +inf if it never did.
         occupancy_violation: At some step p_y > y_s with a centre distance to L or F
-            below p_m: the stricter criterion the safety analysis guarantees (SPEC 7).
+            below p_m: the stricter criterion the safety analysis guarantees (docs/method.md §7).
     """
 
     collided: BoolB
@@ -136,7 +136,7 @@ def traffic_accels(
     cfg: SimConfig,
     v_m_leader: FloatB,
 ) -> tuple[FloatB, FloatB]:
-    """Accelerations of L and F at state ``s`` and time ``t`` (SPEC 2.2, 2.3).
+    """Accelerations of L and F at state ``s`` and time ``t`` (docs/method.md §2.2, 2.3).
 
     Returns:
         (a_l, a_f), each (B,) [m/s^2]; for replayed rows it is the log's slope.
@@ -203,7 +203,7 @@ def _idm_role(
 def _overlap(
     s: TrafficState, w_l: float, w_v: float, l_v: float
 ) -> tuple[BoolB, BoolB]:
-    """Rectangle overlap of E with L and with F (SPEC 7): |Δx| < l_v and |y − w_l| < w_v."""
+    """Rectangle overlap of E with L and with F (docs/method.md §7): |Δx| < l_v and |y − w_l| < w_v."""
     lat = np.abs(s.y - w_l) < w_v
     return lat & (np.abs(s.xl - s.x) < l_v), lat & (np.abs(s.x - s.xf) < l_v)
 
@@ -216,7 +216,7 @@ def advance(
     af: FloatB,
     t_next: float,
 ) -> tuple[TrafficState, FloatB, FloatB, Mapping[str, np.ndarray]]:
-    """Advance every scenario by one step (SPEC 2): the pure step function.
+    """Advance every scenario by one step (docs/method.md §2): the pure step function.
 
     Args:
         sc: The scenarios (driver models, config).
@@ -267,7 +267,7 @@ def advance(
 
 
 def overlap(s: TrafficState, phys: Physics) -> tuple[BoolB, BoolB]:
-    """Rectangle overlap of E with L and with F (SPEC 7): |Δx| < l_v and |y − w_l| < w_v."""
+    """Rectangle overlap of E with L and with F (docs/method.md §7): |Δx| < l_v and |y − w_l| < w_v."""
     return _overlap(s, phys.w_l, phys.w_v, phys.l_v)
 
 
@@ -284,7 +284,7 @@ def rollout(
     chunk_size: int | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> RolloutResult:
-    """Simulate every scenario of the batch for the config's horizon (SPEC 2, 7).
+    """Simulate every scenario of the batch for the config's horizon (docs/method.md §2, 7).
 
     Args:
         planner: A :class:`~safin.types.Planner`; called once per step on the whole

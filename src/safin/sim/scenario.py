@@ -1,4 +1,4 @@
-"""Scenario batches: the paper's sampler (SPEC 8.1) and scenario files (SPEC 11.1).
+"""Scenario batches: the paper's sampler (docs/method.md §8.1) and scenario files (docs/formats.md §1).
 
 A :class:`ScenarioBatch` is everything a rollout needs: initial states, the driver
 models of L and F, and the simulation config shared by the batch.
@@ -42,12 +42,12 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ClassSpec:
-    """One experimental class of Table 1 (SPEC 8.1).
+    """One experimental class of Table 1 (docs/method.md §8.1).
 
     Attributes:
         a_l: Range of L's constant acceleration [m/s^2].
         dp: Range of the initial L-E centre distance p_{x,l} − p_x [m].
-        dp_f: Range of the initial E-F centre distance p_x − p_{x,f} [m] (SPEC: same as dp).
+        dp_f: Range of the initial E-F centre distance p_x − p_{x,f} [m] (docs/method.md §8.1: same as dp).
         v: Range of the three initial speeds [m/s].
         h_s: Range of F's IDM standstill gap [m].
         t_g: Range of F's IDM time gap [s].
@@ -69,7 +69,7 @@ CLASSES: dict[int, ClassSpec] = {
     3: ClassSpec(a_l=(-6.0, 4.0), dp=(7.0, 17.0), dp_f=(7.0, 17.0)),
     4: ClassSpec(a_l=(-6.0, 0.0), dp=(7.0, 17.0), dp_f=(7.0, 17.0)),
 }
-"""The four experimental classes of the paper's Table 1 (SPEC 8.1)."""
+"""The four experimental classes of the paper's Table 1 (docs/method.md §8.1)."""
 
 SAMPLE_BLOCK = 10_000
 """Scenarios are drawn in blocks of this size, each from its own seed, so that the first
@@ -172,7 +172,7 @@ def sample_class(
     start: int = 0,
     spec: ClassSpec | None = None,
 ) -> ScenarioBatch:
-    """Scenarios ``start .. start+n-1`` of experimental class ``cls`` (SPEC 8.1).
+    """Scenarios ``start .. start+n-1`` of experimental class ``cls`` (docs/method.md §8.1).
 
     E starts at p_x = 0 in its lane centre with v_y = 0; L ahead at δp with a constant
     acceleration; F behind at δp_f, an IDM driver that is aggressive with probability
@@ -183,7 +183,7 @@ def sample_class(
         cls: Class 1-4 of Table 1 (or any id when ``spec`` is given).
         n: Number of scenarios.
         seed: Seed of the class's scenario stream.
-        cfg: Simulation config; the SPEC defaults when None.
+        cfg: Simulation config; the defaults (docs/method.md §1) when None.
         start: Index of the first scenario in the stream.
         spec: Ranges to use instead of ``CLASSES[cls]``.
     """
@@ -382,7 +382,7 @@ def _parse_behavior(
 
 
 def parse_scenario(obj: Any) -> ScenarioBatch:
-    """Validate one scenario object (SPEC 11.1) and build a one-row batch.
+    """Validate one scenario object (docs/formats.md §1) and build a one-row batch.
 
     Raises:
         ScenarioError: On unknown keys, missing fields, wrong types, non-finite or
@@ -459,7 +459,7 @@ def _read_json(text: str, where: str) -> Any:
 
 
 def load_scenario_file(path: str | Path) -> ScenarioBatch:
-    """Read and validate one scenario file (SPEC 11.1); errors name the file and field."""
+    """Read and validate one scenario file (docs/formats.md §1); errors name the file and field."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -542,7 +542,7 @@ def _behavior_to_dict(b: Behavior, i: int) -> dict[str, Any]:
 def scenario_to_dict(
     batch: ScenarioBatch, i: int, name: str | None = None
 ) -> dict[str, Any]:
-    """Row ``i`` of a batch as a SPEC 11.1 scenario object (inverse of parse_scenario)."""
+    """Row ``i`` of a batch as a docs/formats.md §1 scenario object (inverse of parse_scenario)."""
     s = batch.state0
     defaults = Physics().to_dict()
     params = {k: v for k, v in batch.cfg.physics.to_dict().items() if v != defaults[k]}

@@ -1,7 +1,7 @@
 """Struct-of-arrays state of a batch of three-vehicle lane-change scenarios.
 
 Shape convention: every array field has shape ``(B,)`` for a batch of B scenarios,
-dtype float64. The frame is the paper's (SPEC 1): x along the road, y lateral with the
+dtype float64. The frame is the paper's (docs/method.md §1): x along the road, y lateral with the
 original lane's centre at y = 0 and the target lane's centre at y = w_l. Positions are
 vehicle centres.
 """
@@ -105,7 +105,7 @@ class TrafficState:
         )
 
     def features(self) -> np.ndarray:
-        """The 7 independent NN inputs of SPEC 3.1 as a ``(B, 7)`` float64 matrix.
+        """The 7 independent NN inputs of docs/method.md §3.1 as a ``(B, 7)`` float64 matrix.
 
         Columns: (p_y, v_x, v_y, Δp_l = p_{x,l} − p_x, v_{x,l}, Δp_f = p_x − p_{x,f},
         v_{x,f}).
@@ -160,5 +160,5 @@ class Observation:
     f_mode: np.ndarray
 
     def features(self) -> np.ndarray:
-        """The 7 independent NN inputs of SPEC 3.1 (see :meth:`TrafficState.features`)."""
+        """The 7 independent NN inputs of docs/method.md §3.1 (see :meth:`TrafficState.features`)."""
         return self.state.features()
