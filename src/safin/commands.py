@@ -228,7 +228,13 @@ def _add_reproduce(sub: Any) -> None:
         "--out", default="results", help="output directory (default: results)"
     )
     p.add_argument(
-        "--classes", type=_int_list, default=None, help="e.g. 1,3 (default: all four)"
+        "--classes",
+        type=_int_list,
+        default=None,
+        help=(
+            "e.g. 1,3 (default: the paper's four); 5 is class 4 with an own-lane "
+            "leader that brakes"
+        ),
     )
     p.add_argument(
         "--methods",
@@ -469,6 +475,8 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
         top_k=a.top_k,
         seed=a.seed,
         a_y_evasion=a.a_y_evasion,
+        with_p=a.with_p,
+        p_gap=a.p_gap,
     )
     s = falsify(cfg, out, progress=not a.quiet)
     print(
@@ -528,6 +536,17 @@ def _add_falsify(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--a-y-evasion", type=float, default=2.0)
+    p.add_argument(
+        "--with-p",
+        action="store_true",
+        help="add an own-lane leader P (initial state and accelerations searched)",
+    )
+    p.add_argument(
+        "--p-gap",
+        type=float,
+        default=30.0,
+        help="largest initial P gap above the smallest P-safe one [m] (default 30)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_cmd_falsify)
 
@@ -565,7 +584,7 @@ def _cmd_verify(a: argparse.Namespace) -> int:
     from safin.experiments.check import parse_params
     from safin.safety.verify import format_table, verify
 
-    table = verify(a.n, a.seed, parse_params(a.params))
+    table = verify(a.n, a.seed, parse_params(a.params), with_p=a.with_p)
     print(format_table(table))
     bad = sum(r.false_safe for r in table.rows if r.analysis == "exact")
     return 1 if bad else 0
@@ -580,6 +599,11 @@ def _add_verify(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--params", default=None, help="constants by name (JSON object)")
+    p.add_argument(
+        "--with-p",
+        action="store_true",
+        help="every state also has an own-lane leader P ahead of E in its lane",
+    )
     p.set_defaults(handler=_cmd_verify)
 
 

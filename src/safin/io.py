@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from safin.sim.rollout import RolloutResult
+from safin.sim.rollout import COLLIDED_WITH, RolloutResult
 
 __all__ = [
     "DECISION_NAMES",
@@ -84,13 +84,15 @@ def _fnum(v: float) -> float | None:
 
 
 def result_to_dict(
-    res: RolloutResult, i: int, planner: str, name: str
+    res: RolloutResult, i: int, planner: str, name: str, *, has_p: bool = False
 ) -> dict[str, Any]:
     """Scenario ``i`` of a recorded rollout as a SPEC 11.2 RESULT object.
 
     Time series are aligned with ``t`` (T+1 values). Actions (``ax``, ``ay``,
     ``decision``, ``mode``) apply from t_k to t_{k+1}, so their last value, and every
-    value after a collision, is null.
+    value after a collision, is null. ``has_p``: the scenario has an own-lane leader
+    P; its series (``own_leader``: ``x``, ``vx``) and ``min_gap_own_leader`` are
+    added (``collided_with`` may then be ``"own_leader"``).
     """
     o = res.outcome
     tr = res.traj
@@ -114,7 +116,7 @@ def result_to_dict(
         "planner": planner,
         "collided": bool(o.collided[i]),
         "collision_time": _fnum(o.collision_time[i]),
-        "collided_with": {0: None, 1: "leader", 2: "follower"}[int(o.collided_with[i])],
+        "collided_with": COLLIDED_WITH[int(o.collided_with[i])],
         "success": bool(o.success[i]),
         "lane_change_time": _fnum(o.lane_change_time[i]),
         "final_y": float(o.final_y[i]),
@@ -133,6 +135,10 @@ def result_to_dict(
         "leader": {"x": series(st["xl"]), "vx": series(st["vxl"])},
         "follower": {"x": series(st["xf"]), "vx": series(st["vxf"])},
     }
+    if has_p and "xp" in st:
+        out["own_leader"] = {"x": series(st["xp"]), "vx": series(st["vxp"])}
+        if o.min_gap_own_leader is not None:
+            out["min_gap_own_leader"] = _fnum(o.min_gap_own_leader[i])
     assert len(out["t"]) == n
     alive = tr.alive[:-1, i]
     if "decision" in tr.info:

@@ -74,3 +74,33 @@ def test_bad_arguments(
     )
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_with_p_searches_p_and_its_scenarios_replay(tmp_path: Path) -> None:
+    """With an own-lane leader: lane keeping is hit by a braking P; the supervisor
+    (F always aggressive) is not; the worst scenarios carry P and replay."""
+    s = falsify(
+        FalsifyConfig(planner="lane-keep", budget=256, population=64, with_p=True),
+        None,
+        progress=False,
+    )
+    assert s["with_p"]
+    assert s["collisions_found"] > 0
+    cfg = FalsifyConfig(
+        planner="safin", assess="aggressive", budget=512, population=128,
+        with_p=True, top_k=2, seed=2,
+    )  # fmt: skip
+    s = falsify(cfg, tmp_path, progress=False)
+    assert s["collisions_found"] == 0
+    assert s["occupancy_violations_found"] == 0
+    w = json.loads((tmp_path / s["worst"][0]["file"]).read_text())
+    assert "own_leader" in w
+    z = np.random.default_rng(0).uniform(0, 1, (20, cfg.dim))
+    sc = decode(z, cfg, SimConfig())
+    st = sc.state0
+    assert st.xp is not None
+    assert st.vxp is not None
+    ph = SimConfig().physics
+    need = ph.p_m + np.maximum(st.vx**2 - st.vxp**2, 0) / (2 * ph.a_x_d)
+    assert (st.xp - st.x >= need).all()
+    assert cfg.dim == 5 + 2 * 10 + 2 + 10

@@ -218,3 +218,24 @@ def test_aggregate_pads_code_counts_across_chunks() -> None:
     r = aggregate([a, b])
     assert r["n"] == 2
     assert r["abort_frac"] == pytest.approx(1 / 11)
+
+
+def test_class_5_rows_count_collisions_with_p(tmp_path: Path) -> None:
+    """Class 5 (class 4 + a braking own-lane leader): lane keeping hits P, and the
+    supervisor keeps every gap; the rows add the P columns, the others do not."""
+    cfg = Table1Config(
+        n=400, classes=(4, 5), methods=("lane-keep", "safin"), chunk=400, jobs=1
+    )
+    rows = {
+        (r["class"], r["method"]): r for r in run_table1(cfg, tmp_path, progress=False)
+    }
+    lk5, sf5 = rows[(5, "lane-keep")], rows[(5, "safin")]
+    assert lk5["collision_own_leader_rate"] == pytest.approx(lk5["collision_rate"])
+    assert lk5["collision_rate"] > 0.3
+    assert sf5["collision_rate"] == 0 and sf5["occupancy_violation_rate"] == 0
+    assert sf5["min_gap_own_leader"] >= 5.0
+    assert "collision_own_leader_rate" not in rows[(4, "safin")]
+    # Class 5 is harder than class 4 for the supervisor, not easier.
+    assert sf5["success_rate"] <= rows[(4, "safin")]["success_rate"]
+    with pytest.raises(ValueError, match="--classes"):
+        Table1Config(classes=(6,))

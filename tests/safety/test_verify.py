@@ -66,3 +66,23 @@ def test_check_states_columns_and_validation() -> None:
     bad[0, 5] = np.nan
     with pytest.raises(ValueError, match="vxl"):
         check_states(bad, "cautious")
+
+
+def test_verify_with_p_has_no_false_safe() -> None:
+    """With an own-lane leader on every state: 0 false-safe for the exact analysis;
+    the P-blind paper-faithful analysis has many."""
+    table = verify(300, seed=4, with_p=True)
+    assert table.with_p
+    for mode in ("aggressive", "cautious"):
+        assert table.row("exact", mode).false_safe == 0
+        assert table.row("exact", mode).false_unsafe <= 6
+    assert table.row("paper-faithful", "aggressive").false_safe > 20
+    assert "own-lane leader" in format_table(table)
+    # The states without P are the same draws as before.
+    phys = Physics()
+    a, _ = sample_states(500, np.random.default_rng(5), phys)
+    b, _ = sample_states(500, np.random.default_rng(5), phys, with_p=True)
+    assert a.xp is None
+    assert b.xp is not None
+    same = b.y == a.y
+    assert same.mean() > 0.7

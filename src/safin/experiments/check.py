@@ -15,7 +15,7 @@ from safin.config import Physics, physics_from_overrides
 from safin.io import atomic_write_text
 from safin.sim.state import STATE_FIELDS
 
-__all__ = ["check_file", "parse_params", "read_states_csv"]
+__all__ = ["check_file", "parse_params", "read_own_leader_columns", "read_states_csv"]
 
 
 def parse_params(text: str | None) -> Physics:
@@ -90,17 +90,61 @@ def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]
     return header, rows, np.asarray(vals, dtype=np.float64)
 
 
+def read_own_leader_columns(
+    path: Path, header: list[str], rows: list[list[str]]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The optional columns ``xp``, ``vxp`` of the own-lane leader P (both or none).
+
+    A row whose two cells are empty has no P. Returns (xp, vxp, has_p), or None
+    when the columns are absent.
+
+    Raises:
+        ValueError: One column without the other, or a bad value (names the line).
+    """
+    have = [c for c in ("xp", "vxp") if c in header]
+    if not have:
+        return None
+    if len(have) == 1:
+        raise ValueError(f"{path}:1: columns xp and vxp go together (got {have[0]})")
+    ix, iv = header.index("xp"), header.index("vxp")
+    xp, vxp, hp = np.zeros(len(rows)), np.zeros(len(rows)), np.zeros(len(rows), bool)
+    for k, row in enumerate(rows):
+        a, b = row[ix].strip(), row[iv].strip()
+        if not a and not b:
+            continue
+        for c, cell in (("xp", a), ("vxp", b)):
+            try:
+                f = float(cell)
+            except ValueError:
+                raise ValueError(
+                    f"{path}:{k + 2}: column {c}: not a number: {cell!r}"
+                ) from None
+            if not math.isfinite(f) or (c == "vxp" and f < 0):
+                raise ValueError(
+                    f"{path}:{k + 2}: column {c}: must be finite"
+                    + (" and >= 0" if c == "vxp" else "")
+                    + f", got {cell}"
+                )
+        xp[k], vxp[k], hp[k] = float(a), float(b), True
+    return xp, vxp, hp
+
+
 def check_file(
     states: Path, mode: str, out: Path, params: str | None = None
 ) -> dict[str, Any]:
-    """Judge every state of ``states`` and write them with safe, t_yf, t2, margin."""
+    """Judge every state of ``states`` and write them with safe, t_yf, t2, margin.
+
+    Optional columns ``xp``, ``vxp`` add an own-lane leader P (rows with both cells
+    empty have none).
+    """
     from safin.safety.verify import check_states
 
     if mode not in ("aggressive", "cautious"):
         raise ValueError(f"--mode: expected aggressive or cautious, got {mode!r}")
     phys = parse_params(params)
     header, rows, m = read_states_csv(states)
-    res = check_states(m, mode, phys)
+    own = read_own_leader_columns(states, header, rows)
+    res = check_states(m, mode, phys, own_leader=own)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow([*header, "safe", "t_yf", "t2", "margin"])

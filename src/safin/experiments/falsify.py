@@ -15,6 +15,15 @@ minimizing a continuous *safety margin*: over all steps, the smaller of
     occupancy:  max(|p_o − p_x| − p_m, y_s − p_y)                           (< 0: the
                 stricter violation that the safe-evasion analysis rules out, SPEC 7)
 
+With ``with_p`` an own-lane leader P joins the search: its initial speed (in the speed
+range), its initial gap above the smallest P-safe one, p_m + max(0, v² − v_P²)/(2 a_x_d)
+(+ 2 tol; so that braking at once can keep the guarantee, as in Table 1's class 5), by
+up to ``p_gap`` metres, and its own ``segments`` accelerations in [−6, 4] m/s²; the
+margins add P (in the original lane, y = 0):
+
+    geometric:  max(|p_P − p_x| − l_v, |p_y| − w_v)
+    occupancy:  max(|p_P − p_x| − p_m, p_y − (w_l − y_s))
+
 Each generation is one vectorized rollout of the whole population. When a run of
 CMA-ES stalls it restarts (IPOP: population doubled) until the simulation budget is
 spent. The worst scenarios found are written as SPEC 11.1 scenario files that
@@ -62,6 +71,8 @@ class FalsifyConfig:
         top_k: Worst scenarios written as files.
         seed: Seed of the optimizer.
         a_y_evasion: Lateral limit of the evasion (SPEC 1) [m/s^2].
+        with_p: Add an own-lane leader P to the search (module docstring).
+        p_gap: Largest initial P gap above the smallest P-safe one [m].
     """
 
     planner: str = "safin"
@@ -78,6 +89,8 @@ class FalsifyConfig:
     top_k: int = 5
     seed: int = 0
     a_y_evasion: float = 2.0
+    with_p: bool = False
+    p_gap: float = 30.0
 
     def __post_init__(self) -> None:
         if self.budget <= 0:
@@ -106,6 +119,8 @@ class FalsifyConfig:
             raise ValueError(f"--v: speeds must be >= 0, got {self.v}")
         if self.top_k < 1:
             raise ValueError(f"--top-k: must be >= 1, got {self.top_k}")
+        if not (math.isfinite(self.p_gap) and self.p_gap >= 0):
+            raise ValueError(f"--p-gap: must be >= 0, got {self.p_gap}")
 
     def ranges(
         self,
@@ -117,7 +132,7 @@ class FalsifyConfig:
     @property
     def dim(self) -> int:
         """Dimension of the search space."""
-        return 5 + 2 * self.segments
+        return 5 + 2 * self.segments + (2 + self.segments if self.with_p else 0)
 
 
 def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
@@ -142,11 +157,19 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
     )
     k = cfg.segments
     times = np.arange(k) * (sim.horizon / k)
-    acc = lin(z[:, 5:], -phys.a_x_d, phys.a_x_a)
+    acc = lin(z[:, 5:], -phys.a_x_d, phys.a_x_a)  # P's 2 state columns unused here
     leader = Behavior.schedule([times] * p, list(acc[:, :k]))
-    follower = Behavior.schedule([times] * p, list(acc[:, k:]))
+    follower = Behavior.schedule([times] * p, list(acc[:, k : 2 * k]))
+    own = None
+    if cfg.with_p:
+        j = 5 + 2 * k
+        vxp = lin(z[:, j], v0, v1)
+        g0 = phys.p_m + np.maximum(state.vx**2 - vxp**2, 0.0) / (2.0 * phys.a_x_d)
+        xp = state.x + g0 + 2.0 * phys.tol + lin(z[:, j + 1], 0.0, cfg.p_gap)
+        state = state.with_own_leader(xp, vxp)
+        own = Behavior.schedule([times] * p, list(acc[:, 2 * k + 2 :]))
     return ScenarioBatch(
-        state, leader, follower, sim, np.full(p, cfg.cls, dtype=np.int8)
+        state, leader, follower, sim, np.full(p, cfg.cls, dtype=np.int8), None, own
     )
 
 
@@ -163,6 +186,13 @@ def margins(sc: ScenarioBatch, planner: Any) -> tuple[np.ndarray, np.ndarray, An
     geo = np.minimum(np.maximum(dl - ph.l_v, lat), np.maximum(df - ph.l_v, lat))
     occ_lat = ph.y_s - st["y"]
     occ = np.minimum(np.maximum(dl - ph.p_m, occ_lat), np.maximum(df - ph.p_m, occ_lat))
+    if "xp" in st:  # the own-lane leader P, in the original lane (y = 0)
+        hp = sc.state0.p_mask()[None, :]
+        dp = np.abs(st["xp"] - st["x"])
+        geo_p = np.maximum(dp - ph.l_v, np.abs(st["y"]) - ph.w_v)
+        occ_p = np.maximum(dp - ph.p_m, st["y"] - (ph.w_l - ph.y_s))
+        geo = np.where(hp, np.minimum(geo, geo_p), geo)
+        occ = np.where(hp, np.minimum(occ, occ_p), occ)
     return geo.min(axis=0), occ.min(axis=0), res
 
 
@@ -250,6 +280,7 @@ def falsify(
         "planner": cfg.planner,
         "assess": cfg.assess if cfg.planner == "safin" else None,
         "budget": cfg.budget,
+        "with_p": cfg.with_p,
         "simulations": spent,
         "generations": generations,
         "restarts": restarts,

@@ -75,9 +75,12 @@ def replay_events(
                     "method": m,
                     "collided": bool(o.collided[0]),
                     "collision_time": float(o.collision_time[0]),
-                    "collided_with": {0: "", 1: "leader", 2: "follower"}[
-                        int(o.collided_with[0])
-                    ],
+                    "collided_with": {
+                        0: "",
+                        1: "leader",
+                        2: "follower",
+                        3: "own_leader",
+                    }[int(o.collided_with[0])],
                     "success": bool(o.success[0]),
                     "lane_change_time": float(o.lane_change_time[0]),
                     "final_y": float(o.final_y[0]),

@@ -55,7 +55,8 @@ def simulate_files(
     results = []
     for res, row, group in runs:
         name = group.names[row] if group.names else f"scenario-{row}"
-        results.append(result_to_dict(res, row, planner, name))
+        has_p = bool(group.state0.p_mask()[row])
+        results.append(result_to_dict(res, row, planner, name, has_p=has_p))
     if plot is not None:
         from safin.viz.plots import plot_scenario
 

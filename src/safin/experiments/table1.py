@@ -1,5 +1,9 @@
 """Table 1 of the paper at full scale: four classes x methods on the same scenarios.
 
+Class 5 (beyond the paper) is class 4's traffic plus an own-lane leader P that brakes
+(:data:`~safin.sim.scenario.OWN_LEADER_CLASSES`); its rows add the collisions with P
+and the smallest P gap of the runs without a collision.
+
 The scenarios of a class are drawn in blocks of :data:`~safin.sim.scenario.SAMPLE_BLOCK`
 from ``(seed, class, block)`` (SPEC 8.1), so every method sees the same scenarios and a
 chunk is the unit of work, of parallelism and of resumption: each finished chunk is
@@ -121,7 +125,11 @@ CLASS_LABELS = {
     2: "-6 <= a_xl <= 0, 7 <= dp <= 37",
     3: "-6 <= a_xl <= 4, 7 <= dp <= 17",
     4: "-6 <= a_xl <= 0, 7 <= dp <= 17",
+    5: "class 4 + an own-lane leader P that brakes (README, 'Class 5')",
 }
+
+TABLE_CLASSES = (1, 2, 3, 4, 5)
+"""Classes of ``--classes``: the paper's four and class 5 (class 4 + a braking P)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,8 +159,8 @@ class Table1Config:
         if self.n <= 0:
             raise ValueError(f"--n: must be positive, got {self.n}")
         for c in self.classes:
-            if c not in (1, 2, 3, 4):
-                raise ValueError(f"--classes: expected values in 1-4, got {c}")
+            if c not in TABLE_CLASSES:
+                raise ValueError(f"--classes: expected values in 1-5, got {c}")
         for m in self.methods:
             if m not in METHODS and not m.startswith("onnx:"):
                 raise ValueError(
@@ -236,6 +244,8 @@ def run_chunk(
         "occupancy_violation": o.occupancy_violation,
         "f_aggressive": sc.follower.mode == 1,
     }
+    if o.min_gap_own_leader is not None:  # classes with an own-lane leader P
+        arrays["min_gap_own_leader"] = o.min_gap_own_leader.astype(np.float32)
     for key, counts in res.info_counts.items():
         arrays[f"count_{key}"] = counts.astype(np.int16)
     stats = getattr(planner, "stats", None)
@@ -293,6 +303,10 @@ def aggregate(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
     row["collision_leader_rate"] = float(np.mean(cat["collided_with"] == 1))
     row["collision_follower_rate"] = float(np.mean(cat["collided_with"] == 2))
     row["occupancy_violation_rate"] = float(np.mean(cat["occupancy_violation"]))
+    if "min_gap_own_leader" in cat:  # only classes with an own-lane leader P
+        row["collision_own_leader_rate"] = float(np.mean(cat["collided_with"] == 3))
+        gp = cat["min_gap_own_leader"].astype(np.float64)[~coll]
+        row["min_gap_own_leader"] = float(gp.min()) if gp.size else math.nan
     agg = cat["f_aggressive"].astype(bool)
     row["collision_rate_f_aggressive"] = (
         float(coll[agg].mean()) if agg.any() else math.nan

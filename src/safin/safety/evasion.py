@@ -37,6 +37,8 @@ Everything here is numpy only, vectorized over a batch (B,), pure. Batches of at
 same closed form on Python floats), which is much faster than numpy on tiny arrays.
 """
 
+import dataclasses
+
 import numpy as np
 
 from safin.config import Physics
@@ -48,6 +50,11 @@ from safin.safety.execution import (
     executed_t1,
     step_check_needed,
     step_min_gap,
+)
+from safin.safety.own_leader import (
+    own_lane_entry_time,
+    own_leader_min_gap,
+    own_leader_t2,
 )
 from safin.safety.t2_search import leader_min_gap, t2_star
 from safin.safety.verdict import (
@@ -91,6 +98,7 @@ __all__ = [
     "robust_margin",
     "safe_evasion",
     "safe_evasion_fast_scalar",
+    "safe_evasion_own_leader",
     "safe_evasion_vectorized",
     "step_check_needed",
     "step_min_gap",
@@ -278,6 +286,8 @@ def safe_evasion(
     Returns:
         The per-row :class:`EvasionResult`.
     """
+    if state.xp is not None:
+        return safe_evasion_own_leader(state, aggressive, phys, small_path=True)
     if state.batch <= SCALAR_BATCH_MAX:
         return _safe_evasion_small(state, aggressive, phys)
     return safe_evasion_vectorized(state, aggressive, phys)
@@ -289,8 +299,11 @@ def safe_evasion_vectorized(
     """:func:`safe_evasion` without the small-batch scalar path (always numpy).
 
     Only the rows with t_yf > 0 matter (they are gathered when they are few enough
-    for that to pay off); the gaps come from :func:`evasion_gaps`.
+    for that to pay off); the gaps come from :func:`evasion_gaps`. States with an
+    own-lane leader go to :func:`safe_evasion_own_leader`.
     """
+    if state.xp is not None:
+        return safe_evasion_own_leader(state, aggressive, phys)
     s = state
     b = s.batch
     aggr = aggressive_mask(aggressive, b)
@@ -341,6 +354,88 @@ def safe_evasion_vectorized(
     )
 
 
+def safe_evasion_own_leader(
+    state: TrafficState,
+    aggressive: BoolB | bool,
+    phys: Physics,
+    *,
+    small_path: bool = False,
+) -> EvasionResult:
+    """:func:`safe_evasion` of states with an own-lane leader P (docs: own_leader).
+
+    The evasion must also keep p_P − p_E >= p_m + tol, with P braking at D, over
+    [t_P, ∞) (:func:`~safin.safety.own_leader.own_lane_entry_time`): the ego ends
+    the evasion in P's lane and stays there. The L and P gaps are non-increasing and
+    the F gap non-decreasing in t_2, so a safe evasion exists iff braking at once
+    keeps the L and P gaps and the F gap holds at t_2* = min(t_2 from L, t_2 from P)
+    (each exact: :func:`~safin.safety.t2_search.t2_star` and
+    :func:`~safin.safety.own_leader.own_leader_t2`). Rows with t_yf = 0 are safe iff
+    braking at once keeps the P gap for ever (always, where the row has no P).
+    ``t2_best`` is t_2* where L and P allow one, else 0 (brake at once); ``reason``
+    gains :attr:`Violation.OWN_LEADER` and ``margin_own_leader`` the P part of
+    ``margin``. Rows without P (``has_p`` false) get the result of the P-free
+    analysis bit for bit (:func:`safe_evasion` when ``small_path``, else
+    :func:`safe_evasion_vectorized`).
+    """
+    s = state
+    b = s.batch
+    hp = s.p_mask()
+    aggr = aggressive_mask(aggressive, b)
+    plain = s.without_own_leader()
+    base = (
+        safe_evasion(plain, aggr, phys)
+        if small_path
+        else safe_evasion_vectorized(plain, aggr, phys)
+    )
+    if not hp.any():
+        return dataclasses.replace(base, margin_own_leader=np.full(b, _INF))
+    rows = np.flatnonzero(hp)
+    sub = s.take(rows)
+    t_yf, t_in = base.t_yf[rows], base.t_in[rows]
+    active = t_yf > 0.0
+    t_p = own_lane_entry_time(sub.y, sub.vy, phys)
+    t2_l, feas_l = t2_star(sub.without_own_leader(), t_in, t_yf, phys)
+    t2_l = np.where(active, t2_l, 0.0)
+    feas_l |= ~active
+    t2_p, feas_p = own_leader_t2(sub, t_p, t_yf, phys)
+    feasible = feas_l & feas_p
+    t2 = np.where(feasible, np.minimum(t2_l, t2_p), 0.0)
+    g_l, g_f = evasion_gaps(sub.without_own_leader(), t_in, t_yf, t2, aggr[rows], phys)
+    g_p = own_leader_min_gap(sub, t_p, t2, phys)
+    f_ok = (g_f >= accept_level(phys)) | ~active
+    safe_p = feasible & f_ok
+    code = (~feas_l).astype(np.uint8) * np.uint8(Violation.LEADER)
+    code |= (~f_ok).astype(np.uint8) * np.uint8(Violation.FOLLOWER)
+    code |= (~feas_p).astype(np.uint8) * np.uint8(Violation.OWN_LEADER)
+    ml = np.where(active, g_l - phys.p_m, _INF)
+    mf = np.where(active, g_f - phys.p_m, _INF)
+    mp = g_p - phys.p_m
+
+    def put(full: np.ndarray, part: np.ndarray) -> np.ndarray:
+        out = full.copy()
+        out[rows] = part
+        return out
+
+    safe = put(base.safe, safe_p)
+    t2_best = put(base.t2_best, t2)
+    margin_l = put(base.margin_leader, ml)
+    margin_f = put(base.margin_follower, mf)
+    margin_p = put(np.full(b, _INF), mp)
+    return EvasionResult(
+        safe=safe,
+        t1=base.t1,
+        t_yf=base.t_yf,
+        t_in=base.t_in,
+        t2=np.where(safe, t2_best, np.nan),
+        t2_best=t2_best,
+        margin=np.minimum(np.minimum(margin_l, margin_f), margin_p),
+        reason=put(base.reason, code).astype(np.uint8),
+        margin_leader=margin_l,
+        margin_follower=margin_f,
+        margin_own_leader=margin_p,
+    )
+
+
 def robust_margin(
     state: TrafficState,
     aggressive: BoolB | bool,
@@ -363,15 +458,25 @@ def robust_margin(
         iters: Bisection steps on t_2.
 
     Returns:
-        (B,) margin [m]; +inf where t_yf == 0. A state is safe iff it is >= tol
-        (up to the rounding guard).
+        (B,) margin [m]; +inf where t_yf == 0 (with an own-lane leader P there: the
+        P margin of braking at once). A state is safe iff it is >= tol (up to the
+        rounding guard). P's gap joins L's (both non-increasing in t_2).
     """
     s = state
     aggr = aggressive_mask(aggressive, s.batch)
     _, t_yf, t_in = lateral_times(s.y, s.vy, phys)
+    hp = s.p_mask()
+    s0 = s.without_own_leader()
+    t_p = own_lane_entry_time(s.y, s.vy, phys) if hp.any() else t_in
 
     def gaps(t2: FloatB) -> tuple[FloatB, FloatB]:
-        return evasion_gaps(s, t_in, t_yf, t2, aggr, phys)
+        g_l, g_f = evasion_gaps(s0, t_in, t_yf, t2, aggr, phys)
+        if hp.any():
+            # P's gap, like L's, is non-increasing in t_2 (own_leader).
+            g_l = np.where(
+                hp, np.minimum(g_l, own_leader_min_gap(s, t_p, t2, phys)), g_l
+            )
+        return g_l, g_f
 
     lo = np.zeros(s.batch)
     hi = t_yf.copy()
@@ -385,4 +490,9 @@ def robust_margin(
     for t2 in (np.zeros(s.batch), t_yf, lo, hi):
         g_l, g_f = gaps(t2)
         best = np.maximum(best, np.minimum(g_l, g_f))
-    return np.asarray(np.where(t_yf > 0.0, best - phys.p_m, _INF), dtype=np.float64)
+    out = np.where(t_yf > 0.0, best - phys.p_m, _INF)
+    if hp.any():  # rows out of the target lane: braking at once against P
+        free_p = hp & (t_yf <= 0.0)
+        g_p0 = own_leader_min_gap(s, t_p, np.zeros(s.batch), phys) - phys.p_m
+        out = np.where(free_p, g_p0, out)
+    return np.asarray(out, dtype=np.float64)

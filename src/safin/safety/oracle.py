@@ -19,6 +19,15 @@ or brakes at a_{x,f,d} until it stops). The oracle shares no algebra with
   independently on its time grid).
 
 No tolerance is added: the oracle demands gaps >= p_m, the analysis >= p_m + tol.
+
+With an own-lane leader P (state fields ``xp``, ``vxp``, ``has_p``) the evasion must
+also keep p_P − p_E >= p_m, P braking at D until it stops, at every time the ego
+overlaps the original lane (p_y <= w_l − y_s) until both have stopped (after that the
+gap is constant). The oracle checks it on its own grid over [t_P, T_stop]: t_P = 0
+where the ego starts at or below w_l − y_s, else the descending crossing found by
+bisection on the lateral profile; T_stop the latest stop of the ego (over every t_2
+of the grid) or of P; grid times above w_l − y_s are masked out. Nothing of
+:mod:`safin.safety.own_leader` is used.
 """
 
 from __future__ import annotations
@@ -32,7 +41,13 @@ from safin.config import Physics
 from safin.sim.state import TrafficState
 from safin.types import BoolB, FloatB
 
-__all__ = ["OracleResult", "oracle_lateral", "oracle_safe", "overlap_interval"]
+__all__ = [
+    "OracleResult",
+    "oracle_lateral",
+    "oracle_safe",
+    "overlap_interval",
+    "own_lane_window_start",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,6 +210,58 @@ def overlap_interval(
     )
 
 
+def _lateral_height(y: FloatB, vy: FloatB, phys: Physics) -> Callable[[FloatB], FloatB]:
+    """p_y(t) along the lateral return of :func:`oracle_lateral` (at rest after t_end)."""
+    a = phys.a_y_evasion
+    t1, t_end = oracle_lateral(y, vy, phys)
+    y1 = y + vy * t1 - 0.5 * a * t1 * t1
+    vy1 = vy - a * t1
+
+    def height(t: FloatB) -> FloatB:
+        if t.ndim == 2:
+            t1c, t_endc, yc, vyc, y1c, vy1c = (
+                _col(v) for v in (t1, t_end, y, vy, y1, vy1)
+            )
+        else:
+            t1c, t_endc, yc, vyc, y1c, vy1c = t1, t_end, y, vy, y1, vy1
+        h = np.minimum(t, t_endc) - t1c
+        return np.asarray(
+            np.where(
+                t <= t1c,
+                yc + vyc * t - 0.5 * a * t * t,
+                y1c + vy1c * h + 0.5 * a * h * h,
+            )
+        )
+
+    return height
+
+
+def own_lane_window_start(y: FloatB, vy: FloatB, phys: Physics) -> FloatB:
+    """t_P: the first time the lateral return is at or below w_l − y_s, by bisection [s].
+
+    0 where the ego starts there; else the descending crossing (the return rises to
+    its apex at max(v_y, 0)/a, then falls to y_s).
+    """
+    a = phys.a_y_evasion
+    level = phys.w_l - phys.y_s
+    t1, t_end = oracle_lateral(y, vy, phys)
+    height = _lateral_height(y, vy, phys)
+    above = y > level
+    t_peak = np.minimum(np.maximum(vy, 0.0) / a, t1)
+
+    def f(t: FloatB) -> FloatB:  # > 0 on the side of the apex
+        return np.asarray(height(t) - level)
+
+    # f(t_peak) > 0 >= f(t_end) where above; bisection between them.
+    lo, hi = t_peak.copy(), t_end.copy()
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        pos = f(mid) > 0.0
+        lo = np.where(pos, mid, lo)
+        hi = np.where(pos, hi, mid)
+    return np.asarray(np.where(above, hi, 0.0), dtype=np.float64)
+
+
 def _col(v: FloatB) -> FloatB:
     """(B,) -> (B, 1)."""
     return v[:, None]
@@ -234,22 +301,52 @@ def _oracle_chunk(
     best_c = np.full(nb, -np.inf)
     arg_a = np.zeros(nb)
     arg_c = np.zeros(nb)
-    for t2 in cands:
+
+    def ego_on(tg: FloatB, pa: FloatB, t2: FloatB) -> FloatB:
+        # +A until t2, then −D, frozen after the stop, on the (B, N) grid tg.
         v2 = s.vx + aa * t2
         p2 = s.x + s.vx * t2 + 0.5 * aa * t2 * t2
         t_es = t2 + v2 / d
-        # Braking phase: p2 + v2 (t − t2) − D (t − t2)²/2, frozen after the stop.
-        tb = np.minimum(t, _col(t_es)) - _col(t2)
+        tb = np.minimum(tg, _col(t_es)) - _col(t2)
         p_brake = _col(p2) + _col(v2) * tb - 0.5 * d * tb * tb
-        p_e = np.where(t <= _col(t2), p_acc, p_brake)
+        return np.asarray(np.where(tg <= _col(t2), pa, p_brake))
+
+    with_p = s.xp is not None and bool(s.p_mask().any())
+    if with_p:
+        assert s.xp is not None
+        assert s.vxp is not None
+        # The own-lane leader: grid over [t_P, T_stop], masked to p_y <= w_l − y_s.
+        t_p = own_lane_window_start(s.y, s.vy, phys)
+        t_stop = np.maximum(t_end + (s.vx + aa * t_end) / d, s.vxp / d)
+        span_p = np.maximum(t_stop - t_p, 0.0)
+        n_p = max(int(np.ceil(float(np.max(span_p, initial=0.0)) / dt_max)) + 1, 2)
+        tp = _col(t_p) + _col(span_p) * np.linspace(0.0, 1.0, n_p)[None, :]
+        in_lane = _lateral_height(s.y, s.vy, phys)(tp) <= phys.w_l - phys.y_s
+        p_pp = np.where(
+            tp < _col(s.vxp / d),
+            _col(s.xp) + _col(s.vxp) * tp - 0.5 * d * tp * tp,
+            _col(s.xp + s.vxp * s.vxp / (2 * d)),
+        )
+        p_acc_p = _col(s.x) + _col(s.vx) * tp + 0.5 * aa * tp * tp
+        hp = s.p_mask()
+    for t2 in cands:
+        p_e = ego_on(t, p_acc, t2)
         g_l = np.min(p_l - p_e, axis=1)
         g_a = np.minimum(g_l, np.min(p_e - p_fa, axis=1)) - pm
         g_c = np.minimum(g_l, np.min(p_e - p_fc, axis=1)) - pm
+        if with_p:
+            g_a = np.where(overlaps, g_a, np.inf)
+            g_c = np.where(overlaps, g_c, np.inf)
+            gap_p = np.where(in_lane, p_pp - ego_on(tp, p_acc_p, t2), np.inf)
+            g_p = np.where(hp, np.min(gap_p, axis=1) - pm, np.inf)
+            g_a = np.minimum(g_a, g_p)
+            g_c = np.minimum(g_c, g_p)
         up_a, up_c = g_a > best_a, g_c > best_c
         best_a = np.where(up_a, g_a, best_a)
         best_c = np.where(up_c, g_c, best_c)
         arg_a = np.where(up_a, t2, arg_a)
         arg_c = np.where(up_c, t2, arg_c)
-    best_a = np.where(overlaps, best_a, np.inf)
-    best_c = np.where(overlaps, best_c, np.inf)
+    if not with_p:
+        best_a = np.where(overlaps, best_a, np.inf)
+        best_c = np.where(overlaps, best_c, np.inf)
     return best_a, best_c, arg_a, arg_c

@@ -30,6 +30,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.safety.evasion import EvasionResult, Violation, accept_level, aggressive_mask
+from safin.safety.own_leader import P_LATERAL_GUARD, own_lane_level
 from safin.sim.state import STATE_FIELDS, TrafficState
 from safin.types import BoolB
 
@@ -37,6 +38,8 @@ __all__ = [
     "ScalarEvasion",
     "lateral_times_scalar",
     "leader_min_gap_scalar",
+    "own_lane_entry_scalar",
+    "own_leader_min_gap_scalar",
     "paper_safe_evasion",
     "paper_safe_evasion_scalar",
     "safe_evasion_reference",
@@ -61,6 +64,7 @@ class ScalarEvasion:
     reason: int
     margin_leader: float
     margin_follower: float
+    margin_own_leader: float = math.inf
 
 
 # ----------------------------------------------------------------------- kinematics
@@ -185,6 +189,56 @@ def _follower_min_gap_scalar(
 # ------------------------------------------------------------ exact, by brute algebra
 
 
+def own_lane_entry_scalar(y: float, vy: float, phys: Physics) -> float:
+    """Start t_P of the window in which the evasion overlaps the original lane [s].
+
+    Generic: the lateral return (−a until t_1, then +a until v_y = 0, then at rest)
+    is evaluated piece by piece and its descending crossing of y_P + guard (the
+    level of :mod:`safin.safety.own_leader`) is found by bisection; 0 where the ego
+    starts at or below it (the hull of the overlap).
+    """
+    h = own_lane_level(phys) + P_LATERAL_GUARD
+    if y <= h:
+        return 0.0
+    a = phys.a_y_evasion
+    t1, _, _ = lateral_times_scalar(y, vy, phys)
+    y1, v1 = y + vy * t1 - 0.5 * a * t1 * t1, vy - a * t1
+    t_e = t1 + max(-v1, 0.0) / a
+
+    def height(t: float) -> float:
+        if t <= t1:
+            return y + vy * t - 0.5 * a * t * t
+        u = min(t, t_e) - t1
+        return y1 + v1 * u + 0.5 * a * u * u
+
+    lo, hi = min(max(vy, 0.0) / a, t1), t_e  # apex (above h), end (at y_s < h)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        if height(mid) > h:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def own_leader_min_gap_scalar(
+    p: float, v: float, pp: float, vp: float, t_lo: float, t2: float, phys: Physics
+) -> float:
+    """Smallest p_P − p_E over [t_lo, ∞) along the evasion with t_2 (generic) [m].
+
+    P brakes at D until it stops; after both have stopped the gap is constant, so
+    the window is cut there.
+    """
+    d = phys.a_x_d
+    t_es = t2 + (v + phys.a_x_a * t2) / d
+    t_end = max(t_es, vp / d, t_lo) + 1.0
+    return _min_gap(
+        _braking(pp, vp, d), _ego(p, v, t2, phys), t_lo, t_end, (t2, t_es, vp / d)
+    )
+
+
 def safe_evasion_scalar(
     x: float,
     y: float,
@@ -196,8 +250,15 @@ def safe_evasion_scalar(
     vxf: float,
     aggressive: bool,
     phys: Physics,
+    own_leader: tuple[float, float] | None = None,
 ) -> ScalarEvasion:
     """The exact analysis of SPEC 5 for one state, by bisection over t_2 (SPEC 5.4).
+
+    ``own_leader`` = (p_P, v_P) adds the own-lane leader P: the evasion must also
+    keep p_P − p_E >= p_m + tol over [t_P, ∞) (:func:`own_lane_entry_scalar`) with
+    P braking at D; the bisection runs on min(L gap, P gap), non-increasing in t_2,
+    and a state out of the target lane (t_yf = 0) is safe iff braking at once keeps
+    the P gap.
 
     Args:
         x: Ego position [m].
@@ -210,20 +271,36 @@ def safe_evasion_scalar(
         vxf: F speed [m/s].
         aggressive: Treat F as aggressive (else cautious).
         phys: Constants.
+        own_leader: (p_P [m], v_P [m/s]) of the own-lane leader P, or None.
     """
     t1, t_yf, t_in = lateral_times_scalar(y, vy, phys)
-    if t_yf <= 0.0:
-        return ScalarEvasion(
-            True, t1, 0.0, 0.0, 0.0, 0.0, math.inf, 0, math.inf, math.inf
-        )
     m = phys.p_m + phys.tol
     m_acc = accept_level(phys)
+    t_p = own_lane_entry_scalar(y, vy, phys) if own_leader is not None else 0.0
+
+    def u_p(t2: float) -> float:
+        if own_leader is None:
+            return math.inf
+        return own_leader_min_gap_scalar(x, vx, *own_leader, t_p, t2, phys)
+
+    if t_yf <= 0.0:
+        g_p = u_p(0.0)
+        ok = g_p >= m_acc
+        return ScalarEvasion(
+            ok, t1, 0.0, 0.0, 0.0 if ok else math.nan, 0.0, g_p - phys.p_m,
+            0 if ok else int(Violation.OWN_LEADER), math.inf, math.inf,
+            g_p - phys.p_m,
+        )  # fmt: skip
+
+    def u_l(t2: float) -> float:
+        return leader_min_gap_scalar(x, vx, xl, vxl, t_in, t_yf, t2, phys)
 
     def u(t2: float) -> float:
-        return leader_min_gap_scalar(x, vx, xl, vxl, t_in, t_yf, t2, phys)
+        return min(u_l(t2), u_p(t2))
 
     u0 = u(0.0)
     feasible = u0 >= m_acc
+    feas_l, feas_p = u_l(0.0) >= m_acc, u_p(0.0) >= m_acc
     if not feasible or u0 < m:
         t2 = 0.0
     elif u(t_yf) >= m:
@@ -239,11 +316,14 @@ def safe_evasion_scalar(
             else:
                 hi = mid
         t2 = lo
-    g_l = u(t2)
+    g_l = u_l(t2)
+    g_p = u_p(t2)
     g_f = _follower_min_gap_scalar(x, vx, xf, vxf, t_in, t_yf, t2, aggressive, phys)
     f_ok = g_f >= m_acc
-    reason = (0 if feasible else int(Violation.LEADER)) | (
-        0 if f_ok else int(Violation.FOLLOWER)
+    reason = (
+        (0 if feas_l else int(Violation.LEADER))
+        | (0 if f_ok else int(Violation.FOLLOWER))
+        | (0 if feas_p else int(Violation.OWN_LEADER))
     )
     safe = feasible and f_ok
     return ScalarEvasion(
@@ -253,10 +333,11 @@ def safe_evasion_scalar(
         t_in,
         t2 if safe else math.nan,
         t2,
-        min(g_l, g_f) - phys.p_m,
+        min(g_l, g_f, g_p) - phys.p_m,
         reason,
         g_l - phys.p_m,
         g_f - phys.p_m,
+        g_p - phys.p_m,
     )
 
 
@@ -363,7 +444,7 @@ def paper_safe_evasion_scalar(
 # ----------------------------------------------------------------- batch wrappers
 
 
-def _pack(rows: list[ScalarEvasion]) -> EvasionResult:
+def _pack(rows: list[ScalarEvasion], with_p: bool = False) -> EvasionResult:
     def col(name: str) -> np.ndarray:
         return np.array([getattr(r, name) for r in rows], dtype=np.float64)
 
@@ -378,6 +459,7 @@ def _pack(rows: list[ScalarEvasion]) -> EvasionResult:
         reason=np.array([r.reason for r in rows], dtype=np.uint8),
         margin_leader=col("margin_leader"),
         margin_follower=col("margin_follower"),
+        margin_own_leader=col("margin_own_leader") if with_p else None,
     )
 
 
@@ -389,7 +471,21 @@ def _loop(
 ) -> EvasionResult:
     aggr = aggressive_mask(aggressive, state.batch).tolist()
     cols = [getattr(state, f).tolist() for f in STATE_FIELDS]
-    return _pack([fn(*row, ag, phys) for *row, ag in zip(*cols, aggr, strict=True)])
+    if state.xp is None:
+        rows = [fn(*row, ag, phys) for *row, ag in zip(*cols, aggr, strict=True)]
+        return _pack(rows)
+    assert state.vxp is not None
+    p_rows = [
+        (xp, vp) if hp else None
+        for xp, vp, hp in zip(
+            state.xp.tolist(), state.vxp.tolist(), state.p_mask().tolist(), strict=True
+        )
+    ]
+    rows = [
+        fn(*row, ag, phys, own_leader=pr)
+        for *row, ag, pr in zip(*cols, aggr, p_rows, strict=True)
+    ]
+    return _pack(rows, with_p=True)
 
 
 def safe_evasion_reference(

@@ -19,6 +19,14 @@
    (:func:`~safin.safety.evasion.evasion_command`): lateral bang-bang, +A until t_2,
    then −D; where t_yf = 0, lateral braking at a_y_evasion with a_x^NN kept.
 
+With an own-lane leader P in the state (:class:`~safin.sim.state.TrafficState`
+``xp``, ``vxp``, ``has_p``) every candidate must also keep the P gap: the predicted
+state (P braking at D) must have a P-safe evasion
+(:mod:`safin.safety.own_leader`) and, with ``within_step``, the P gap must hold
+inside the step while the ego overlaps the original lane; the abort uses the t_2 that
+keeps both L and P gaps, and where t_yf = 0 it brakes at D instead of keeping a_x^NN
+(braking at once is the P-safe evasion there).
+
 Choices: the hesitate limit a_ym is ``phys.a_y_plan`` (it is planned, comfortable
 motion; SPEC 1 keeps a_y_evasion for the evasion and the abort); the abort uses the
 largest t_2 that keeps the L gap where one exists (the best one for F as well) and
@@ -50,6 +58,10 @@ from safin.safety.evasion import (
     safe_evasion_fast_scalar,
     step_check_needed,
     step_min_gap,
+)
+from safin.safety.own_leader import (
+    own_leader_step_check_needed,
+    own_leader_step_min_gap,
 )
 from safin.sim.dynamics import integrate_command
 from safin.sim.state import Observation, TrafficState
@@ -101,19 +113,27 @@ def candidate_safe(
         phys: Constants.
         within_step: Also check the gaps inside the step.
     """
-    if state.batch <= SCALAR_BATCH_MAX:
+    if state.xp is not None and not state.p_mask().any():
+        state = state.without_own_leader()  # no row has P: the P-free path
+    if state.batch <= SCALAR_BATCH_MAX and state.xp is None:
         return _candidate_safe_small(state, ax, ay, aggressive, dt, phys, within_step)
     nxt = predict_worst(state, ax, ay, aggressive, dt, phys)
     ok = np.array(safe_evasion(nxt, aggressive, phys).safe, dtype=bool, copy=True)
     if within_step:
-        idx = np.flatnonzero(
-            ok & step_check_needed(state, nxt, ay, aggressive, dt, phys)
-        )
+        s0 = state.without_own_leader()
+        n0 = nxt.without_own_leader()
+        idx = np.flatnonzero(ok & step_check_needed(s0, n0, ay, aggressive, dt, phys))
         if idx.size:
-            m = step_min_gap(
-                state.take(idx), ax[idx], ay[idx], aggressive[idx], dt, phys
-            )
+            m = step_min_gap(s0.take(idx), ax[idx], ay[idx], aggressive[idx], dt, phys)
             ok[idx] = m >= phys.tol
+        if state.xp is not None:
+            # The own-lane leader P inside the step (safin.safety.own_leader).
+            idx = np.flatnonzero(
+                ok & own_leader_step_check_needed(state, nxt, ay, dt, phys)
+            )
+            if idx.size:
+                m = own_leader_step_min_gap(state.take(idx), ax[idx], dt, phys)
+                ok[idx] = m >= phys.tol
     return ok
 
 
@@ -409,9 +429,7 @@ class Supervisor:
         cands = np.asarray(self.ax_search)  # (K,)
         k, n = cands.shape[0], rows.shape[0]
         # Evaluate all K candidates for all rows in one batch: (K * n,).
-        big = TrafficState(
-            *(np.tile(getattr(sub, f), k) for f in sub.__dataclass_fields__)
-        )
+        big = sub.tile(k)
         ax_c = np.repeat(cands, n)
         ok = candidate_safe(
             big,
@@ -445,7 +463,11 @@ class Supervisor:
         b = s.batch
         sub = s.take(abort)
         res = safe_evasion(sub, aggr[abort], phys)
-        cmd_a = evasion_command(sub, res, dt, phys, ax_free=ax_nn[abort])
+        ax_free = ax_nn[abort]
+        if sub.xp is not None:
+            # Out of the target lane with P ahead, the evasion brakes at once.
+            ax_free = np.where(sub.p_mask(), -phys.a_x_d, ax_free)
+        cmd_a = evasion_command(sub, res, dt, phys, ax_free=ax_free)
         x1, vx1, y1, vy1 = integrate_command(sub.x, sub.vx, sub.y, sub.vy, cmd_a)
         ax[abort] = (vx1 - sub.vx) / dt
         ay[abort] = (vy1 - sub.vy) / dt

@@ -41,6 +41,8 @@ class Violation(IntFlag):
     """No t_2 ∈ [0, t_yf] keeps the gap to L: even braking at once violates it."""
     FOLLOWER = 2
     """The gap to F is violated along the best evasion (the largest L-safe t_2)."""
+    OWN_LEADER = 4
+    """No t_2 keeps the gap to the own-lane leader P: even braking at once violates it."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,6 +73,9 @@ class EvasionResult:
         margin_leader: The L part of ``margin`` [m] (tol where t_2 is limited by
             L, as t_2 aims the L gap at p_m + tol).
         margin_follower: The F part of ``margin`` [m].
+        margin_own_leader: The part of ``margin`` of the own-lane leader P [m]
+            (smallest P gap − p_m over [t_P, ∞), :mod:`safin.safety.own_leader`);
+            +inf where a row has no P, None where the state carries no P fields.
     """
 
     safe: BoolB
@@ -83,6 +88,7 @@ class EvasionResult:
     reason: np.ndarray
     margin_leader: FloatB
     margin_follower: FloatB
+    margin_own_leader: FloatB | None = None
 
     @property
     def batch(self) -> int:
@@ -102,6 +108,7 @@ class EvasionResult:
             self.reason[idx],
             self.margin_leader[idx],
             self.margin_follower[idx],
+            None if self.margin_own_leader is None else self.margin_own_leader[idx],
         )
 
 

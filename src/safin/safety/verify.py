@@ -74,6 +74,7 @@ class VerifyTable:
         physics: Constants used.
         near_boundary: States placed within ±``band`` of the exact boundary.
         band: Half-width of the near-boundary band [m].
+        with_p: The states had an own-lane leader P.
     """
 
     rows: tuple[VerifyRow, ...]
@@ -82,6 +83,7 @@ class VerifyTable:
     physics: Physics
     near_boundary: int
     band: float
+    with_p: bool = False
 
     def row(self, analysis: str, mode: str) -> VerifyRow:
         """The row of one analysis and mode."""
@@ -124,6 +126,7 @@ def sample_states(
     *,
     near_fraction: float = 0.3,
     band: float = 0.05,
+    with_p: bool = False,
 ) -> tuple[TrafficState, np.ndarray]:
     """Random states for the soundness check (SPEC 9 and harder cases).
 
@@ -140,6 +143,12 @@ def sample_states(
         phys: Constants.
         near_fraction: Fraction of near-boundary states.
         band: Half-width of the near-boundary band [m].
+        with_p: Also give every state an own-lane leader P (drawn after all the
+            above, which stay the same draws): P's gap ~ U[p_m, 60] m (U[p_m, 30] in
+            slow traffic), its speed from the state's speed range, 15 % of the
+            states in E's own lane (p_y ~ U[−0.5, y_s], v_y ~ U[−1, 0]: braking
+            behind P is their evasion), and a further ``near_fraction``/2 of the
+            states moved to within ±``band`` of the exact boundary in P's gap.
 
     Returns:
         (states, near): the states and a (n,) bool mask of the near-boundary ones.
@@ -181,6 +190,45 @@ def sample_states(
             xf=_put(s.xf, idx, xf),
         )
         near[idx[moved]] = True
+    if with_p:
+        s, near = _add_own_leader(s, near, rng, phys, slow, near_fraction, band)
+    return s, near
+
+
+def _add_own_leader(
+    s: TrafficState,
+    near: np.ndarray,
+    rng: np.random.Generator,
+    phys: Physics,
+    slow: np.ndarray,
+    near_fraction: float,
+    band: float,
+) -> tuple[TrafficState, np.ndarray]:
+    """The own-lane leader P of :func:`sample_states` (``with_p``)."""
+    n = s.batch
+    pm = phys.p_m
+    gmax = np.where(slow, 30.0, 60.0)
+    gp = pm + (gmax - pm) * rng.random(n)
+    vp = np.where(slow, rng.uniform(0.0, 15.0, n), rng.uniform(15.0, 35.0, n))
+    own = rng.random(n) < 0.15
+    y = np.where(own, rng.uniform(-0.5, phys.y_s, n), s.y)
+    vy = np.where(own, rng.uniform(-1.0, 0.0, n), s.vy)
+    s = s.replace(y=y, vy=vy).with_own_leader(s.x + gp, vp)
+    near = near & ~own
+    n_near = round(near_fraction / 2 * n)
+    if n_near:
+        idx = rng.choice(n, size=n_near, replace=False)
+        sub = s.take(idx)
+        aggr = np.arange(n_near) % 2 == 0
+        xp_b, ok = _bisect_to_boundary(
+            sub, "xp", sub.x - 10.0, sub.x + 300.0, aggr, phys
+        )
+        off = rng.uniform(-band, band, n_near)
+        xp, xp_sub = s.xp, sub.xp
+        assert xp is not None
+        assert xp_sub is not None
+        s = s.replace(xp=_put(xp, idx, np.where(ok, xp_b + off, xp_sub)))
+        near[idx[ok]] = True
     return s, near
 
 
@@ -199,6 +247,7 @@ def verify(
     n_t2: int = 25,
     near_fraction: float = 0.3,
     band: float = 0.05,
+    with_p: bool = False,
 ) -> VerifyTable:
     """Soundness of the exact and paper-faithful analyses against brute force (SPEC 9).
 
@@ -214,6 +263,9 @@ def verify(
         n_t2: Oracle t_2 grid size.
         near_fraction: Fraction of near-boundary states (see :func:`sample_states`).
         band: Half-width of the near-boundary band [m].
+        with_p: Every state has an own-lane leader P (:func:`sample_states`); the
+            oracle then models P too. The paper-faithful analysis ignores P (the
+            paper has none), so its rows show what leaving P out costs.
 
     Returns:
         The :class:`VerifyTable`.
@@ -222,13 +274,17 @@ def verify(
         raise ValueError(f"n: must be a positive number of states, got {n}")
     phys = phys or Physics()
     rng = np.random.default_rng(seed)
-    s, near = sample_states(n, rng, phys, near_fraction=near_fraction, band=band)
+    s, near = sample_states(
+        n, rng, phys, near_fraction=near_fraction, band=band, with_p=with_p
+    )
     results = {
         ("exact", m): safe_evasion_vectorized(s, m == "aggressive", phys) for m in MODES
     }
     results.update(
         {
-            ("paper-faithful", m): paper_safe_evasion(s, m == "aggressive", phys)
+            ("paper-faithful", m): paper_safe_evasion(
+                s.without_own_leader(), m == "aggressive", phys
+            )
             for m in MODES
         }
     )
@@ -262,7 +318,7 @@ def verify(
                     worst_violation=worst,
                 )
             )
-    return VerifyTable(tuple(rows), n, seed, phys, int(near.sum()), band)
+    return VerifyTable(tuple(rows), n, seed, phys, int(near.sum()), band, with_p)
 
 
 def format_table(table: VerifyTable) -> str:
@@ -273,6 +329,11 @@ def format_table(table: VerifyTable) -> str:
         f"{table.near_boundary} within ±{table.band:g} m of the exact boundary); "
         f"a_y_evasion = {p.a_y_evasion:g}, p_m = {p.p_m:g}, w_v = {p.w_v:g}, "
         f"tol = {p.tol:g}"
+        + (
+            "; with an own-lane leader P (the paper-faithful analysis ignores it)"
+            if table.with_p
+            else ""
+        )
     )
     cols = (
         "analysis",
@@ -304,7 +365,11 @@ def format_table(table: VerifyTable) -> str:
 
 
 def check_states(
-    matrix: np.ndarray, mode: str, phys: Physics | None = None
+    matrix: np.ndarray,
+    mode: str,
+    phys: Physics | None = None,
+    *,
+    own_leader: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """Safe-evasion verdicts for logged states (``safin check``, SPEC 11.2).
 
@@ -312,6 +377,7 @@ def check_states(
         matrix: (B, 8) states, columns x, y, vx, vy, xl, vxl, xf, vxf.
         mode: "aggressive" or "cautious".
         phys: Constants; the SPEC defaults when None.
+        own_leader: (xp, vxp, has_p) of an own-lane leader P, each (B,), or None.
 
     Returns:
         Columns ``safe`` (bool), ``t_yf`` [s], ``t2`` [s] (nan where unsafe),
@@ -330,6 +396,8 @@ def check_states(
     if arr.ndim == 1 and arr.shape[0] == 8:
         arr = arr[None, :]
     state = TrafficState.from_matrix(arr)
+    if own_leader is not None:
+        state = state.with_own_leader(*own_leader)
     state.validate()
     phys = phys or Physics()
     aggressive = mode == "aggressive"

@@ -176,7 +176,7 @@ def predict_worst(
 
     L brakes at D (clipped at stop); F accelerates at a_{x,f,a} (aggressive) or brakes
     at a_{x,f,d} (cautious, clipped at stop). The ego's longitudinal speed is clipped
-    at 0 (SPEC 2.1).
+    at 0 (SPEC 2.1). An own-lane leader P, where present, brakes at D like L.
     """
     s = state
     x, vx = integrate_clipped(s.x, s.vx, ax, dt)
@@ -184,4 +184,8 @@ def predict_worst(
     xl, vxl = integrate_clipped(s.xl, s.vxl, np.full(s.batch, -phys.a_x_d), dt)
     acc_f = np.where(aggressive, phys.a_x_f_a, -phys.a_x_f_d)
     xf, vxf = integrate_clipped(s.xf, s.vxf, acc_f, dt)
-    return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+    if s.xp is None:
+        return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+    assert s.vxp is not None
+    xp, vxp = integrate_clipped(s.xp, s.vxp, np.full(s.batch, -phys.a_x_d), dt)
+    return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf, xp, vxp, s.has_p)

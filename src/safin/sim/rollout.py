@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -26,12 +26,16 @@ from safin.types import BoolB, FloatB, Planner, PlanStep
 __all__ = [
     "COLLIDED_FOLLOWER",
     "COLLIDED_LEADER",
+    "COLLIDED_OWN_LEADER",
+    "COLLIDED_WITH",
     "Outcome",
     "RolloutResult",
     "Trajectory",
     "advance",
     "leader_desired_speed",
     "overlap",
+    "overlap_own_leader",
+    "own_leader_accel",
     "rollout",
     "traffic_accels",
 ]
@@ -40,6 +44,10 @@ COLLIDED_LEADER = 1
 """``Outcome.collided_with`` code: the ego hit L."""
 COLLIDED_FOLLOWER = 2
 """``Outcome.collided_with`` code: the ego hit F."""
+COLLIDED_OWN_LEADER = 3
+"""``Outcome.collided_with`` code: the ego hit the own-lane leader P."""
+COLLIDED_WITH = {0: None, 1: "leader", 2: "follower", 3: "own_leader"}
+"""The ``collided_with`` codes by name (as results files write them)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,9 +55,11 @@ class Outcome:
     """Per-scenario metrics of a rollout (SPEC 7); every field is ``(B,)``.
 
     Attributes:
-        collided: The ego's rectangle overlapped L's or F's at some step.
+        collided: The ego's rectangle overlapped L's, F's or (where present) the
+            own-lane leader P's at some step.
         collision_time: Time of the first overlap [s], nan if none.
-        collided_with: 0 none, 1 L, 2 F (L when both at once).
+        collided_with: 0 none, 1 L, 2 F, 3 P (:data:`COLLIDED_WITH`; the first of
+            L, F, P when several at once).
         success: No collision and p_y(T) >= w_l / 2.
         lane_change_time: Last grid time at which p_y crossed w_l / 2 upward [s];
             nan unless successful.
@@ -59,7 +69,12 @@ class Outcome:
         min_gap_follower: Smallest p_x − p_{x,f} while E laterally overlapped the
             target lane [m], +inf if it never did.
         occupancy_violation: At some step p_y > y_s with a centre distance to L or F
-            below p_m: the stricter criterion the safety analysis guarantees (SPEC 7).
+            below p_m, or (with P) p_y < w_l − y_s (E overlaps the original lane)
+            with a centre distance to P below p_m: the stricter criterion the safety
+            analysis guarantees (SPEC 7).
+        min_gap_own_leader: Smallest p_{x,p} − p_x while E laterally overlapped P
+            (p_y < w_v) [m], +inf if it never did or the row has no P; None when the
+            batch has no P.
     """
 
     collided: BoolB
@@ -71,19 +86,25 @@ class Outcome:
     min_gap_leader: FloatB
     min_gap_follower: FloatB
     occupancy_violation: BoolB
+    min_gap_own_leader: FloatB | None = None
 
     @staticmethod
     def concat(parts: list[Outcome]) -> Outcome:
-        """Stack outcomes of consecutive chunks."""
-        names = Outcome.__dataclass_fields__
-        return Outcome(
-            **{n: np.concatenate([getattr(p, n) for p in parts]) for n in names}
-        )
+        """Stack outcomes of consecutive chunks (P's column where every part has it)."""
+        out: dict[str, Any] = {}
+        for n in Outcome.__dataclass_fields__:
+            cols = [getattr(p, n) for p in parts]
+            # None only for P's column (min_gap_own_leader) of P-free batches.
+            out[n] = None if any(c is None for c in cols) else np.concatenate(cols)
+        return Outcome(**out)
 
     def take(self, idx: np.ndarray | slice) -> Outcome:
         """The sub-batch at ``idx``."""
-        names = Outcome.__dataclass_fields__
-        return Outcome(**{n: getattr(self, n)[idx] for n in names})
+        out: dict[str, Any] = {}
+        for n in Outcome.__dataclass_fields__:
+            v = getattr(self, n)
+            out[n] = None if v is None else v[idx]
+        return Outcome(**out)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +120,8 @@ class Trajectory:
         af: (T, B) F's acceleration [m/s^2].
         alive: (T+1, B) whether the scenario was still running at each time.
         info: Planner diagnostics, each (T, B) (e.g. ``decision``, ``mode``).
+        ap: (T, B) the own-lane leader P's acceleration [m/s^2], None without P
+            (``states`` then also holds ``xp`` and ``vxp``).
     """
 
     t: FloatB
@@ -109,6 +132,7 @@ class Trajectory:
     af: FloatB
     alive: BoolB
     info: dict[str, np.ndarray] = field(default_factory=dict)
+    ap: FloatB | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -200,6 +224,31 @@ def _idm_role(
         )
 
 
+def own_leader_accel(
+    s: TrafficState, t: float, own: Behavior, cfg: SimConfig, v_m: FloatB
+) -> FloatB:
+    """Acceleration of the own-lane leader P at state ``s`` and time ``t`` [m/s^2].
+
+    The behaviours of L: constant, schedule, a replayed trajectory, or IDM on a free
+    road towards ``v_m``. 0 on rows without P.
+    """
+    assert s.xp is not None
+    assert s.vxp is not None
+    sp = TrafficState(s.x, s.y, s.vx, s.vy, s.xp, s.vxp, s.xf, s.vxf)  # P in L's place
+    a = _role_accel(sp, t, own, cfg, is_leader=True, v_m=v_m)
+    return np.asarray(np.where(s.p_mask(), a, 0.0), dtype=np.float64)
+
+
+def overlap_own_leader(s: TrafficState, phys: Physics) -> BoolB:
+    """Rectangle overlap of E with P (in the original lane, y = 0): |Δx| < l_v, |y| < w_v."""
+    if s.xp is None:
+        return np.zeros(s.batch, dtype=bool)
+    return np.asarray(
+        s.p_mask() & (np.abs(s.y) < phys.w_v) & (np.abs(s.xp - s.x) < phys.l_v),
+        dtype=bool,
+    )
+
+
 def _overlap(
     s: TrafficState, w_l: float, w_v: float, l_v: float
 ) -> tuple[BoolB, BoolB]:
@@ -215,6 +264,7 @@ def advance(
     al: FloatB,
     af: FloatB,
     t_next: float,
+    ap: FloatB | None = None,
 ) -> tuple[TrafficState, FloatB, FloatB, Mapping[str, np.ndarray]]:
     """Advance every scenario by one step (SPEC 2): the pure step function.
 
@@ -225,6 +275,8 @@ def advance(
         al: (B,) L's acceleration over the step [m/s^2] (:func:`traffic_accels`).
         af: (B,) F's acceleration over the step [m/s^2].
         t_next: Time at the end of the step [s] (where replayed vehicles are put).
+        ap: (B,) the own-lane leader P's acceleration over the step [m/s^2]
+            (:func:`own_leader_accel`); required when the state has P.
 
     Returns:
         The state at t_next (not masked: freezing is the caller's), the applied
@@ -263,7 +315,19 @@ def advance(
                 xl, vxl = np.where(replay, rx, xl), np.where(replay, rv, vxl)
             else:
                 xf, vxf = np.where(replay, rx, xf), np.where(replay, rv, vxf)
-    return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf), ax, ay, info
+    new = TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+    if s.xp is not None:
+        assert s.vxp is not None
+        assert sc.own_leader is not None
+        if ap is None:
+            raise ValueError("advance: ap (P's acceleration) is required with P")
+        xp, vxp = integrate_clipped(s.xp, s.vxp, ap, dt)
+        replay = sc.own_leader.kind == Kind.TRAJECTORY
+        if replay.any():
+            rx, rv, _ = sc.own_leader.replay(t_next)
+            xp, vxp = np.where(replay, rx, xp), np.where(replay, rv, vxp)
+        new = new.with_own_leader(xp, vxp, s.has_p)
+    return new, ax, ay, info
 
 
 def overlap(s: TrafficState, phys: Physics) -> tuple[BoolB, BoolB]:
@@ -274,6 +338,13 @@ def overlap(s: TrafficState, phys: Physics) -> tuple[BoolB, BoolB]:
 def leader_desired_speed(sc: ScenarioBatch) -> FloatB:
     """v_m of IDM leaders: their ``v_m``, or their initial speed where unset."""
     return np.where(np.isnan(sc.leader.v_m), sc.state0.vxl, sc.leader.v_m)
+
+
+def own_leader_desired_speed(sc: ScenarioBatch) -> FloatB:
+    """v_m of an IDM own-lane leader P: its ``v_m``, or its initial speed where unset."""
+    assert sc.own_leader is not None
+    assert sc.state0.vxp is not None
+    return np.where(np.isnan(sc.own_leader.v_m), sc.state0.vxp, sc.own_leader.v_m)
 
 
 def rollout(
@@ -336,12 +407,14 @@ def rollout(
 
 def _concat_traj(parts: list[Trajectory]) -> Trajectory:
     keys = parts[0].info.keys()
+    aps = [p.ap for p in parts]
     return Trajectory(
         t=parts[0].t,
         states={
             f: np.concatenate([p.states[f] for p in parts], axis=1)
-            for f in STATE_FIELDS
+            for f in parts[0].states
         },
+        ap=None if any(a is None for a in aps) else np.concatenate(aps, axis=1),  # type: ignore[arg-type]
         ax=np.concatenate([p.ax for p in parts], axis=1),
         ay=np.concatenate([p.ay for p in parts], axis=1),
         al=np.concatenate([p.al for p in parts], axis=1),
@@ -368,26 +441,47 @@ def _rollout_chunk(
     if callable(reset):
         reset(b)
 
+    # The own-lane leader P (None: the P-free path, unchanged).
+    own = sc.own_leader
+    with_p = own is not None and s.xp is not None
+    v_m_p = own_leader_desired_speed(sc) if with_p else None
+    has_p = s.p_mask()
+    y_p = w_l - y_s  # E overlaps the original lane below it (occupancy)
+    fields = (*STATE_FIELDS, "xp", "vxp") if with_p else STATE_FIELDS
+
     # Metrics accumulators, (B,).
     hit_l, hit_f = _overlap(s, w_l, w_v, l_v)
     collided = hit_l | hit_f
-    collision_time = np.where(collided, 0.0, np.nan)
     collided_with = np.where(hit_l, 1, np.where(hit_f, 2, 0)).astype(np.int8)
+    min_gp: FloatB | None = None
+    if with_p:
+        assert s.xp is not None
+        hit_p = overlap_own_leader(s, phys)
+        collided_with = np.where(
+            collided, collided_with, np.where(hit_p, COLLIDED_OWN_LEADER, 0)
+        ).astype(np.int8)
+        collided = collided | hit_p
+        min_gp = np.where(has_p & (s.y < w_v), s.xp - s.x, np.inf)
+    collision_time = np.where(collided, 0.0, np.nan)
     alive = ~collided
     in_target = s.y > w_l - w_v
     min_gl = np.where(in_target, s.xl - s.x, np.inf)
     min_gf = np.where(in_target, s.x - s.xf, np.inf)
     occ = (s.y > y_s) & ((np.abs(s.xl - s.x) < p_m) | (np.abs(s.x - s.xf) < p_m))
+    if with_p:
+        assert s.xp is not None
+        occ |= has_p & (s.y < y_p) & (np.abs(s.xp - s.x) < p_m)
     lct = np.full(b, np.nan)
 
     if record:
-        rec_states = {f: np.empty((n_steps + 1, b)) for f in STATE_FIELDS}
-        for f in STATE_FIELDS:
+        rec_states = {f: np.empty((n_steps + 1, b)) for f in fields}
+        for f in fields:
             rec_states[f][0] = getattr(s, f)
         rec_ax = np.zeros((n_steps, b))
         rec_ay = np.zeros((n_steps, b))
         rec_al = np.zeros((n_steps, b))
         rec_af = np.zeros((n_steps, b))
+        rec_ap = np.zeros((n_steps, b)) if with_p else None
         rec_alive = np.empty((n_steps + 1, b), dtype=bool)
         rec_alive[0] = alive
         rec_info: dict[str, np.ndarray] = {}
@@ -396,20 +490,29 @@ def _rollout_chunk(
     for k in range(n_steps):
         t = k * dt
         al, af = traffic_accels(s, t, leader, follower, cfg, v_m_leader)
-        obs = Observation(state=s, t=t, af=af, al=al, f_mode=f_mode)
+        ap = None
+        if with_p:
+            assert own is not None
+            assert v_m_p is not None
+            ap = own_leader_accel(s, t, own, cfg, v_m_p)
+        obs = Observation(state=s, t=t, af=af, al=al, f_mode=f_mode, ap=ap)
         t_next = (k + 1) * dt
-        new, ax, ay, info = advance(sc, s, planner(obs), al, af, t_next)
+        new, ax, ay, info = advance(sc, s, planner(obs), al, af, t_next, ap)
         y_prev = s.y
         s = new.where(alive, s)
 
         # Metrics at t_{k+1} for the scenarios that were alive during the step.
         hit_l, hit_f = _overlap(s, w_l, w_v, l_v)
-        hit = (hit_l | hit_f) & alive
+        if with_p:
+            hit_p = overlap_own_leader(s, phys)
+            hit = (hit_l | hit_f | hit_p) & alive
+            code = np.where(hit_l, 1, np.where(hit_f, 2, COLLIDED_OWN_LEADER))
+        else:
+            hit = (hit_l | hit_f) & alive
+            code = np.where(hit_l, 1, 2)
         if np.any(hit):
             collision_time = np.where(hit, t_next, collision_time)
-            collided_with = np.where(hit, np.where(hit_l, 1, 2), collided_with).astype(
-                np.int8
-            )
+            collided_with = np.where(hit, code, collided_with).astype(np.int8)
             collided |= hit
         crossed = alive & (y_prev < border) & (s.y >= border)
         lct = np.where(crossed, t_next, lct)
@@ -421,13 +524,21 @@ def _rollout_chunk(
             & (s.y > y_s)
             & ((np.abs(s.xl - s.x) < p_m) | (np.abs(s.x - s.xf) < p_m))
         )
+        if with_p:
+            assert s.xp is not None
+            assert min_gp is not None
+            near_p = has_p & (s.y < w_v) & alive
+            min_gp = np.where(near_p, np.minimum(min_gp, s.xp - s.x), min_gp)
+            occ |= alive & has_p & (s.y < y_p) & (np.abs(s.xp - s.x) < p_m)
         if record:
-            for f in STATE_FIELDS:
+            for f in fields:
                 rec_states[f][k + 1] = getattr(s, f)
             rec_ax[k] = np.where(alive, ax, np.nan)
             rec_ay[k] = np.where(alive, ay, np.nan)
             rec_al[k] = al
             rec_af[k] = af
+            if rec_ap is not None:
+                rec_ap[k] = ap
             for key, val in info.items():
                 if key not in rec_info:
                     arr = np.asarray(val)
@@ -463,6 +574,7 @@ def _rollout_chunk(
         min_gap_leader=min_gl,
         min_gap_follower=min_gf,
         occupancy_violation=occ,
+        min_gap_own_leader=min_gp,
     )
     traj = None
     if record:
@@ -475,5 +587,6 @@ def _rollout_chunk(
             af=rec_af,
             alive=rec_alive,
             info=rec_info,
+            ap=rec_ap,
         )
     return RolloutResult(outcome, traj, counts)

@@ -24,8 +24,10 @@ from safin.types import IntB
 
 __all__ = [
     "CLASSES",
+    "OWN_LEADER_CLASSES",
     "SAMPLE_BLOCK",
     "ClassSpec",
+    "OwnLeaderSpec",
     "ScenarioBatch",
     "ScenarioError",
     "load_scenario_file",
@@ -71,6 +73,38 @@ CLASSES: dict[int, ClassSpec] = {
 }
 """The four experimental classes of the paper's Table 1 (SPEC 8.1)."""
 
+
+@dataclass(frozen=True, slots=True)
+class OwnLeaderSpec:
+    """The own-lane leader P of an experimental class (class 5: class 4's traffic + P).
+
+    P starts ahead of E in E's lane at speed v_P = v + dv (clipped at 0) and the
+    initial gap g_0 + extra, where g_0 = p_m + max(0, v² − v_P²)/(2 a_x_d) is the
+    smallest gap from which E, braking at once, keeps p_m to a P that brakes at
+    a_x_d at once (every run starts P-safe). P drives at constant speed, then brakes
+    at ``decel`` from ``onset`` for ``duration`` seconds (a schedule; speed clipped
+    at 0), then holds its speed. Why these ranges: README, "Class 5".
+
+    Attributes:
+        base: The class whose L and F (the same draws) the class reuses.
+        dv: Range of v_P − v [m/s].
+        extra: Range of the initial gap above g_0 [m].
+        onset: Range of the time P starts braking [s].
+        decel: Range of P's braking acceleration (negative) [m/s^2].
+        duration: Range of the braking duration [s].
+    """
+
+    base: int = 4
+    dv: tuple[float, float] = (-5.0, 5.0)
+    extra: tuple[float, float] = (0.5, 30.0)
+    onset: tuple[float, float] = (0.0, 6.0)
+    decel: tuple[float, float] = (-6.0, -2.0)
+    duration: tuple[float, float] = (1.0, 5.0)
+
+
+OWN_LEADER_CLASSES: dict[int, OwnLeaderSpec] = {5: OwnLeaderSpec()}
+"""Experimental classes with an own-lane leader P (class 5: class 4 + a braking P)."""
+
 SAMPLE_BLOCK = 10_000
 """Scenarios are drawn in blocks of this size, each from its own seed, so that the first
 n scenarios of a class are the same whatever n is and however a run is chunked."""
@@ -85,8 +119,13 @@ class ScenarioBatch:
         leader: L's driver model.
         follower: F's driver model.
         cfg: Simulation config (dt, horizon, physics) of the whole batch.
-        cls: (B,) experimental class (1-4), 0 for other scenarios.
+        cls: (B,) experimental class (1-5), 0 for other scenarios.
         names: Optional scenario names, one per row.
+        own_leader: Driver model of the own-lane leader P, the optional vehicle
+            ahead of E in E's original lane (scenario files: ``"own_leader"``); None
+            when no row has one. Its initial state is ``state0.xp``, ``state0.vxp``
+            and the rows that have it ``state0.has_p`` (the others carry a
+            placeholder behaviour that is never used).
     """
 
     state0: TrafficState
@@ -95,6 +134,13 @@ class ScenarioBatch:
     cfg: SimConfig
     cls: IntB
     names: tuple[str, ...] | None = None
+    own_leader: Behavior | None = None
+
+    def __post_init__(self) -> None:
+        if (self.own_leader is None) != (self.state0.xp is None):
+            raise ValueError(
+                "own_leader: the behaviour and the state's P fields go together"
+            )
 
     @property
     def batch(self) -> int:
@@ -113,6 +159,7 @@ class ScenarioBatch:
             self.cfg,
             self.cls[idx],
             names,
+            None if self.own_leader is None else self.own_leader.take(idx),
         )
 
     @staticmethod
@@ -131,6 +178,16 @@ class ScenarioBatch:
                 for f in STATE_FIELDS
             )
         )
+        own: Behavior | None = None
+        if any(p.own_leader is not None for p in parts):
+            # Parts without P get placeholder rows (has_p false).
+            filled = [_with_placeholder_p(p) for p in parts]
+            state = state.with_own_leader(
+                np.concatenate([p.state0.xp for p in filled]),
+                np.concatenate([p.state0.vxp for p in filled]),
+                np.concatenate([p.state0.has_p for p in filled]),
+            )
+            own = Behavior.concat([p.own_leader for p in filled])  # type: ignore[misc]
         names = None
         if all(p.names is not None for p in parts):
             names = tuple(n for p in parts for n in (p.names or ()))
@@ -141,7 +198,19 @@ class ScenarioBatch:
             cfg,
             np.concatenate([p.cls for p in parts]),
             names,
+            own,
         )
+
+
+def _with_placeholder_p(batch: ScenarioBatch) -> ScenarioBatch:
+    """``batch`` itself if it has P fields, else with a placeholder P on no row."""
+    if batch.own_leader is not None:
+        return batch
+    b = batch.batch
+    s = batch.state0.with_own_leader(np.zeros(b), np.zeros(b), np.zeros(b, bool))
+    return dataclasses.replace(
+        batch, state0=s, own_leader=Behavior.constant(np.zeros(b))
+    )
 
 
 def _sample_block(
@@ -187,9 +256,11 @@ def sample_class(
         start: Index of the first scenario in the stream.
         spec: Ranges to use instead of ``CLASSES[cls]``.
     """
+    if spec is None and cls in OWN_LEADER_CLASSES:
+        return _sample_own_leader_class(cls, n, seed, cfg, start)
     if spec is None:
         if cls not in CLASSES:
-            raise ValueError(f"class: expected one of 1, 2, 3, 4, got {cls}")
+            raise ValueError(f"class: expected one of 1, 2, 3, 4, 5, got {cls}")
         spec = CLASSES[cls]
     if n < 0 or start < 0:
         raise ValueError(f"n and start must be >= 0, got n={n}, start={start}")
@@ -226,10 +297,68 @@ def sample_class(
     )
 
 
+def _sample_own_leader_block(
+    cls: int, spec: OwnLeaderSpec, seed: int, block: int
+) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(np.random.SeedSequence([seed, cls, block]))
+    n = SAMPLE_BLOCK
+    # The draw order is part of the reproducibility contract: do not reorder.
+    return {
+        "dv": rng.uniform(*spec.dv, n),
+        "extra": rng.uniform(*spec.extra, n),
+        "onset": rng.uniform(*spec.onset, n),
+        "decel": rng.uniform(*spec.decel, n),
+        "duration": rng.uniform(*spec.duration, n),
+    }
+
+
+def _sample_own_leader_class(
+    cls: int, n: int, seed: int, cfg: SimConfig | None, start: int
+) -> ScenarioBatch:
+    """Class ``cls`` of :data:`OWN_LEADER_CLASSES`: its base class's draws plus P."""
+    spec = OWN_LEADER_CLASSES[cls]
+    base = sample_class(spec.base, n, seed, cfg, start=start)
+    phys = base.cfg.physics
+    if n < 0 or start < 0:
+        raise ValueError(f"n and start must be >= 0, got n={n}, start={start}")
+    first, last = start // SAMPLE_BLOCK, (start + n - 1) // SAMPLE_BLOCK
+    blocks = (
+        [_sample_own_leader_block(cls, spec, seed, b) for b in range(first, last + 1)]
+        if n
+        else []
+    )
+    off = start - first * SAMPLE_BLOCK
+    cols = {
+        k: np.concatenate([b[k] for b in blocks])[off : off + n]
+        if blocks
+        else np.zeros(0)
+        for k in ("dv", "extra", "onset", "decel", "duration")
+    }
+    s = base.state0
+    vxp = np.maximum(s.vx + cols["dv"], 0.0)
+    g0 = phys.p_m + np.maximum(s.vx * s.vx - vxp * vxp, 0.0) / (2.0 * phys.a_x_d)
+    xp = s.x + g0 + cols["extra"]
+    times = np.stack([cols["onset"], cols["onset"] + cols["duration"]], axis=1)
+    accels = np.stack([cols["decel"], np.zeros(n)], axis=1)
+    own = (
+        Behavior.schedule(list(times), list(accels))
+        if n
+        else Behavior.constant(np.zeros(0))
+    )
+    return dataclasses.replace(
+        base,
+        state0=s.with_own_leader(xp, vxp),
+        own_leader=own,
+        cls=np.full(n, cls, dtype=np.int8),
+    )
+
+
 # ------------------------------------------------------------------- scenario files
 
 
-_TOP_KEYS = {"name", "dt", "horizon", "ego", "leader", "follower", "params"}
+_TOP_KEYS = {
+    "name", "dt", "horizon", "ego", "leader", "follower", "own_leader", "params"
+}  # fmt: skip
 _EGO_KEYS = {"x", "y", "vx", "vy"}
 _VEH_KEYS = {"x", "vx", "behavior"}
 _BEHAVIOR_KEYS = {
@@ -446,7 +575,25 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
     state = TrafficState.from_arrays(
         x=ex, y=ey, vx=evx, vy=evy, xl=xl, vxl=vxl, xf=xf, vxf=vxf
     )
-    return ScenarioBatch(state, bl, bf, cfg, np.zeros(1, dtype=np.int8), (name,))
+    own: Behavior | None = None
+    if "own_leader" in obj:
+        v = obj["own_leader"]
+        _keys(v, "own_leader", _VEH_KEYS)
+        xp = _num(v, "x", "own_leader")
+        vxp = _num(v, "vx", "own_leader", lo=0.0)
+        own = _parse_behavior(v["behavior"], "own_leader.behavior", xp, vxp, phys)
+        if xp - ex < phys.l_v:
+            raise ScenarioError(
+                f"own_leader.x: P must be at least l_v = {phys.l_v:g} m ahead of the "
+                f"ego in its original lane (got x_p - x = {xp - ex:g})"
+            )
+        if own.kind[0] == Kind.IDM and own.mode[0] == CAUTIOUS:
+            raise ScenarioError(
+                "own_leader.behavior.mode: an IDM own-lane leader drives on a free "
+                'road; use "aggressive"'
+            )
+        state = state.with_own_leader([xp], [vxp])
+    return ScenarioBatch(state, bl, bf, cfg, np.zeros(1, dtype=np.int8), (name,), own)
 
 
 def _read_json(text: str, where: str) -> Any:
@@ -568,6 +715,14 @@ def scenario_to_dict(
             "behavior": _behavior_to_dict(batch.follower, i),
         },
     }
+    if batch.own_leader is not None and bool(s.p_mask()[i]):
+        assert s.xp is not None
+        assert s.vxp is not None
+        out["own_leader"] = {
+            "x": float(s.xp[i]),
+            "vx": float(s.vxp[i]),
+            "behavior": _behavior_to_dict(batch.own_leader, i),
+        }
     if params:
         out["params"] = params
     return out

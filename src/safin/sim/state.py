@@ -9,17 +9,21 @@ vehicle centres.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Self
 
 import numpy as np
 
-from safin.types import FloatB
+from safin.types import BoolB, FloatB
 
-__all__ = ["STATE_FIELDS", "Observation", "TrafficState"]
+__all__ = ["OWN_LEADER_FIELDS", "STATE_FIELDS", "Observation", "TrafficState"]
 
 STATE_FIELDS = ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf")
 """Field order of :class:`TrafficState`, also the column order of ``safin check``."""
+
+OWN_LEADER_FIELDS = ("xp", "vxp", "has_p")
+"""The optional fields of the own-lane leader P (see :class:`TrafficState`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,6 +39,14 @@ class TrafficState:
         vxl: Leader speed [m/s].
         xf: Follower longitudinal position [m].
         vxf: Follower speed [m/s].
+        xp: Position of the own-lane leader P, the optional vehicle ahead of E in
+            E's original lane (its centre at y = 0) [m]; None when no row has one.
+        vxp: P's speed [m/s]; None when no row has one.
+        has_p: (B,) bool, which rows have a P (the others' ``xp``, ``vxp`` are
+            placeholders that nothing reads); None when no row has one.
+
+    The three P fields are all None or all set. A state without P behaves exactly
+    as before P existed (every function takes its P-free path).
     """
 
     x: FloatB
@@ -45,6 +57,59 @@ class TrafficState:
     vxl: FloatB
     xf: FloatB
     vxf: FloatB
+    xp: FloatB | None = None
+    vxp: FloatB | None = None
+    has_p: BoolB | None = None
+
+    @property
+    def p_present(self) -> bool:
+        """Whether the batch carries P fields (some row may still have none)."""
+        return self.xp is not None
+
+    def p_mask(self) -> BoolB:
+        """(B,) rows with an own-lane leader P (all False without P fields)."""
+        if self.has_p is None:
+            return np.zeros(self.batch, dtype=bool)
+        return self.has_p
+
+    def with_own_leader(
+        self,
+        xp: np.typing.ArrayLike,
+        vxp: np.typing.ArrayLike,
+        has_p: np.typing.ArrayLike | None = None,
+    ) -> TrafficState:
+        """A copy with an own-lane leader P at ``xp`` driving at ``vxp``.
+
+        Args:
+            xp: (B,) or scalar P position [m].
+            vxp: (B,) or scalar P speed [m/s].
+            has_p: (B,) or scalar mask of the rows that have P; all rows when None.
+        """  # fmt: skip
+        b = self.batch
+        xp_a = np.ascontiguousarray(np.broadcast_to(np.asarray(xp, np.float64), (b,)))
+        vp_a = np.ascontiguousarray(np.broadcast_to(np.asarray(vxp, np.float64), (b,)))
+        hp = np.ones(b, dtype=bool) if has_p is None else has_p
+        hp_a = np.ascontiguousarray(np.broadcast_to(np.asarray(hp, dtype=bool), (b,)))
+        return dataclasses.replace(self, xp=xp_a, vxp=vp_a, has_p=hp_a)
+
+    def without_own_leader(self) -> TrafficState:
+        """A copy without the P fields."""
+        return dataclasses.replace(self, xp=None, vxp=None, has_p=None)
+
+    def _p_map(self, fn: Callable[[np.ndarray], np.ndarray]) -> TrafficState:
+        """A state with ``fn`` applied to every field (P's too, where present)."""
+        x, y, vx, vy, xl, vxl, xf, vxf = (fn(getattr(self, f)) for f in STATE_FIELDS)
+        if self.xp is None:
+            return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+        assert self.vxp is not None
+        assert self.has_p is not None
+        return TrafficState(
+            x, y, vx, vy, xl, vxl, xf, vxf, fn(self.xp), fn(self.vxp), fn(self.has_p)
+        )
+
+    def tile(self, k: int) -> TrafficState:
+        """The batch repeated k times (row i of copy j is row j·B + i)."""
+        return self._p_map(lambda a: np.tile(a, k))
 
     @property
     def batch(self) -> int:
@@ -63,20 +128,32 @@ class TrafficState:
 
     @classmethod
     def from_arrays(cls, **arrays: np.typing.ArrayLike) -> Self:
-        """Build a state from array-likes, broadcasting scalars to a common batch."""
+        """Build a state from array-likes, broadcasting scalars to a common batch.
+
+        ``xp`` and ``vxp`` (and optionally ``has_p``, default all rows) add the
+        own-lane leader P.
+        """
         missing = [f for f in STATE_FIELDS if f not in arrays]
         if missing:
             raise ValueError(f"missing state fields: {', '.join(missing)}")
-        extra = [k for k in arrays if k not in STATE_FIELDS]
+        extra = [k for k in arrays if k not in STATE_FIELDS + OWN_LEADER_FIELDS]
         if extra:
             raise ValueError(f"unknown state fields: {', '.join(extra)}")
+        with_p = "xp" in arrays or "vxp" in arrays
+        if with_p and not ("xp" in arrays and "vxp" in arrays):
+            raise ValueError("missing state fields: xp and vxp go together")
+        names = (*STATE_FIELDS, "xp", "vxp") if with_p else STATE_FIELDS
         parts = np.broadcast_arrays(
-            *(
-                np.atleast_1d(np.asarray(arrays[f], dtype=np.float64))
-                for f in STATE_FIELDS
-            )
+            *(np.atleast_1d(np.asarray(arrays[f], dtype=np.float64)) for f in names)
         )
-        return cls(*(np.ascontiguousarray(p) for p in parts))
+        x, y, vx, vy, xl, vxl, xf, vxf = (
+            np.ascontiguousarray(p) for p in parts[: len(STATE_FIELDS)]
+        )
+        out = cls(x, y, vx, vy, xl, vxl, xf, vxf)
+        if with_p:
+            hp = arrays.get("has_p")
+            return out.with_own_leader(parts[-2], parts[-1], hp)  # type: ignore[return-value]
+        return out
 
     @classmethod
     def from_matrix(cls, m: np.typing.ArrayLike) -> Self:
@@ -84,7 +161,10 @@ class TrafficState:
         a = np.asarray(m, dtype=np.float64)
         if a.ndim != 2 or a.shape[1] != len(STATE_FIELDS):
             raise ValueError(f"expected a (B, 8) matrix, got shape {a.shape}")
-        return cls(*(np.ascontiguousarray(a[:, i]) for i in range(len(STATE_FIELDS))))
+        x, y, vx, vy, xl, vxl, xf, vxf = (
+            np.ascontiguousarray(a[:, i]) for i in range(len(STATE_FIELDS))
+        )
+        return cls(x, y, vx, vy, xl, vxl, xf, vxf)
 
     def to_matrix(self) -> np.ndarray:
         """The state as a ``(B, 8)`` matrix with columns :data:`STATE_FIELDS`."""
@@ -92,16 +172,31 @@ class TrafficState:
 
     def replace(self, **changes: FloatB) -> TrafficState:
         """A copy with some fields replaced (states are never mutated)."""
-        return dataclasses.replace(self, **changes)
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
 
     def take(self, idx: np.ndarray | slice) -> TrafficState:
         """The sub-batch at ``idx``."""
-        return TrafficState(*(getattr(self, f)[idx] for f in STATE_FIELDS))
+        return self._p_map(lambda a: a[idx])
 
     def where(self, mask: np.ndarray, other: TrafficState) -> TrafficState:
-        """``self`` where ``mask`` is true, else ``other`` (brax-style masked update)."""
+        """``self`` where ``mask`` is true, else ``other`` (brax-style masked update).
+
+        P's fields follow the same rule; both states must carry them or neither.
+        """
+        p: dict[str, np.ndarray] = {}
+        if self.xp is not None or other.xp is not None:
+            if self.xp is None or other.xp is None:
+                raise ValueError("where: both states must have the P fields or neither")
+            p = {
+                f: np.where(mask, getattr(self, f), getattr(other, f))
+                for f in OWN_LEADER_FIELDS
+            }
         return TrafficState(
-            *(np.where(mask, getattr(self, f), getattr(other, f)) for f in STATE_FIELDS)
+            *(
+                np.where(mask, getattr(self, f), getattr(other, f))
+                for f in STATE_FIELDS
+            ),
+            **p,
         )
 
     def features(self) -> np.ndarray:
@@ -126,7 +221,15 @@ class TrafficState:
     def validate(self) -> None:
         """Check shapes, dtypes and finiteness; raise ValueError naming the field."""
         b = self.x.shape
-        for f in STATE_FIELDS:
+        p_set = [f for f in OWN_LEADER_FIELDS if getattr(self, f) is not None]
+        if p_set and len(p_set) != len(OWN_LEADER_FIELDS):
+            raise ValueError("state.xp: xp, vxp and has_p must be set together")
+        if p_set:
+            hp = self.has_p
+            if not isinstance(hp, np.ndarray) or hp.shape != b or hp.dtype != bool:
+                raise ValueError(f"state.has_p: expected a bool array of shape {b}")
+        fields = (*STATE_FIELDS, "xp", "vxp") if p_set else STATE_FIELDS
+        for f in fields:
             a = getattr(self, f)
             if not isinstance(a, np.ndarray) or a.shape != b or a.ndim != 1:
                 raise ValueError(f"state.{f}: expected shape {b}, got {np.shape(a)}")
@@ -134,7 +237,7 @@ class TrafficState:
                 raise ValueError(f"state.{f}: expected float64, got {a.dtype}")
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"state.{f}: contains non-finite values")
-        for f in ("vx", "vxl", "vxf"):
+        for f in ("vx", "vxl", "vxf", "vxp") if p_set else ("vx", "vxl", "vxf"):
             if np.any(getattr(self, f) < 0):
                 raise ValueError(f"state.{f}: longitudinal speeds must be >= 0")
 
@@ -151,6 +254,8 @@ class Observation:
         al: L's current acceleration [m/s^2].
         f_mode: F's true mode when known to the simulator (1 aggressive, 0 cautious,
             -1 not an IDM driver); only the ``oracle`` assessment may read it.
+        ap: The own-lane leader P's current acceleration [m/s^2] (0 on rows without
+            P); None when the state has no P fields.
     """
 
     state: TrafficState
@@ -158,6 +263,7 @@ class Observation:
     af: FloatB
     al: FloatB
     f_mode: np.ndarray
+    ap: FloatB | None = None
 
     def features(self) -> np.ndarray:
         """The 7 independent NN inputs of SPEC 3.1 (see :meth:`TrafficState.features`)."""
