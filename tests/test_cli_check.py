@@ -92,3 +92,28 @@ def test_verify_reports_zero_false_safe(capsys: pytest.CaptureFixture[str]) -> N
     assert main(["verify", "--n", "400", "--seed", "3"]) == 0
     out = capsys.readouterr().out
     assert "exact" in out and "paper-faithful" in out
+
+
+def test_check_with_own_leader_columns(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Optional xp, vxp columns add an own-lane leader P; empty cells: no P."""
+    st = tmp_path / "s.csv"
+    # E in its lane at 30 m/s; P 20 m ahead at 20 m/s is too close to brake behind.
+    st.write_text(
+        "x,y,vx,vy,xl,vxl,xf,vxf,xp,vxp\n"
+        "0,0,30,0,50,30,-50,30,20,20\n0,0,30,0,50,30,-50,30,,\n"
+        "0,0,30,0,50,30,-50,30,60,20\n"
+    )
+    out = tmp_path / "o.csv"
+    assert main(["check", str(st), "--mode", "aggressive", "--out", str(out)]) == 0
+    rows = list(csv.DictReader(out.read_text().splitlines()))
+    assert [r["safe"] for r in rows] == ["0", "1", "1"]
+    assert rows[1]["margin"] == "inf"
+    bad = tmp_path / "b.csv"
+    bad.write_text("x,y,vx,vy,xl,vxl,xf,vxf,xp,vxp\n0,0,30,0,50,30,-50,30,20,-1\n")
+    assert main(["check", str(bad), "--mode", "aggressive", "--out", str(out)]) == 2
+    assert "column vxp" in capsys.readouterr().err
+    bad.write_text("x,y,vx,vy,xl,vxl,xf,vxf,xp\n0,0,30,0,50,30,-50,30,20\n")
+    assert main(["check", str(bad), "--mode", "aggressive", "--out", str(out)]) == 2
+    assert "xp and vxp" in capsys.readouterr().err

@@ -568,7 +568,9 @@ def _cmd_check(a: argparse.Namespace) -> int:
 def _add_check(sub: Any) -> None:
     p = sub.add_parser("check", help="safe-evasion verdict for each logged state")
     p.add_argument(
-        "states", metavar="STATES.csv", help="columns x,y,vx,vy,xl,vxl,xf,vxf"
+        "states",
+        metavar="STATES.csv",
+        help="columns x,y,vx,vy,xl,vxl,xf,vxf (optional xp,vxp: an own-lane leader)",
     )
     p.add_argument("--mode", required=True, choices=("aggressive", "cautious"))
     p.add_argument("--out", required=True, metavar="OUT.csv")

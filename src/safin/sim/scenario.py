@@ -1,7 +1,9 @@
 """Scenario batches: the paper's sampler (SPEC 8.1) and scenario files (SPEC 11.1).
 
 A :class:`ScenarioBatch` is everything a rollout needs: initial states, the driver
-models of L and F, and the simulation config shared by the batch.
+models of L and F (and of the optional own-lane leader P), and the simulation config
+shared by the batch. Class 5 (:data:`OWN_LEADER_CLASSES`) is class 4 plus a P that
+brakes.
 """
 
 from __future__ import annotations
@@ -512,6 +514,9 @@ def _parse_behavior(
 
 def parse_scenario(obj: Any) -> ScenarioBatch:
     """Validate one scenario object (SPEC 11.1) and build a one-row batch.
+
+    The optional ``"own_leader"`` (same fields and behaviours as ``"leader"``) adds
+    the own-lane leader P, ahead of the ego (by at least l_v) in its original lane.
 
     Raises:
         ScenarioError: On unknown keys, missing fields, wrong types, non-finite or
