@@ -20,6 +20,7 @@ __all__ = [
     "check_file",
     "output_format",
     "parse_params",
+    "read_own_leader_columns",
     "read_states",
     "read_states_csv",
     "read_states_parquet",
@@ -228,6 +229,45 @@ def write_verdicts(
     atomic_write_text(out, buf.getvalue())
 
 
+def read_own_leader_columns(
+    path: Path, header: list[str], rows: list[list[str]]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The optional columns ``xp``, ``vxp`` of the own-lane leader P (both or none).
+
+    A row whose two cells are empty has no P. Returns (xp, vxp, has_p), or None
+    when the columns are absent.
+
+    Raises:
+        ValueError: One column without the other, or a bad value (names the line).
+    """
+    have = [c for c in ("xp", "vxp") if c in header]
+    if not have:
+        return None
+    if len(have) == 1:
+        raise ValueError(f"{path}:1: columns xp and vxp go together (got {have[0]})")
+    ix, iv = header.index("xp"), header.index("vxp")
+    xp, vxp, hp = np.zeros(len(rows)), np.zeros(len(rows)), np.zeros(len(rows), bool)
+    for k, row in enumerate(rows):
+        a, b = row[ix].strip(), row[iv].strip()
+        if not a and not b:
+            continue
+        for c, cell in (("xp", a), ("vxp", b)):
+            try:
+                f = float(cell)
+            except ValueError:
+                raise ValueError(
+                    f"{path}:{k + 2}: column {c}: not a number: {cell!r}"
+                ) from None
+            if not math.isfinite(f) or (c == "vxp" and f < 0):
+                raise ValueError(
+                    f"{path}:{k + 2}: column {c}: must be finite"
+                    + (" and >= 0" if c == "vxp" else "")
+                    + f", got {cell}"
+                )
+        xp[k], vxp[k], hp[k] = float(a), float(b), True
+    return xp, vxp, hp
+
+
 def check_file(
     states: Path, mode: str, out: Path, params: str | None = None
 ) -> dict[str, Any]:
@@ -235,6 +275,9 @@ def check_file(
 
     ``states`` is CSV or Parquet, ``out`` is written in the format of its extension
     (:func:`output_format`).
+
+    Optional columns ``xp``, ``vxp`` add an own-lane leader P (rows with both cells
+    empty have none).
     """
     from safin.safety.verify import check_states
 
@@ -243,6 +286,14 @@ def check_file(
     phys = parse_params(params)
     output_format(out)  # a bad extension is reported before any work
     columns, m = read_states(states)
-    res = check_states(m, mode, phys)
+    own = None
+    if "xp" in columns or "vxp" in columns:
+        header = list(columns)
+        rows = [
+            ["" if columns[c][i] is None else str(columns[c][i]) for c in header]
+            for i in range(m.shape[0])
+        ]
+        own = read_own_leader_columns(states, header, rows)
+    res = check_states(m, mode, phys, own_leader=own)
     write_verdicts(out, columns, res)
     return {"states": int(m.shape[0]), "safe": int(np.sum(res["safe"]))}
