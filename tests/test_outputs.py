@@ -592,3 +592,21 @@ def test_readme_example_scenario_is_the_papers_figure_3(tmp_path: Path) -> None:
     )
     sf = json.loads(out.read_text())
     assert not sf["collided"] and "abort" in sf["decision"]
+
+
+def test_check_parquet_with_own_leader_columns(tmp_path: Path) -> None:
+    """The optional xp, vxp columns work from Parquet too (null cells: no P)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    base = {"x": 0.0, "y": 0.0, "vx": 30.0, "vy": 0.0, "xl": 50.0, "vxl": 30.0}
+    rows = [
+        {**base, "xf": -50.0, "vxf": 30.0, "xp": 20.0, "vxp": 20.0},
+        {**base, "xf": -50.0, "vxf": 30.0, "xp": None, "vxp": None},
+        {**base, "xf": -50.0, "vxf": 30.0, "xp": 60.0, "vxp": 20.0},
+    ]
+    pq.write_table(pa.Table.from_pylist(rows), tmp_path / "s.parquet")
+    out = tmp_path / "o.parquet"
+    args = ["check", str(tmp_path / "s.parquet"), "--mode", "aggressive"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert pq.read_table(out).column("safe").to_pylist() == [False, True, True]
