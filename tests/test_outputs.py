@@ -239,6 +239,8 @@ def test_check_writes_by_extension_and_reads_parquet(tmp_path: Path) -> None:
     assert tab.column("safe").to_pylist() == [True, False, True]
     assert [j["safe"] for j in js] == [True, False, True]
     assert [j["id"] for j in js] == ["r0", "r1", "r2"]
+    assert js[0]["vx"] == 30.0 and js[0]["y"] == 1.0  # numbers, not the CSV's text
+    assert tab.schema.field("vx").type == pa.float64()
     # the same numbers in every format; the undefined t2 of an unsafe state and the
     # infinite margin of a state already out of the target lane
     m_csv = [float(r["margin"]) for r in rows]

@@ -295,5 +295,14 @@ def check_file(
         ]
         own = read_own_leader_columns(states, header, rows)
     res = check_states(m, mode, phys, own_leader=own)
+    if output_format(out) != "csv":  # typed formats: the state columns as numbers
+        for j, c in enumerate(STATE_FIELDS):
+            columns[c] = [float(v) for v in m[:, j]]
+        for c in ("xp", "vxp"):
+            if c in columns:
+                columns[c] = [
+                    None if v is None or str(v).strip() == "" else float(v)
+                    for v in columns[c]
+                ]
     write_verdicts(out, columns, res)
     return {"states": int(m.shape[0]), "safe": int(np.sum(res["safe"]))}
