@@ -1,7 +1,10 @@
 """The safe-evasion closed form for one state on Python floats (small batches).
 
-The same algebra as :func:`safin.safety.evasion.safe_evasion_vectorized`, row by row:
-much faster than numpy on batches of a few rows (the supervisor's latency path).
+The same algebra as :func:`safin.safety.evasion.safe_evasion_vectorized`, row by row,
+in the same operation order (the same formula for t_yf, the same acceptance level
+:func:`~safin.safety.verdict.accept_level`), so that both paths return the same bits
+for every field, boundary states included (tests/safety/test_scalar_path.py); much
+faster than numpy on batches of a few rows (the supervisor's latency path).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from safin.safety.verdict import (
     ROUNDING_SLACK,
     EvasionResult,
     Violation,
+    accept_level,
     aggressive_mask,
 )
 from safin.sim.state import TrafficState
@@ -69,7 +73,7 @@ def safe_evasion_fast_scalar(
         )
     sq = math.sqrt(r)
     t1 = (vy + sq) / a
-    t_yf = (vy + 2.0 * sq) / a
+    t_yf = t1 + sq / a
     t_lo = 0.0
     if t1 < 0.0:
         t_yf = 2.0 * d / (math.sqrt(max(vy * vy - 2.0 * a * d, 0.0)) - vy)
@@ -175,7 +179,7 @@ def safe_evasion_fast_scalar(
                 (vf - v - (aa + dd) * t2) / (df - dd),
             ]
     g_f = min(p_e(tt) - p_f(tt) for tt in (min(max(c, t_lo), t_yf) for c in cands))
-    f_ok = g_f >= m - slack
+    f_ok = g_f >= accept_level(phys)
     safe = feasible and f_ok
     reason = (0 if feasible else int(Violation.LEADER)) | (
         0 if f_ok else int(Violation.FOLLOWER)
