@@ -10,7 +10,14 @@ from safin.types import Planner
 if TYPE_CHECKING:
     from safin.safety.assessment import Assessment
 
-__all__ = ["ASSESS_CHOICES", "PLANNER_CHOICES", "make_assessment", "make_planner"]
+__all__ = [
+    "ASSESS_CHOICES",
+    "AX_SEARCH",
+    "PLANNER_CHOICES",
+    "ax_search_grid",
+    "make_assessment",
+    "make_planner",
+]
 
 PLANNER_CHOICES = (
     "mpc",
@@ -24,10 +31,24 @@ PLANNER_CHOICES = (
 )
 """Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
 
-AX_SEARCH = (-6.0, -4.0, -2.0, -1.0, 0.0, 1.0, 2.0, 4.0)
-"""The a_x values [m/s^2] the ``safin`` supervisor tries in place of the planner's when a
-candidate is rejected (``Supervisor(ax_search=...)``); ``safin-paper`` keeps the
-planner's a_x, as SPEC 6 does."""
+
+
+def ax_search_grid(phys: Physics) -> tuple[float, ...]:
+    """The a_x values [m/s^2] the ``safin`` supervisor tries in place of the planner's.
+
+    Used when a candidate is rejected (``Supervisor(ax_search=...)``; ``safin-paper``
+    keeps the planner's a_x, as the paper does). Fractions of the limits, so that
+    every value lies in [−a_x_d, a_x_a] whatever the constants:
+    (−1, −2/3, −1/3, −1/6) · a_x_d, 0 and (1/4, 1/2, 1) · a_x_a; with the defaults
+    (a_x_d = 6, a_x_a = 4) this is −6, −4, −2, −1, 0, 1, 2, 4.
+    """
+    d, a = float(phys.a_x_d), float(phys.a_x_a)
+    grid = (-d, -d * 2.0 / 3.0, -d / 3.0, -d / 6.0, 0.0, a / 4.0, a / 2.0, a)
+    return tuple(sorted(set(grid)))
+
+
+AX_SEARCH = ax_search_grid(Physics())
+"""The a_x search grid for the default constants (:func:`ax_search_grid`)."""
 ASSESS_CHOICES = ("learned", "aggressive", "oracle")
 """Assessment of F used by the SafIn supervisor."""
 
@@ -104,7 +125,7 @@ def make_planner(
             phys,
             make_assessment(assess, phys),
             dt=dt,
-            ax_search=() if paper else AX_SEARCH,
+            ax_search=() if paper else ax_search_grid(phys),
             assessment_use="always" if paper else "to-avoid-abort",
         )
     if name.startswith("safin:"):
@@ -117,7 +138,7 @@ def make_planner(
             phys,
             make_assessment(assess, phys),
             dt=dt,
-            ax_search=AX_SEARCH,
+            ax_search=ax_search_grid(phys),
             assessment_use="to-avoid-abort",
         )
     if name.startswith("onnx:"):
