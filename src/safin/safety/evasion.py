@@ -49,6 +49,7 @@ from safin.safety.execution import (
     step_check_needed,
     step_min_gap,
 )
+from safin.safety.frame import ego_frame
 from safin.safety.t2_search import leader_min_gap, t2_star
 from safin.safety.verdict import (
     ROUNDING_SLACK,
@@ -289,9 +290,11 @@ def safe_evasion_vectorized(
     """:func:`safe_evasion` without the small-batch scalar path (always numpy).
 
     Only the rows with t_yf > 0 matter (they are gathered when they are few enough
-    for that to pay off); the gaps come from :func:`evasion_gaps`.
+    for that to pay off); the gaps come from :func:`evasion_gaps`. The state is
+    analysed in E's frame (:func:`~safin.safety.frame.ego_frame`), so the verdict
+    depends on the gaps only, not on where the vehicles are.
     """
-    s = state
+    s = ego_frame(state)
     b = s.batch
     aggr = aggressive_mask(aggressive, b)
     t1, t_yf, t_in = lateral_times(s.y, s.vy, phys)
@@ -366,7 +369,7 @@ def robust_margin(
         (B,) margin [m]; +inf where t_yf == 0. A state is safe iff it is >= tol
         (up to the rounding guard).
     """
-    s = state
+    s = ego_frame(state)
     aggr = aggressive_mask(aggressive, s.batch)
     _, t_yf, t_in = lateral_times(s.y, s.vy, phys)
 

@@ -50,10 +50,14 @@ def safe_evasion_fast_scalar(
 ) -> tuple[bool, float, float, float, float, float, float, int, float, float]:
     """:func:`safe_evasion_vectorized` for one state on Python floats (same algebra).
 
+    The positions are taken in E's frame first (p_x = 0, p_{x,l} − p_x,
+    p_{x,f} − p_x), as :func:`~safin.safety.frame.ego_frame` does for the batch.
+
     Returns:
         (safe, t1, t_yf, t_in, t2, t2_best, margin, reason, margin_leader,
         margin_follower), as in :class:`EvasionResult`.
     """
+    xl, xf, x = xl - x, xf - x, 0.0
     a = phys.a_y_evasion
     # Lateral times (SPEC 5.1).
     d = y - phys.y_s

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from safin.config import Physics
+from safin.safety.frame import ego_frame
 from safin.safety.verdict import EvasionResult, aggressive_mask
 from safin.safety.worst_case import ego_evasion_position, lateral_end_time
 from safin.sim.state import TrafficState
@@ -230,9 +231,10 @@ def step_min_gap(
 
     Returns:
         (B,) smallest gap − p_m over the overlap [m]; +inf where the ego stays out of
-        the target lane during the step.
+        the target lane during the step. Computed in E's frame
+        (:func:`~safin.safety.frame.ego_frame`).
     """
-    s = state
+    s = ego_frame(state)
     aggr = aggressive_mask(aggressive, s.batch)
     d = phys.a_x_d
     s_a, s_b = _overlap_window(s.y, s.vy, ay, dt, phys)

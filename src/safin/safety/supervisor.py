@@ -51,6 +51,7 @@ from safin.safety.evasion import (
     step_check_needed,
     step_min_gap,
 )
+from safin.safety.frame import ego_frame
 from safin.sim.dynamics import integrate_command
 from safin.sim.state import Observation, TrafficState
 from safin.types import BoolB, EgoCommand, FloatB, PlanStep
@@ -100,9 +101,13 @@ def candidate_safe(
         dt: Step [s].
         phys: Constants.
         within_step: Also check the gaps inside the step.
+
+    The prediction and the checks run in E's frame
+    (:func:`~safin.safety.frame.ego_frame`): the answer depends on the gaps only.
     """
     if state.batch <= SCALAR_BATCH_MAX:
         return _candidate_safe_small(state, ax, ay, aggressive, dt, phys, within_step)
+    state = ego_frame(state)
     nxt = predict_worst(state, ax, ay, aggressive, dt, phys)
     ok = np.array(safe_evasion(nxt, aggressive, phys).safe, dtype=bool, copy=True)
     if within_step:
@@ -148,7 +153,8 @@ def _candidate_safe_small(
         s.vxl.tolist(), s.xf.tolist(), s.vxf.tolist(), ax.tolist(), ay.tolist(),
         aggressive.tolist(), strict=True,
     )  # fmt: skip
-    for i, (x, y, vx, vy, xl, vxl, xf, vxf, a_x, a_y, ag) in enumerate(rows):
+    for i, (x0, y, vx, vy, xl0, vxl, xf0, vxf, a_x, a_y, ag) in enumerate(rows):
+        x, xl, xf = 0.0, xl0 - x0, xf0 - x0  # E's frame, as ego_frame
         x1, vx1 = _clipped_step(x, vx, a_x, dt)
         y1, vy1 = y + vy * dt + 0.5 * a_y * dt * dt, vy + a_y * dt
         xl1, vxl1 = _clipped_step(xl, vxl, -d, dt)

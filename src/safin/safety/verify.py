@@ -20,6 +20,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.safety.evasion import robust_margin, safe_evasion, safe_evasion_vectorized
+from safin.safety.frame import POSITION_FIELDS, check_positions
 from safin.safety.oracle import oracle_safe
 from safin.safety.reference import paper_safe_evasion
 from safin.sim.state import TrafficState
@@ -321,8 +322,9 @@ def check_states(
         :func:`~safin.safety.evasion.robust_margin`), each (B,).
 
     Raises:
-        ValueError: On a bad mode, shape, non-finite value or negative speed (the
-            message names the field).
+        ValueError: On a bad mode, shape, non-finite value, negative speed or a
+            position too far from the origin for float64 to hold to tol/4
+            (:func:`~safin.safety.frame.max_position`); the message names the field.
     """
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -332,6 +334,8 @@ def check_states(
     state = TrafficState.from_matrix(arr)
     state.validate()
     phys = phys or Physics()
+    for f in POSITION_FIELDS:
+        check_positions(getattr(state, f), phys, f"column {f}")
     aggressive = mode == "aggressive"
     res = safe_evasion(state, aggressive, phys)
     return {
