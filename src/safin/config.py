@@ -28,7 +28,8 @@ class Physics:
         w_l: Lane width, also the centre of the target lane [m].
         w_v: Vehicle width [m].
         l_v: Vehicle length [m].
-        p_m: Minimum longitudinal centre distance the safety analysis keeps [m].
+        p_m: Minimum longitudinal centre distance the safety analysis keeps [m];
+            at least l_v (a smaller one would let the vehicles overlap).
         a_x_a: Maximum longitudinal acceleration of E, L and F [m/s^2].
         a_x_d: Maximum braking deceleration (magnitude) of E, L and F [m/s^2].
         a_x_f_a: Worst-case acceleration of an aggressive F [m/s^2].
@@ -37,7 +38,9 @@ class Physics:
         a_y_evasion: Lateral acceleration limit of the evasion manoeuvre, the
             a_{y,m} of the safe-evasion equations (SPEC 5) [m/s^2].
         a_th: Threshold of the aggressiveness rule (paper Eq. 'behavior') [m/s^2].
-        tol: Safety tolerance: gaps must be at least p_m + tol (SPEC 5.2) [m].
+        tol: Safety tolerance: gaps must be at least p_m + tol (SPEC 5.2) [m];
+            > 0, as it absorbs the rounding of the analysis (and bounds the
+            coordinates it accepts: :func:`safin.safety.frame.max_position`).
     """
 
     w_l: float = 3.5  # [m]
@@ -66,11 +69,21 @@ class Physics:
                 raise ValueError(
                     f"params.{name}: must be > 0, got {getattr(self, name)}"
                 )
-        for name in ("p_m", "a_th", "tol"):
+        for name in ("p_m", "a_th"):
             if getattr(self, name) < 0:
                 raise ValueError(
                     f"params.{name}: must be >= 0, got {getattr(self, name)}"
                 )
+        if self.tol <= 0:
+            raise ValueError(
+                f"params.tol: must be > 0 (the margin that absorbs rounding: with "
+                f"tol = 0 a verified gap can end 1e-15 m below p_m), got {self.tol}"
+            )
+        if self.p_m < self.l_v:
+            raise ValueError(
+                f"params.p_m: must be >= l_v = {self.l_v:g} (a smaller centre "
+                f"distance lets the vehicles overlap), got {self.p_m:g}"
+            )
         if self.w_v >= self.w_l:
             raise ValueError(
                 f"params.w_v: vehicle width {self.w_v} must be below lane width {self.w_l}"
@@ -124,6 +137,14 @@ class IDMConfig:
 
     The per-vehicle parameters h_s and t_g are data (arrays), not configuration.
 
+    In a simulation the gains and the clip are not free: they are the physical
+    constants (:meth:`SimConfig.idm_leader`, :meth:`SimConfig.idm_follower`: a = a_x_a,
+    b = a_x_d, clip [−a_x_d, a_x_a], F's top also capped at a_x_f_a), so that the
+    drivers obey the limits the safety analysis assumes of them. The values below are
+    the defaults for standalone use (and equal the derived ones for the default
+    constants); a :class:`SimConfig` refuses an ``IDMConfig`` whose a, b, a_min or
+    a_max differ both from these defaults and from the derived values.
+
     Attributes:
         a: Maximum acceleration a of IDM [m/s^2] (paper: a_{x,a}).
         b: Comfortable deceleration b of IDM [m/s^2] (paper: a_{x,d}).
@@ -148,6 +169,16 @@ class IDMConfig:
     a_max: float = 4.0  # [m/s^2]
 
 
+def _idm_gains(phys: Physics) -> dict[str, float]:
+    """The IDM constants that are physical constants (see :class:`IDMConfig`)."""
+    return {
+        "a": float(phys.a_x_a),
+        "b": float(phys.a_x_d),
+        "a_min": -float(phys.a_x_d),
+        "a_max": float(phys.a_x_a),
+    }
+
+
 @dataclass(frozen=True, slots=True)
 class SimConfig:
     """Simulation settings.
@@ -155,8 +186,13 @@ class SimConfig:
     Attributes:
         dt: Step of planner and simulator [s] (paper: δt).
         horizon: Simulated time per scenario [s] (paper: 10 s).
-        physics: Physical constants.
-        idm: IDM settings for L and F.
+        physics: Physical constants (of the world and of the supervisor alike).
+        idm: IDM settings for L and F; the gains and the clip come from ``physics``
+            (:attr:`idm_leader`, :attr:`idm_follower`).
+
+    Raises:
+        ValueError: a_x_f_d > a_x_d (a cautious F could not brake as assumed), or an
+            ``idm`` whose gains or clip contradict the physics.
     """
 
     dt: float = 0.1  # [s]
@@ -165,6 +201,23 @@ class SimConfig:
     idm: IDMConfig = field(default_factory=IDMConfig)
 
     def __post_init__(self) -> None:
+        phys = self.physics
+        if phys.a_x_f_d > phys.a_x_d:
+            raise ValueError(
+                f"params.a_x_f_d: a cautious F is assumed to brake at least at "
+                f"{phys.a_x_f_d:g} m/s^2, more than any vehicle can (a_x_d = "
+                f"{phys.a_x_d:g}); set a_x_f_d <= a_x_d (such constants can be "
+                f"checked with safin check, not simulated)"
+            )
+        derived = _idm_gains(phys)
+        default = IDMConfig()
+        for name, want in derived.items():
+            got = getattr(self.idm, name)
+            if got != want and got != getattr(default, name):
+                raise ValueError(
+                    f"idm.{name}: {got:g} contradicts the physical constants "
+                    f"(expected {want:g}); set a_x_a / a_x_d in the physics instead"
+                )
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt: must be a positive finite number, got {self.dt!r}")
         if not (math.isfinite(self.horizon) and self.horizon > 0):
@@ -175,6 +228,23 @@ class SimConfig:
             raise ValueError(
                 f"horizon: {self.horizon} s is too many steps of {self.dt} s"
             )
+
+    @property
+    def idm_leader(self) -> IDMConfig:
+        """IDM of an IDM leader: a = a_x_a, b = a_x_d, clip [−a_x_d, a_x_a]."""
+        return dataclasses.replace(self.idm, **_idm_gains(self.physics))
+
+    @property
+    def idm_follower(self) -> IDMConfig:
+        """IDM of F: as :attr:`idm_leader`, the top of the clip min(a_x_a, a_x_f_a).
+
+        a_x_f_a is the acceleration the analysis assumes of an aggressive F at most
+        (paper Eq. 4).
+        """
+        phys = self.physics
+        gains = _idm_gains(phys)
+        gains["a_max"] = min(phys.a_x_a, phys.a_x_f_a)
+        return dataclasses.replace(self.idm, **gains)
 
     @property
     def n_steps(self) -> int:

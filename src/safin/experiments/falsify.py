@@ -37,7 +37,12 @@ from safin.io import run_metadata, write_json
 from safin.planners.registry import make_planner
 from safin.sim.behavior import Behavior
 from safin.sim.rollout import rollout
-from safin.sim.scenario import CLASSES, ScenarioBatch, scenario_to_dict
+from safin.sim.scenario import (
+    CLASSES,
+    ScenarioBatch,
+    follower_accel_bounds,
+    scenario_to_dict,
+)
 from safin.sim.state import TrafficState
 
 __all__ = ["FalsifyConfig", "decode", "falsify", "margins"]
@@ -142,9 +147,10 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
     )
     k = cfg.segments
     times = np.arange(k) * (sim.horizon / k)
-    acc = lin(z[:, 5:], -phys.a_x_d, phys.a_x_a)
-    leader = Behavior.schedule([times] * p, list(acc[:, :k]))
-    follower = Behavior.schedule([times] * p, list(acc[:, k:]))
+    acc_l = lin(z[:, 5 : 5 + k], -phys.a_x_d, phys.a_x_a)
+    acc_f = lin(z[:, 5 + k :], *follower_accel_bounds(phys))
+    leader = Behavior.schedule([times] * p, list(acc_l))
+    follower = Behavior.schedule([times] * p, list(acc_f))
     return ScenarioBatch(
         state, leader, follower, sim, np.full(p, cfg.cls, dtype=np.int8)
     )

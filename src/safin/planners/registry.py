@@ -32,7 +32,6 @@ PLANNER_CHOICES = (
 """Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
 
 
-
 def ax_search_grid(phys: Physics) -> tuple[float, ...]:
     """The a_x values [m/s^2] the ``safin`` supervisor tries in place of the planner's.
 

@@ -91,7 +91,9 @@ def simulate_scalar(
             p_lead, v_lead = x, vx
         else:
             p_lead, v_lead = xl, vxl
-        af = idm_scalar(p_lead - xf - ph.l_v, vxf, v_lead, v_lead, h_s, t_g, cfg.idm)
+        af = idm_scalar(
+            p_lead - xf - ph.l_v, vxf, v_lead, v_lead, h_s, t_g, cfg.idm_follower
+        )
         ax, ay = policy((x, y, vx, vy, xl, vxl, xf, vxf))
         y_prev = y
         x, vx = _step_clipped(x, vx, ax, dt)

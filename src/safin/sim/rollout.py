@@ -183,7 +183,13 @@ def _idm_role(
         if is_leader:
             assert v_m is not None
             return idm_accel(
-                np.full(s.batch, np.inf), s.vxl, s.vxl, v_m, b.h_s, b.t_g, cfg.idm
+                np.full(s.batch, np.inf),
+                s.vxl,
+                s.vxl,
+                v_m,
+                b.h_s,
+                b.t_g,
+                cfg.idm_leader,
             )
         return follower_idm_accel(
             s.x,
@@ -196,7 +202,7 @@ def _idm_role(
             b.h_s,
             b.t_g,
             cfg.physics.l_v,
-            cfg.idm,
+            cfg.idm_follower,
         )
 
 

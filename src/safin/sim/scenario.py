@@ -28,8 +28,10 @@ __all__ = [
     "ClassSpec",
     "ScenarioBatch",
     "ScenarioError",
+    "follower_accel_bounds",
     "load_scenario_file",
     "load_scenario_lines",
+    "paper_class",
     "parse_scenario",
     "sample_class",
     "scenario_to_dict",
@@ -70,6 +72,19 @@ CLASSES: dict[int, ClassSpec] = {
     4: ClassSpec(a_l=(-6.0, 0.0), dp=(7.0, 17.0), dp_f=(7.0, 17.0)),
 }
 """The four experimental classes of the paper's Table 1 (SPEC 8.1)."""
+
+
+def paper_class(cls: int, phys: Physics) -> ClassSpec:
+    """Class ``cls`` of Table 1 under the constants ``phys``.
+
+    The paper's L accelerations [−6, 4] and [−6, 0] m/s² are [−a_x_d, a_x_a] and
+    [−a_x_d, 0] (L is bound by the limits the supervisor assumes), so they follow
+    the constants; with the defaults this is :data:`CLASSES` exactly.
+    """
+    spec = CLASSES[cls]
+    hi = float(phys.a_x_a) if spec.a_l[1] > 0.0 else 0.0
+    return dataclasses.replace(spec, a_l=(-float(phys.a_x_d), hi))
+
 
 SAMPLE_BLOCK = 10_000
 """Scenarios are drawn in blocks of this size, each from its own seed, so that the first
@@ -185,15 +200,15 @@ def sample_class(
         seed: Seed of the class's scenario stream.
         cfg: Simulation config; the SPEC defaults when None.
         start: Index of the first scenario in the stream.
-        spec: Ranges to use instead of ``CLASSES[cls]``.
+        spec: Ranges to use instead of :func:`paper_class` ``(cls, cfg.physics)``.
     """
+    cfg = cfg or SimConfig()
     if spec is None:
         if cls not in CLASSES:
             raise ValueError(f"class: expected one of 1, 2, 3, 4, got {cls}")
-        spec = CLASSES[cls]
+        spec = paper_class(cls, cfg.physics)
     if n < 0 or start < 0:
         raise ValueError(f"n and start must be >= 0, got n={n}, start={start}")
-    cfg = cfg or SimConfig()
     first, last = start // SAMPLE_BLOCK, (start + n - 1) // SAMPLE_BLOCK
     blocks = (
         [_sample_block(cls, spec, seed, b) for b in range(first, last + 1)] if n else []
@@ -322,6 +337,15 @@ def _increasing(a: np.ndarray, name: str) -> None:
         raise ScenarioError(f"{name}[{i}]: times must be strictly increasing")
 
 
+def follower_accel_bounds(phys: Physics) -> tuple[float, float]:
+    """F's acceleration range [m/s^2]: [−a_x_d, min(a_x_a, a_x_f_a)].
+
+    a_x_f_a is what the analysis assumes an aggressive F accelerates at most (paper
+    Eq. 4), so no driver model of F may exceed it (nor a_x_a, every vehicle's limit).
+    """
+    return -float(phys.a_x_d), float(min(phys.a_x_a, phys.a_x_f_a))
+
+
 def _parse_behavior(
     obj: Any, where: str, x0: float, v0: float, phys: Physics
 ) -> Behavior:
@@ -337,7 +361,11 @@ def _parse_behavior(
         )
     req, opt = _BEHAVIOR_KEYS[kind]
     _keys(obj, where, req | {"type"}, opt)
-    a_lo, a_hi = -phys.a_x_d, phys.a_x_a
+    a_lo, a_hi = (
+        follower_accel_bounds(phys)
+        if where.startswith("follower")
+        else (-phys.a_x_d, phys.a_x_a)
+    )
     if kind == "constant":
         return Behavior.constant([_num(obj, "accel", where, lo=a_lo, hi=a_hi)])
     if kind == "idm":
@@ -379,6 +407,22 @@ def _parse_behavior(
             f"({x0:g}, {v0:g}), got ({x[0]:g}, {vx[0]:g})"
         )
     return Behavior.trajectory([t], [x], [vx])
+
+
+def _check_magnitudes(
+    ex: float, xl: float, xf: float, bl: Behavior, bf: Behavior, phys: Physics
+) -> None:
+    """Positions float64 holds to tol/4 (:func:`safin.safety.frame.max_position`)."""
+    from safin.safety.frame import check_positions
+
+    try:
+        check_positions(np.array([ex]), phys, "ego.x")
+        for role, x0, b in (("leader", xl, bl), ("follower", xf, bf)):
+            check_positions(np.array([x0]), phys, f"{role}.x")
+            if b.kind[0] == Kind.TRAJECTORY:
+                check_positions(b.traj_x[0], phys, f"{role}.behavior.x")
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
 
 
 def parse_scenario(obj: Any) -> ScenarioBatch:
@@ -434,6 +478,7 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
             _parse_behavior(v["behavior"], f"{role}.behavior", x, vx, phys),
         )
     (xl, vxl, bl), (xf, vxf, bf) = vehicles["leader"], vehicles["follower"]
+    _check_magnitudes(ex, xl, xf, bl, bf, phys)
     if xl - xf < phys.l_v:
         raise ScenarioError(
             f"leader.x: L must be at least l_v = {phys.l_v:g} m ahead of F in the same lane "
