@@ -92,3 +92,58 @@ def test_verify_reports_zero_false_safe(capsys: pytest.CaptureFixture[str]) -> N
     assert main(["verify", "--n", "400", "--seed", "3"]) == 0
     out = capsys.readouterr().out
     assert "exact" in out and "paper-faithful" in out
+
+
+# ------------------------------------------------------------- strict inputs (issue 19)
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ("x,y,vx,vy,xl,vxl,xf,vxf,x\n0,1,30,0,15,30,-15,30,99\n", "duplicate column x"),
+        (HEADER + "0,1_0,30,0,15,30,-15,30\n", "s.csv:2: column y: not a number"),
+        (HEADER + "0,1,3_0,0,15,30,-15,30\n", "s.csv:2: column vx: not a number"),
+        (HEADER + "0,1,0x1e,0,15,30,-15,30\n", "s.csv:2: column vx: not a number"),
+    ],
+    ids=["duplicate", "underscore", "underscore-vx", "hex"],
+)
+def test_check_rejects_ambiguous_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], body: str, message: str
+) -> None:
+    st = tmp_path / "s.csv"
+    st.write_text(body)
+    out = tmp_path / "o.csv"
+    assert main(["check", str(st), "--mode", "aggressive", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_check_accepts_a_utf8_bom_and_plain_number_forms(tmp_path: Path) -> None:
+    st = tmp_path / "s.csv"
+    st.write_bytes(
+        b"\xef\xbb\xbf" + (HEADER + " 0 ,+1.0,3e1,0.,15,30.0,-15,.3E2\n").encode()
+    )
+    out = tmp_path / "o.csv"
+    assert main(["check", str(st), "--mode", "aggressive", "--out", str(out)]) == 0
+    rows = list(csv.DictReader(out.read_text().splitlines()))
+    assert rows[0]["safe"] == "1" and next(iter(rows[0])) == "x"
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ('{"p_m": 4}', "params.p_m: must be >= l_v"),
+        ('{"tol": 0}', "params.tol: must be > 0"),
+    ],
+)
+def test_check_rejects_constants_without_a_meaning(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], params: str, message: str
+) -> None:
+    st = tmp_path / "s.csv"
+    st.write_text(HEADER + "0,1,30,0,15,30,-15,30\n")
+    out = tmp_path / "o.csv"
+    args = ["check", str(st), "--mode", "cautious", "--out", str(out)]
+    assert main([*args, "--params", params]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()

@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,27 @@ from safin.config import Physics, physics_from_overrides
 from safin.io import atomic_write_text
 from safin.sim.state import STATE_FIELDS
 
-__all__ = ["check_file", "parse_params", "read_states_csv"]
+__all__ = ["check_file", "parse_number", "parse_params", "read_states_csv"]
+
+_NUMBER = re.compile(
+    r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:inf|infinity|nan)",
+    re.IGNORECASE,
+)
+"""A decimal number as CSV writers produce it (no digit separators, no hex)."""
+
+
+def parse_number(text: str) -> float:
+    """A float from a CSV cell: decimal notation only, surrounding blanks allowed.
+
+    Python's ``float`` also reads ``1_0`` as 10 and ``0x1p3``-like forms only by
+    accident of its grammar; a logged state must not change meaning that way, so
+    anything but ``[+-]digits[.digits][e[+-]digits]`` (or inf/nan, rejected later as
+    non-finite) raises ValueError.
+    """
+    t = text.strip()
+    if not _NUMBER.fullmatch(t):
+        raise ValueError(text)
+    return float(t)
 
 
 def parse_params(text: str | None) -> Physics:
@@ -37,11 +58,15 @@ def parse_params(text: str | None) -> Physics:
 def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]:
     """Read a STATES.csv: header, raw rows and the (B, 8) state matrix.
 
+    UTF-8, with or without a byte-order mark; every column name once; numbers in
+    decimal notation (:func:`parse_number`).
+
     Raises:
-        ValueError: Missing columns, or a bad value; the message names the line.
+        ValueError: Missing or duplicate columns, or a bad value; the message names
+            the line.
     """
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a leading BOM is not data
     except (OSError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: cannot read ({e.__class__.__name__}: {e})") from None
     reader = csv.reader(io.StringIO(text))
@@ -51,6 +76,11 @@ def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]
         raise ValueError(
             f"{path}: empty file (expected a header {','.join(STATE_FIELDS)})"
         ) from None
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise ValueError(
+            f"{path}:1: duplicate column {', '.join(dup)} (each column name once)"
+        )
     missing = [c for c in STATE_FIELDS if c not in header]
     if missing:
         raise ValueError(
@@ -69,7 +99,7 @@ def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]
         v = []
         for c, i in zip(STATE_FIELDS, idx, strict=True):
             try:
-                f = float(row[i])
+                f = parse_number(row[i])
             except ValueError:
                 raise ValueError(
                     f"{path}:{line_no}: column {c}: not a number: {row[i]!r}"
