@@ -57,6 +57,7 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         assess=a.assess,
         out=out,
         plot=plot,
+        strict_model=a.strict_model,
     )
     print(summary)
     return 0
@@ -76,6 +77,12 @@ def _add_simulate(sub: Any) -> None:
     )
     p.add_argument(
         "--plot", metavar="FIG.png", help="draw the run (first scenario with --batch)"
+    )
+    p.add_argument(
+        "--strict-model",
+        action="store_true",
+        help="refuse (exit 2) a replayed trajectory that leaves the worst-case model "
+        "(L braking beyond a_x_d, F accelerating beyond a_x_f_a); default: a warning",
     )
     p.set_defaults(handler=_cmd_simulate)
 

@@ -25,6 +25,7 @@ from safin.experiments.realworld import (
 )
 from safin.io import atomic_write_text, run_metadata, write_json
 from safin.planners.registry import make_planner
+from safin.sim.model_check import model_excess_fields
 from safin.sim.rollout import RolloutResult, rollout
 from safin.sim.scenario import ScenarioBatch, parse_scenario
 
@@ -44,6 +45,7 @@ CSV_COLUMNS = (
     "event", "method", "collided", "collision_time", "collided_with", "success",
     "lane_change_time", "final_y", "min_gap_leader", "min_gap_follower",
     "occupancy_violation", "horizon", "v_ego0", "lane_width",
+    "model_excess_leader_m", "model_excess_follower_m",
 )  # fmt: skip
 
 
@@ -87,6 +89,7 @@ def replay_events(
                     "horizon": sc.cfg.horizon,
                     "v_ego0": float(sc.state0.vx[0]),
                     "lane_width": sc.cfg.physics.w_l,
+                    **model_excess_fields(sc),
                 }
             )
             runs[(i, m)] = (res, sc)

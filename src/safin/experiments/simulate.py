@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from safin.io import atomic_write_text, dumps_line, result_to_dict, write_json
 from safin.planners.registry import make_planner
+from safin.sim.model_check import model_excess_message, trajectory_model_excess
 from safin.sim.rollout import RolloutResult, rollout
 from safin.sim.scenario import (
     ScenarioBatch,
@@ -40,10 +42,14 @@ def simulate_files(
     assess: str,
     out: Path | None,
     plot: Path | None,
+    strict_model: bool = False,
 ) -> str:
     """Run ``safin simulate``; returns the one-line summary printed to the user.
 
     All inputs are validated and all scenarios simulated before anything is written.
+    A replayed L or F that leaves the worst-case model of the analysis
+    (:mod:`safin.sim.model_check`) gets a warning on stderr, or, with
+    ``strict_model``, a ValueError (exit status 2) before anything runs.
     """
     if scenario is not None:
         batches = [load_scenario_file(scenario)]
@@ -51,6 +57,13 @@ def simulate_files(
         batches = load_scenario_lines(batch)
     else:
         raise ValueError("give a scenario file or a batch file")
+    for i, b in enumerate(batches):
+        name = b.names[0] if b.names else f"scenario-{i}"
+        msg = model_excess_message(trajectory_model_excess(b), 0, name)
+        if msg is not None:
+            if strict_model:
+                raise ValueError(f"{msg} (--strict-model)")
+            print(f"warning: {msg}", file=sys.stderr)
     runs = run_scenarios(batches, planner, assess)
     results = []
     for res, row, group in runs:
