@@ -7,9 +7,11 @@ is cautious and L when it is aggressive (paper section 3.2).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from safin.config import IDMConfig
+from safin.config import IDMConfig, Physics
 from safin.types import BoolB, FloatB
 
 __all__ = [
@@ -20,6 +22,7 @@ __all__ = [
     "follower_idm_accel",
     "follower_leader",
     "idm_accel",
+    "min_standstill_gap",
 ]
 
 AGGRESSIVE = 1
@@ -135,3 +138,26 @@ def follower_idm_accel(
     v_lead = np.where(follows_e, vx, vxl)  # (B,) [m/s]
     gap = p_lead - xf - l_v  # (B,) bumper gap [m]
     return idm_accel(gap, vxf, v_lead, v_lead, h_s, t_g, cfg)
+
+
+def min_standstill_gap(phys: Physics, cfg: IDMConfig) -> float:
+    """Smallest h_s [m] of a cautious IDM F that the cautious worst case covers.
+
+    The cautious analysis (paper section 3.3) assumes F brakes at least at a_{x,f,d};
+    it lets E come as close as the centre gap p_m, i.e. the bumper gap
+    s_b = max(p_m − l_v, min_gap) (IDM floors the gap at ``min_gap``). There F's IDM
+    acceleration a·[1 − (v_f/v_m)^δ − (s*/s_b)²] with v_m = v_E and
+    s* >= h_s (the dynamic term can be 0) is <= −a_{x,f,d} for every pair of speeds
+    iff (h_s/s_b)² >= 1 + a_{x,f,d}/a (the worst case being v_f << v_E), that is
+
+        h_s >= s_b · √(1 + a_{x,f,d}/a)  (0.158 m with the defaults).
+
+    Below it a tailgating F brakes more weakly than assumed right at the boundary
+    (with h_s = 0.05 m and t_g <= 0.2 s: collisions in 5 % of the paper's scenarios
+    under the true assessment); at and above it no violation was found at any
+    t_g >= 1e-6 s (tests/sim/test_idm_bounds.py). Inside the boundary the cautious
+    model is an assumption about F, which the closed-loop tests cover but no
+    derivation does.
+    """
+    s_b = max(phys.p_m - phys.l_v, cfg.min_gap)
+    return float(s_b * math.sqrt(1.0 + phys.a_x_f_d / phys.a_x_a))

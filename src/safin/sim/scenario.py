@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from safin.config import Physics, SimConfig, physics_from_overrides
+from safin.config import IDMConfig, Physics, SimConfig, physics_from_overrides
 from safin.sim.behavior import Behavior, Kind
-from safin.sim.idm import AGGRESSIVE, CAUTIOUS
+from safin.sim.idm import AGGRESSIVE, CAUTIOUS, min_standstill_gap
 from safin.sim.state import STATE_FIELDS, TrafficState
 from safin.types import IntB
 
@@ -375,6 +375,12 @@ def _parse_behavior(
                 f'{where}.mode: expected "cautious" or "aggressive", got {json.dumps(mode)}'
             )
         h_s = _num(obj, "h_s", where, lo=0.0, strict_lo=True)
+        h_min = min_standstill_gap(phys, IDMConfig())
+        if mode == "cautious" and where.startswith("follower") and h_s < h_min:
+            raise ScenarioError(
+                f"{where}.h_s: must be >= {h_min:.3g} m for a cautious F (below it F "
+                f"brakes more weakly than the cautious model assumes), got {h_s:g}"
+            )
         t_g = _num(obj, "t_g", where, lo=0.0, strict_lo=True)
         v_m = (
             _num(obj, "v_m", where, lo=0.0, strict_lo=True) if "v_m" in obj else np.nan
