@@ -38,7 +38,7 @@ class Physics:
         a_y_evasion: Lateral acceleration limit of the evasion manoeuvre, the
             a_{y,m} of the safe-evasion equations (SPEC 5) [m/s^2].
         a_th: Threshold of the aggressiveness rule (paper Eq. 'behavior') [m/s^2].
-        tol: Safety tolerance: gaps must be at least p_m + tol (SPEC 5.2) [m];
+        tol: Safety tolerance: gaps must be at least p_m + tol [m];
             > 0, as it absorbs the rounding of the analysis (and bounds the
             coordinates it accepts: :func:`safin.safety.frame.max_position`).
     """
