@@ -109,3 +109,18 @@ def test_check_refuses_coordinates_float64_cannot_hold(
     assert not out.exists()
     st.write_text(body + row.format(x=1e9, xl=1e9 + 5.15, xf=1e9 - 30))
     assert main(args) == 0
+
+
+def test_scenario_files_refuse_coordinates_float64_cannot_hold() -> None:
+    from safin.sim.scenario import ScenarioError, parse_scenario
+
+    def obj(x: float) -> dict[str, object]:
+        return {
+            "ego": {"x": x, "y": 0.0, "vx": 20.0, "vy": 0.0},
+            "leader": {"x": x + 30, "vx": 20.0, "behavior": {"type": "constant", "accel": 0}},
+            "follower": {"x": x - 30, "vx": 20.0, "behavior": {"type": "constant", "accel": 0}},
+        }  # fmt: skip
+
+    parse_scenario(obj(1e9))
+    with pytest.raises(ScenarioError, match=r"ego\.x: .*too far from the origin"):
+        parse_scenario(obj(1e16))

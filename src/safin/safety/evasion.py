@@ -32,9 +32,12 @@ and executing the evasion plus the supervisor's in-step gap check
 (:mod:`safin.safety.execution`). This module holds the follower constraint, the test
 itself and a robustness measure (:func:`robust_margin`).
 
-Everything here is numpy only, vectorized over a batch (B,), pure. Batches of at most
-:data:`SCALAR_BATCH_MAX` rows take a scalar path (:func:`safe_evasion_fast_scalar`, the
-same closed form on Python floats), which is much faster than numpy on tiny arrays.
+Everything here is numpy only, vectorized over a batch (B,), pure, and computed in
+E's frame (:mod:`safin.safety.frame`: the verdict depends on the gaps only). Batches of
+at most :data:`SCALAR_BATCH_MAX` rows take a scalar path
+(:func:`safe_evasion_fast_scalar`, the same closed form on Python floats in the same
+operation order, so both return the same bits), which is much faster than numpy on
+tiny arrays.
 """
 
 import numpy as np
