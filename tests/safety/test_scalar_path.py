@@ -11,7 +11,7 @@ from safin.config import Physics
 from safin.safety.evasion import safe_evasion_fast_scalar, safe_evasion_vectorized
 from safin.safety.evasion_scalar import _safe_evasion_small
 from safin.safety.verify import sample_states
-from safin.sim.state import STATE_FIELDS
+from safin.sim.state import STATE_FIELDS, TrafficState
 
 PHYS = Physics()
 FIELDS = (
@@ -36,6 +36,19 @@ def test_scalar_path_equals_vectorised_on_boundary_states(phys: Physics) -> None
     rng = np.random.default_rng(19)
     s, near = sample_states(4000, rng, phys, near_fraction=1.0, band=1e-6)
     assert near.mean() > 0.5
+    _assert_same(s, phys)
+
+
+def test_scalar_path_equals_vectorised_on_the_boundary() -> None:
+    """States on the boundary (to the 1e-12 m of the bisection): the scalar path used
+    disagreed on 6 of these 40,000 verdicts (and on 2,730 t_yf); now on nothing."""
+    s, _ = sample_states(
+        20_000, np.random.default_rng(0), PHYS, near_fraction=1.0, band=0.0
+    )
+    _assert_same(s, PHYS)
+
+
+def _assert_same(s: TrafficState, phys: Physics) -> None:
     for aggressive in (True, False):
         vec = safe_evasion_vectorized(s, aggressive, phys)
         small = _safe_evasion_small(s, aggressive, phys)
