@@ -40,7 +40,7 @@ def test_scalar_path_equals_vectorised_on_boundary_states(phys: Physics) -> None
 
 
 def test_scalar_path_equals_vectorised_on_the_boundary() -> None:
-    """States on the boundary (to the 1e-12 m of the bisection): the scalar path used
+    """States on the boundary (to the 1e-12 m of the bisection): the old scalar path
     disagreed on 6 of these 40,000 verdicts (and on 2,730 t_yf); now on nothing."""
     s, _ = sample_states(
         20_000, np.random.default_rng(0), PHYS, near_fraction=1.0, band=0.0
