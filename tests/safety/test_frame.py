@@ -124,3 +124,23 @@ def test_scenario_files_refuse_coordinates_float64_cannot_hold() -> None:
     parse_scenario(obj(1e9))
     with pytest.raises(ScenarioError, match=r"ego\.x: .*too far from the origin"):
         parse_scenario(obj(1e16))
+
+
+@pytest.mark.parametrize("off", [12345.5, -1e9])
+def test_own_leader_verdicts_are_translation_invariant(off: float) -> None:
+    s = _boundary_states(1000)
+    rng = np.random.default_rng(2)
+    q = 2.0**-20
+    xp = np.round(rng.uniform(5.0, 60.0, s.batch) / q) * q
+    s = s.with_own_leader(
+        xp, rng.uniform(0.0, 35.0, s.batch), rng.random(s.batch) < 0.7
+    )
+    moved = _shift(s, off)
+    assert moved.xp is not None
+    moved = moved.replace(xp=moved.xp + off)
+    for aggressive in (True, False):
+        for take in (slice(None), slice(0, 3)):
+            a = safe_evasion(s.take(take), aggressive, PHYS)
+            b = safe_evasion(moved.take(take), aggressive, PHYS)
+            for f in FIELDS:
+                assert _same(getattr(a, f), getattr(b, f)), (f, aggressive, take)

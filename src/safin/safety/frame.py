@@ -30,7 +30,8 @@ from safin.sim.state import STATE_FIELDS, TrafficState
 __all__ = ["POSITION_FIELDS", "check_positions", "ego_frame", "max_position"]
 
 POSITION_FIELDS = tuple(f for f in STATE_FIELDS if f.startswith("x"))
-"""The longitudinal positions of the state (x, xl, xf): those the frame shifts."""
+"""The longitudinal positions of the state (x, xl, xf): those the frame shifts (and
+the own-lane leader's ``xp`` where the state has one)."""
 
 
 def ego_frame(state: TrafficState) -> TrafficState:
@@ -43,6 +44,8 @@ def ego_frame(state: TrafficState) -> TrafficState:
     x = state.x
     shifted = {f: getattr(state, f) - x for f in POSITION_FIELDS}
     shifted["x"] = np.zeros_like(x)
+    if state.xp is not None:  # the own-lane leader P, where the state has one
+        shifted["xp"] = state.xp - x
     return state.replace(**shifted)
 
 

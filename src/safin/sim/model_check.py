@@ -4,7 +4,7 @@ The guarantee of the supervisor covers L and F only while they move within the l
 it assumes (paper section 3.3): L brakes at a_x_d at most, F accelerates at
 min(a_x_a, a_x_f_a) at most. Constant, schedule and IDM drivers are bounded by
 construction (the scenario parser and :meth:`~safin.config.SimConfig.idm_follower`);
-a logged trajectory is not. Replayed from sparse samples (linear interpolation of
+a logged trajectory is not (of L, F or the own-lane leader P, which is bound as L is). Replayed from sparse samples (linear interpolation of
 positions *and* speeds) it is also inconsistent within a sample interval: from 1 s
 samples of exact braking at −6 m/s², the replayed L is up to 0.27 m per 0.1 s step
 behind where braking at −6 from its replayed state would put it.
@@ -57,12 +57,17 @@ class ModelExcess:
         follower_shortfall: Largest distance by which a step ends F ahead of
             accelerating at min(a_x_a, a_x_f_a) from its replayed state [m].
         follower_accel: The same as acceleration beyond that bound [m/s²].
+        own_leader_shortfall: As ``leader_shortfall``, for the own-lane leader P
+            (0 where the scenarios have none) [m].
+        own_leader_accel: As ``leader_accel``, for P [m/s²].
     """
 
     leader_shortfall: FloatB
     leader_accel: FloatB
     follower_shortfall: FloatB
     follower_accel: FloatB
+    own_leader_shortfall: FloatB
+    own_leader_accel: FloatB
 
     @property
     def exceeds(self) -> np.ndarray:
@@ -70,6 +75,7 @@ class ModelExcess:
         return np.asarray(
             (self.leader_shortfall > EXCESS_TOL)
             | (self.follower_shortfall > EXCESS_TOL)
+            | (self.own_leader_shortfall > EXCESS_TOL)
         )
 
 
@@ -102,7 +108,13 @@ def trajectory_model_excess(sc: ScenarioBatch) -> ModelExcess:
     dt2 = sc.cfg.dt**2
     l_sh = _role_shortfall(sc.leader, sc, -phys.a_x_d, -1.0)
     f_sh = _role_shortfall(sc.follower, sc, follower_accel_bounds(phys)[1], 1.0)
-    return ModelExcess(l_sh, 2.0 * l_sh / dt2, f_sh, 2.0 * f_sh / dt2)
+    p_sh = np.zeros(sc.batch)
+    if sc.own_leader is not None:
+        p_sh = _role_shortfall(sc.own_leader, sc, -phys.a_x_d, -1.0)
+        p_sh = np.where(sc.state0.p_mask(), p_sh, 0.0)
+    return ModelExcess(
+        l_sh, 2.0 * l_sh / dt2, f_sh, 2.0 * f_sh / dt2, p_sh, 2.0 * p_sh / dt2
+    )
 
 
 def model_excess_fields(sc: ScenarioBatch, row: int = 0) -> dict[str, float]:
@@ -124,6 +136,12 @@ def model_excess_message(ex: ModelExcess, row: int, name: str) -> str | None:
     for role, sh, acc, what in (
         ("leader", ex.leader_shortfall, ex.leader_accel, "behind braking at a_x_d"),
         ("follower", ex.follower_shortfall, ex.follower_accel, "ahead of its bound"),
+        (
+            "own_leader",
+            ex.own_leader_shortfall,
+            ex.own_leader_accel,
+            "behind braking at a_x_d",
+        ),
     ):
         if sh[row] > EXCESS_TOL:
             parts.append(
