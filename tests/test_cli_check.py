@@ -1,4 +1,4 @@
-"""`safin check` and `safin verify` in-process (SPEC 11.2)."""
+"""`safin check` and `safin verify` in-process (docs/formats.md §2)."""
 
 from __future__ import annotations
 
@@ -111,6 +111,7 @@ def test_check_with_own_leader_columns(
     assert [r["safe"] for r in rows] == ["0", "1", "1"]
     assert rows[1]["margin"] == "inf"
     bad = tmp_path / "b.csv"
+    out = tmp_path / "o2.csv"  # (o.csv holds the earlier result: never overwritten)
     bad.write_text("x,y,vx,vy,xl,vxl,xf,vxf,xp,vxp\n0,0,30,0,50,30,-50,30,20,-1\n")
     assert main(["check", str(bad), "--mode", "aggressive", "--out", str(out)]) == 2
     assert "column vxp" in capsys.readouterr().err

@@ -1,7 +1,7 @@
-"""Training data for the neural planners: closed-loop MPC runs logged to Parquet (SPEC 3.1).
+"""Training data for the neural planners: closed-loop MPC runs logged to Parquet (docs/method.md §3.1).
 
 ``safin synthesize planner-data`` simulates ``n_sims`` scenarios of the paper's
-distribution (SPEC 8.1; the four classes in equal shares, F's mode and IDM parameters
+distribution (docs/method.md §8.1; the four classes in equal shares, F's mode and IDM parameters
 random) under the MPC and logs, at every step until the end or the collision, the eight
 state variables of the paper's table of NN inputs and the MPC's (a_x, a_y), with the
 scenario id, step, class, F mode and IDM parameters.
@@ -216,16 +216,17 @@ def synthesize_planner_data(
         if j not in shards or not _shard_path(out, j).exists()
     ]
     save_manifest()
+    n_jobs = cfg.jobs or os.cpu_count() or 1
+    pool = make_executor(backend, cfg.jobs, address) if todo else None  # before the bar
     bar: Any = None
     if progress:
-        from tqdm import tqdm
+        from safin.progress import progress_bar
 
-        bar = tqdm(
+        bar = progress_bar(
             total=cfg.n_shards,
             initial=cfg.n_shards - len(todo),
             desc="planner data",
             unit="shard",
-            dynamic_ncols=True,
         )
     t0 = time.perf_counter()
 
@@ -244,8 +245,6 @@ def synthesize_planner_data(
         if on_shard is not None:
             on_shard(j)
 
-    n_jobs = cfg.jobs or os.cpu_count() or 1
-    pool = make_executor(backend, cfg.jobs, address) if todo else None
     try:
         if pool is None:
             for j in todo:

@@ -55,7 +55,7 @@ class EvasionResult:
             the lateral braking phase: v_y/a if v_y > 0, else 0 (then +a brakes a
             negative v_y to rest).
         t_yf: Time at which the evasion leaves the target lane, p_y = y_s [s]; 0
-            where the ego never (again) overlaps it (SPEC 5.1 special cases 1, 2).
+            where the ego never (again) overlaps it (docs/method.md §5.1 special cases 1, 2).
         t_in: Time at which the evasion enters the target lane [s]: 0 unless the
             ego is entering it (p_y < y_s, v_y > 0).
         t2: The largest safe t_2 (end of the +A phase) [s] where safe, nan where
@@ -64,7 +64,7 @@ class EvasionResult:
             gap (the best one for the F gap too) where one exists, else 0 (brake at
             once); 0 where ``t_yf == 0``.
         margin: Smallest gap minus p_m along the evasion with ``t2_best`` over
-            [t_in, t_yf] [m]: >= 0.999 tol where safe (the L gap of an L-limited
+            [t_in, t_yf], in m: >= 0.999 tol where safe (the L gap of an L-limited
             evasion is tol, as t_2 aims it at p_m + tol), smaller where unsafe
             (negative unless the state misses only by the tolerance); +inf where
             ``t_yf == 0``. It is min(margin_leader, margin_follower). For how far
