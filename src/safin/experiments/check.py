@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from safin.sim.state import STATE_FIELDS
 __all__ = [
     "check_file",
     "output_format",
+    "parse_number",
     "parse_params",
     "read_own_leader_columns",
     "read_states",
@@ -30,6 +32,26 @@ __all__ = [
 PARQUET_SUFFIXES = (".parquet", ".pq")
 VERDICT_NUMBERS = ("t_yf", "t2", "margin")
 """The numeric verdict columns: t_yf [s], t2 [s], margin [m]."""
+
+_NUMBER = re.compile(
+    r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:inf|infinity|nan)",
+    re.IGNORECASE,
+)
+"""A decimal number as CSV writers produce it (no digit separators, no hex)."""
+
+
+def parse_number(text: str) -> float:
+    """A float from a CSV cell: decimal notation only, surrounding blanks allowed.
+
+    Python's ``float`` also reads digit separators (``1_0`` is 10); a logged state
+    must not change meaning that way, so anything but
+    ``[+-]digits[.digits][e[+-]digits]`` (or inf/nan, rejected later as non-finite)
+    raises ValueError.
+    """
+    t = text.strip()
+    if not _NUMBER.fullmatch(t):
+        raise ValueError(text)
+    return float(t)
 
 
 def parse_params(text: str | None) -> Physics:
@@ -53,7 +75,8 @@ def _state_value(where: str, c: str, raw: Any) -> float:
     if isinstance(raw, bool):
         raise ValueError(f"{where}: column {c}: not a number: {raw!r}")
     try:
-        f = float(raw)
+        # Strings (CSV cells) in decimal notation only: float() would read 1_0 as 10.
+        f = parse_number(raw) if isinstance(raw, str) else float(raw)
     except (TypeError, ValueError):
         raise ValueError(f"{where}: column {c}: not a number: {raw!r}") from None
     if not math.isfinite(f):
@@ -66,11 +89,15 @@ def _state_value(where: str, c: str, raw: Any) -> float:
 def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]:
     """Read a STATES.csv: header, raw rows and the (B, 8) state matrix.
 
+    UTF-8, with or without a byte-order mark; every column name once; numbers in
+    decimal notation (:func:`parse_number`).
+
     Raises:
-        ValueError: Missing columns, or a bad value; the message names the line.
+        ValueError: Missing or duplicate columns, or a bad value; the message names
+            the line.
     """
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a leading BOM is not data
     except (OSError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: cannot read ({e.__class__.__name__}: {e})") from None
     reader = csv.reader(io.StringIO(text))
@@ -80,6 +107,11 @@ def read_states_csv(path: Path) -> tuple[list[str], list[list[str]], np.ndarray]
         raise ValueError(
             f"{path}: empty file (expected a header {','.join(STATE_FIELDS)})"
         ) from None
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise ValueError(
+            f"{path}:1: duplicate column {', '.join(dup)} (each column name once)"
+        )
     missing = [c for c in STATE_FIELDS if c not in header]
     if missing:
         raise ValueError(
@@ -253,7 +285,7 @@ def read_own_leader_columns(
             continue
         for c, cell in (("xp", a), ("vxp", b)):
             try:
-                f = float(cell)
+                f = parse_number(cell)
             except ValueError:
                 raise ValueError(
                     f"{path}:{k + 2}: column {c}: not a number: {cell!r}"
@@ -264,7 +296,7 @@ def read_own_leader_columns(
                     + (" and >= 0" if c == "vxp" else "")
                     + f", got {cell}"
                 )
-        xp[k], vxp[k], hp[k] = float(a), float(b), True
+        xp[k], vxp[k], hp[k] = parse_number(a), parse_number(b), True
     return xp, vxp, hp
 
 

@@ -46,7 +46,12 @@ from safin.io import run_metadata, write_json
 from safin.planners.registry import make_planner
 from safin.sim.behavior import Behavior
 from safin.sim.rollout import rollout
-from safin.sim.scenario import CLASSES, ScenarioBatch, scenario_to_dict
+from safin.sim.scenario import (
+    CLASSES,
+    ScenarioBatch,
+    follower_accel_bounds,
+    scenario_to_dict,
+)
 from safin.sim.state import TrafficState
 
 __all__ = ["FalsifyConfig", "decode", "falsify", "margins"]
@@ -158,8 +163,9 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
     k = cfg.segments
     times = np.arange(k) * (sim.horizon / k)
     acc = lin(z[:, 5:], -phys.a_x_d, phys.a_x_a)  # P's 2 state columns unused here
+    acc_f = lin(z[:, 5 + k : 5 + 2 * k], *follower_accel_bounds(phys))
     leader = Behavior.schedule([times] * p, list(acc[:, :k]))
-    follower = Behavior.schedule([times] * p, list(acc[:, k : 2 * k]))
+    follower = Behavior.schedule([times] * p, list(acc_f))
     own = None
     if cfg.with_p:
         j = 5 + 2 * k

@@ -32,9 +32,12 @@ and executing the evasion plus the supervisor's in-step gap check
 (:mod:`safin.safety.execution`). This module holds the follower constraint, the test
 itself and a robustness measure (:func:`robust_margin`).
 
-Everything here is numpy only, vectorized over a batch (B,), pure. Batches of at most
-:data:`SCALAR_BATCH_MAX` rows take a scalar path (:func:`safe_evasion_fast_scalar`, the
-same closed form on Python floats), which is much faster than numpy on tiny arrays.
+Everything here is numpy only, vectorized over a batch (B,), pure, and computed in
+E's frame (:mod:`safin.safety.frame`: the verdict depends on the gaps only). Batches of
+at most :data:`SCALAR_BATCH_MAX` rows take a scalar path
+(:func:`safe_evasion_fast_scalar`, the same closed form on Python floats in the same
+operation order, so both return the same bits), which is much faster than numpy on
+tiny arrays.
 """
 
 import dataclasses
@@ -51,6 +54,7 @@ from safin.safety.execution import (
     step_check_needed,
     step_min_gap,
 )
+from safin.safety.frame import ego_frame
 from safin.safety.own_leader import (
     own_lane_entry_time,
     own_leader_min_gap,
@@ -300,11 +304,13 @@ def safe_evasion_vectorized(
 
     Only the rows with t_yf > 0 matter (they are gathered when they are few enough
     for that to pay off); the gaps come from :func:`evasion_gaps`. States with an
-    own-lane leader go to :func:`safe_evasion_own_leader`.
+    own-lane leader go to :func:`safe_evasion_own_leader`. The state is analysed in
+    E's frame (:func:`~safin.safety.frame.ego_frame`), so the verdict depends on the
+    gaps only, not on where the vehicles are.
     """
     if state.xp is not None:
         return safe_evasion_own_leader(state, aggressive, phys)
-    s = state
+    s = ego_frame(state)
     b = s.batch
     aggr = aggressive_mask(aggressive, b)
     t1, t_yf, t_in = lateral_times(s.y, s.vy, phys)
@@ -375,9 +381,9 @@ def safe_evasion_own_leader(
     gains :attr:`Violation.OWN_LEADER` and ``margin_own_leader`` the P part of
     ``margin``. Rows without P (``has_p`` false) get the result of the P-free
     analysis bit for bit (:func:`safe_evasion` when ``small_path``, else
-    :func:`safe_evasion_vectorized`).
+    :func:`safe_evasion_vectorized`). Computed in E's frame, as the P-free analysis.
     """
-    s = state
+    s = ego_frame(state)
     b = s.batch
     hp = s.p_mask()
     aggr = aggressive_mask(aggressive, b)
@@ -462,7 +468,7 @@ def robust_margin(
         P margin of braking at once). A state is safe iff it is >= tol (up to the
         rounding guard). P's gap joins L's (both non-increasing in t_2).
     """
-    s = state
+    s = ego_frame(state)
     aggr = aggressive_mask(aggressive, s.batch)
     _, t_yf, t_in = lateral_times(s.y, s.vy, phys)
     hp = s.p_mask()
