@@ -72,6 +72,9 @@ METHODS: dict[str, MethodSpec] = {
     "safin-nn-paper": MethodSpec(
         "SafIn over only NN with the paper's 7 inputs", "safin:nn-paper", "learned"
     ),
+    "rss": MethodSpec("only NN under RSS (ad-rss formulas)", "rss"),
+    "mobil": MethodSpec("IDM + MOBIL (highway-env defaults)", "mobil"),
+    "cbf": MethodSpec("only NN under a CBF safety filter", "cbf"),
     "feedback": MethodSpec("feedback lane change (no supervisor)", "feedback"),
     "lane-keep": MethodSpec("lane keeping", "lane-keep"),
 }

@@ -574,6 +574,34 @@ class MPCPlanner:
             self._have_warm[key][sel] = ok
         return res
 
+    def lateral_action(
+        self,
+        obs: Observation,
+        a_prev: FloatB,
+        rows: npt.NDArray[np.intp] | None = None,
+    ) -> FloatB:
+        """The first a_y of the entering lateral QP (step 1), jerk- and box-clipped.
+
+        The lateral motion of the MPC on its own, for planners that borrow it (the
+        ``mobil`` planner); warm-started like :meth:`__call__`'s.
+
+        Args:
+            obs: Observation of the whole batch.
+            a_prev: (B,) previously applied a_y [m/s^2].
+            rows: Rows to plan for (all when None).
+
+        Returns:
+            (len(rows),) lateral accelerations [m/s^2].
+        """
+        if self._batch != obs.state.batch:
+            self.reset(obs.state.batch)
+        sub = obs if rows is None else _take_obs(obs, rows)
+        ayp = a_prev if rows is None else a_prev[rows]
+        r = self._solve("lat", self.solver_lat, self.lateral_problems(sub, ayp), rows)
+        J, lim = self.cfg.jerk, self.phys.a_y_plan
+        ay = np.clip(r.x[:, 0], np.maximum(ayp - J, -lim), np.minimum(ayp + J, lim))
+        return np.asarray(np.where(np.isfinite(ay), ay, 0.0), dtype=np.float64)
+
     def __call__(self, obs: Observation) -> PlanStep:
         """Plan one step for every scenario of the batch.
 

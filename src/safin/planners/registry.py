@@ -21,6 +21,9 @@ PLANNER_CHOICES = (
     "safin-paper",
     "lane-keep",
     "feedback",
+    "rss",
+    "mobil",
+    "cbf",
 )
 """Built-in planners; ``onnx:PATH`` runs an ONNX model with the SPEC 3.1 inputs."""
 
@@ -107,6 +110,22 @@ def make_planner(
             ax_search=() if paper else AX_SEARCH,
             assessment_use="always" if paper else "to-avoid-abort",
         )
+    if name == "rss":
+        from safin.planners.neural import shipped_planner
+        from safin.planners.rss import RSSPlanner
+
+        # 'nn' under RSS (ad-rss's formulas and proper response)
+        return RSSPlanner(shipped_planner(), phys, dt=dt)
+    if name == "mobil":
+        from safin.planners.mobil import MobilPlanner
+
+        return MobilPlanner(phys, dt=dt)
+    if name == "cbf":
+        from safin.planners.neural import shipped_planner
+        from safin.safety.cbf import CBFFilter
+
+        # 'nn' under a control-barrier-function safety filter
+        return CBFFilter(shipped_planner(), phys, dt=dt)
     if name.startswith("safin:"):
         # The supervisor under any other planner, e.g. safin:onnx:model.onnx, safin:mpc.
         from safin.safety.supervisor import Supervisor
