@@ -170,6 +170,23 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             )
         print(f"wrote {out / 'realworld.csv'}, {out / 'realworld.md'} and figures")
         return 0
+    if a.what == "ceiling":
+        from safin.experiments.ceiling import CeilingConfig, run_ceiling
+
+        ccfg = CeilingConfig(
+            n=a.n if a.n is not None else 2000,
+            seed=a.seed,
+            classes=a.classes or (1, 2, 3, 4),
+        )
+        dirs = [Path(d) for d in a.table1.split(",")] if a.table1 else []
+        for d in dirs:
+            if not d.is_dir():
+                raise UsageError(f"--table1: {d} is not a directory")
+        run_ceiling(
+            ccfg, out, table1_dirs=dirs, methods=a.methods or (), progress=not a.quiet
+        )
+        print(f"wrote {out / 'ceiling.json'} and {out / 'ceiling.md'}")
+        return 0
     if a.what == "table2":
         from safin.experiments.table2 import run_table2
 
@@ -216,7 +233,9 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
 
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
-    p.add_argument("what", choices=("table1", "table2", "figures", "realworld", "all"))
+    p.add_argument(
+        "what", choices=("table1", "table2", "figures", "realworld", "ceiling", "all")
+    )
     p.add_argument(
         "--n",
         type=_positive_int,
@@ -235,7 +254,8 @@ def _add_reproduce(sub: Any) -> None:
         type=_str_list,
         default=None,
         help="e.g. mpc,nn,safin (default: mpc,nn,nn-paper,safin,safin-paper,"
-        "safin-aggressive,safin-oracle; also safin-nn-paper, feedback, lane-keep)",
+        "safin-aggressive,safin-oracle; also safin-nn-paper, rss, mobil, cbf, feedback, "
+        "lane-keep); ceiling: methods whose Table 1 successes count as solved",
     )
     p.add_argument(
         "--a-y-evasion",
@@ -248,6 +268,11 @@ def _add_reproduce(sub: Any) -> None:
     )
     p.add_argument(
         "--data", default=None, help="realworld: directory of NGSIM/CommonRoad files"
+    )
+    p.add_argument(
+        "--table1",
+        default=None,
+        help="ceiling: comma-separated Table 1 output directories (their chunk files)",
     )
     _add_backend_args(p, "chunks")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -1,0 +1,395 @@
+"""The clairvoyant ceiling: the best success rate any planner could reach on a class.
+
+For each scenario of a seeded subsample (the first n of the class, the same scenarios
+as Table 1's), a clairvoyant ego, which knows L's future and F's model (its IDM mode
+and parameters) exactly, searches for a collision-free, completed lane change within
+the ego's limits (a_x ∈ [−a_x_d, a_x_a] with the speed clipped at 0, |a_y| ≤ A):
+
+- **Lateral.** A collision needs lateral overlap, |p_y − w_l| < w_v, i.e.
+  p_y > w_l − w_v for an ego coming from y = 0; success needs p_y(T) ≥ w_l/2, which
+  is inside that band. So a trajectory succeeds iff the ego is longitudinally clear of
+  L and F (|Δx| ≥ l_v) at every step from its first step inside the band (its *entry
+  step* k_e) to T, and entering later only removes constraints. The lateral family
+  is "keep y = 0 until step w, then bang-bang towards w_l at ±A"
+  (:func:`lateral_profile`); its entry steps k_e(w) are computed exactly on the grid.
+- **Longitudinal.** Two-phase profiles: a_1 until step s, then a_2, with a_1, a_2 on
+  a 1 m/s² grid over [−a_x_d, a_x_a] and s every 0.5 s (:func:`ax_profiles`,
+  2,420 profiles). Each profile is simulated with the simulator's own dynamics and
+  driver models (F reacts to the ego: a cautious F follows it), for every scenario
+  and profile at once.
+- A scenario is solved iff some profile's last overlapping step lb has an entry step
+  k_e(w) ∈ (lb, K] (K: the latest entry that still ends at p_y(T) ≥ w_l/2, or an
+  earlier deadline, :attr:`CeilingConfig.entry_by`).
+
+Soundness: every success is a concrete trajectory; :func:`replay` drives the found
+trajectories through :func:`~safin.sim.rollout.rollout` (the Table 1 simulator) and the
+run asserts each is a success there. The search covers a family, so the rate is a
+lower bound on the true clairvoyant optimum; to keep it an upper bound for the
+methods measured, a scenario that any given method solved (Table 1's chunk files)
+counts as solved too (``from_methods`` counts them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safin.config import Physics, SimConfig
+from safin.experiments.table1 import wilson
+from safin.io import atomic_write_text, run_metadata, write_json
+from safin.sim.dynamics import integrate, integrate_clipped
+from safin.sim.rollout import leader_desired_speed, rollout, traffic_accels
+from safin.sim.scenario import ScenarioBatch, sample_class
+from safin.sim.state import Observation, TrafficState
+from safin.types import FloatB
+
+__all__ = [
+    "CeilingConfig",
+    "ReplayPlanner",
+    "ax_profiles",
+    "entry_steps",
+    "lateral_profile",
+    "replay",
+    "run_ceiling",
+    "search",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class CeilingConfig:
+    """Settings of the ceiling search.
+
+    Attributes:
+        n: Scenarios per class (the first n of Table 1's stream).
+        seed: Seed of the scenario streams.
+        classes: Classes.
+        a_y: Lateral limit A of the search [m/s^2]; None: a_y_plan (the limit of the
+            planned lane changes of every method here).
+        entry_by: Latest entry step reported as a second, stricter ceiling [s]
+            (the lane change started and the target lane entered by then).
+        ax_step: Grid of a_1, a_2 [m/s^2].
+        switch_every: Grid of the switch step s [s].
+        chunk: Scenarios per vectorised block.
+        verify: Scenarios per class whose found trajectories are replayed.
+    """
+
+    n: int = 2000
+    seed: int = 0
+    classes: tuple[int, ...] = (1, 2, 3, 4)
+    a_y: float | None = None
+    entry_by: float = 5.0
+    ax_step: float = 1.0
+    switch_every: float = 0.5
+    chunk: int = 50
+    verify: int = 500
+
+    def __post_init__(self) -> None:
+        if self.n <= 0:
+            raise ValueError(f"--n: must be positive, got {self.n}")
+        for c in self.classes:
+            if c not in (1, 2, 3, 4):
+                raise ValueError(f"--classes: expected values in 1-4, got {c}")
+        if self.a_y is not None and not (math.isfinite(self.a_y) and self.a_y > 0):
+            raise ValueError(f"a_y: must be positive, got {self.a_y}")
+
+
+def lateral_profile(w: int, n_steps: int, phys: Physics, a: float, dt: float) -> FloatB:
+    """The lateral family: a_y per step, (n_steps,).
+
+    0 until step w, then +A until p_y ≥ w_l/2, then −A (at most what stops v_y within
+    the step) until v_y = 0, then 0.
+    """
+    ay = np.zeros(n_steps)
+    y, vy = 0.0, 0.0
+    for k in range(n_steps):
+        if k >= w:
+            if y < phys.w_l / 2:
+                ay[k] = a
+            elif vy > 0:
+                ay[k] = -min(a, vy / dt)
+        y, vy = y + vy * dt + 0.5 * ay[k] * dt * dt, vy + ay[k] * dt
+    return ay
+
+
+def entry_steps(
+    n_steps: int, phys: Physics, a: float, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Entry step k_e(w) of each start step w whose profile ends at p_y(T) ≥ w_l/2.
+
+    Returns:
+        (w (m,), k_e (m,)), k_e strictly increasing: the first step index k >= 1 with
+        p_y,k > w_l − w_v; the profile stays in the band up to T.
+    """
+    ws: list[int] = []
+    ks: list[int] = []
+    band_lo, band_hi = phys.w_l - phys.w_v, phys.w_l + phys.w_v
+    for w in range(n_steps):
+        ay = lateral_profile(w, n_steps, phys, a, dt)
+        y, vy = np.zeros(1), np.zeros(1)
+        ys = []
+        for k in range(n_steps):
+            y, vy = integrate(y, vy, ay[k : k + 1], dt)
+            ys.append(float(y[0]))
+        yy = np.array(ys)  # y at steps 1..n
+        inside = np.flatnonzero(yy > band_lo)
+        if yy[-1] < phys.w_l / 2 or inside.size == 0:
+            continue
+        ke = int(inside[0]) + 1
+        stays = np.all(yy[ke - 1 :] > band_lo) and np.all(yy < band_hi)
+        if stays and (not ks or ke > ks[-1]):
+            ws.append(w)
+            ks.append(ke)
+    return np.array(ws, np.int64), np.array(ks, np.int64)
+
+
+def ax_profiles(phys: Physics, n_steps: int, dt: float, c: CeilingConfig) -> FloatB:
+    """The two-phase longitudinal profiles, (P, n_steps)."""
+    grid = np.arange(-phys.a_x_d, phys.a_x_a + 1e-9, c.ax_step)
+    every = max(round(c.switch_every / dt), 1)
+    rows = []
+    for a1 in grid:
+        for s in range(0, n_steps, every):
+            for a2 in grid:
+                r = np.full(n_steps, a2)
+                r[:s] = a1
+                rows.append(r)
+    return np.array(rows)
+
+
+def _last_bad(sc: ScenarioBatch, prof: FloatB) -> np.ndarray:
+    """Last step (1..T) at which E overlaps L or F longitudinally; 0 if never.
+
+    Per (scenario, profile), shape (S, P).
+    """
+    cfg, phys = sc.cfg, sc.cfg.physics
+    dt, n_steps = cfg.dt, cfg.n_steps
+    S, P = sc.batch, prof.shape[0]
+    rep = np.repeat(np.arange(S), P)
+    big = sc.take(rep)
+    s = big.state0
+    v_m = leader_desired_speed(big)
+    ax_all = np.tile(prof, (S, 1))  # (S·P, n_steps)
+    last = np.zeros(S * P, np.int64)
+    for k in range(n_steps):
+        al, af = traffic_accels(s, k * dt, big.leader, big.follower, cfg, v_m)
+        x, vx = integrate_clipped(s.x, s.vx, ax_all[:, k], dt)
+        xl, vxl = integrate_clipped(s.xl, s.vxl, al, dt)
+        xf, vxf = integrate_clipped(s.xf, s.vxf, af, dt)
+        s = TrafficState(x, s.y, vx, s.vy, xl, vxl, xf, vxf)
+        bad = (np.abs(xl - x) < phys.l_v) | (np.abs(x - xf) < phys.l_v)
+        last = np.where(bad, k + 1, last)
+    return last.reshape(S, P)
+
+
+def _earliest_entry(
+    sc: ScenarioBatch, prof: FloatB, ks: np.ndarray, chunk: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per scenario: the earliest feasible entry step over the profiles.
+
+    Returns it and the profile that attains it (int64 max and 0 where none).
+    """
+    never = np.iinfo(np.int64).max
+    kmin = np.full(sc.batch, never, np.int64)
+    pick = np.zeros(sc.batch, np.int64)
+    if ks.size == 0:  # no lateral profile ends in the target lane
+        return kmin, pick
+    for start in range(0, sc.batch, chunk):
+        sub = sc.take(slice(start, start + chunk))
+        lb = _last_bad(sub, prof)  # (s, P)
+        j = np.searchsorted(ks, lb, side="right")  # the first ks[j] > lb
+        ke = np.where(j < ks.size, ks[np.minimum(j, ks.size - 1)], never)
+        p = np.argmin(ke, axis=1)
+        sl = slice(start, start + sub.batch)
+        kmin[sl] = ke[np.arange(sub.batch), p]
+        pick[sl] = p
+    return kmin, pick
+
+
+def search(
+    sc: ScenarioBatch, c: CeilingConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The ceiling search on a batch (module docstring).
+
+    Staged for speed: the constant-acceleration profiles first, the whole two-phase
+    family only for scenarios not yet solved with an entry by the deadline (the result
+    is the same as searching the whole family for those: a scenario's earliest entry
+    over a superset of profiles is at most its earliest over the subset).
+
+    Returns:
+        (solved (S,), solved with entry by the deadline (S,), profile index into
+        :func:`ax_profiles` (S,), lateral start step w (S,)); -1 where unsolved.
+    """
+    cfg, phys = sc.cfg, sc.cfg.physics
+    a = c.a_y if c.a_y is not None else phys.a_y_plan
+    ws, ks = entry_steps(cfg.n_steps, phys, a, cfg.dt)
+    prof = ax_profiles(phys, cfg.n_steps, cfg.dt, c)
+    k_dead = round(c.entry_by / cfg.dt)
+    # the constant profiles are the rows with a_1 == a_2 at switch step 0
+    const = np.flatnonzero(np.all(prof == prof[:, :1], axis=1))
+    const = const[np.unique(prof[const, 0], return_index=True)[1]]
+    kmin, pick = _earliest_entry(sc, prof[const], ks, c.chunk)
+    pick = const[pick]
+    rest = np.flatnonzero(kmin > k_dead)
+    if rest.size:
+        k2, p2 = _earliest_entry(sc.take(rest), prof, ks, c.chunk)
+        better = k2 < kmin[rest]
+        kmin[rest] = np.where(better, k2, kmin[rest])
+        pick[rest] = np.where(better, p2, pick[rest])
+    never = np.iinfo(np.int64).max
+    solved = kmin < never
+    early = kmin <= k_dead
+    best_w = np.full(sc.batch, -1, np.int64)
+    if ks.size:
+        wj = np.searchsorted(ks, np.where(solved, kmin, ks[0]))
+        best_w = np.where(solved, ws[np.minimum(wj, ws.size - 1)], -1)
+    return solved, early, np.where(solved, pick, -1), best_w
+
+
+class ReplayPlanner:
+    """Replays per-row (a_x, a_y) sequences: a planner for checking found trajectories."""
+
+    def __init__(self, ax: FloatB, ay: FloatB, dt: float) -> None:
+        self.ax, self.ay, self.dt = ax, ay, dt
+
+    def __call__(self, obs: Observation) -> tuple[FloatB, FloatB]:
+        """The k-th column of the sequences."""
+        k = round(obs.t / self.dt)
+        return self.ax[:, k], self.ay[:, k]
+
+
+def replay(
+    sc: ScenarioBatch, c: CeilingConfig, best_p: np.ndarray, best_w: np.ndarray
+) -> np.ndarray:
+    """Drive the found trajectories through the Table 1 simulator; success per row."""
+    cfg, phys = sc.cfg, sc.cfg.physics
+    a = c.a_y if c.a_y is not None else phys.a_y_plan
+    prof = ax_profiles(phys, cfg.n_steps, cfg.dt, c)
+    lat = {
+        int(w): lateral_profile(int(w), cfg.n_steps, phys, a, cfg.dt)
+        for w in set(best_w)
+    }
+    ax = prof[best_p]
+    ay = np.stack([lat[int(w)] for w in best_w])
+    res = rollout(ReplayPlanner(ax, ay, cfg.dt), sc, record=False)
+    return res.outcome.success
+
+
+def _method_success(table1: Path, method: str, cls: int, n: int) -> np.ndarray | None:
+    d = table1 / "parts" / method / f"class{cls}"
+    files = sorted(d.glob("chunk*.npz"))
+    if not files:
+        return None
+    parts = []
+    got = 0
+    for f in files:
+        with np.load(f) as z:
+            parts.append(z["success"].astype(bool))
+        got += parts[-1].size
+        if got >= n:
+            break
+    arr = np.concatenate(parts)
+    return arr[:n] if arr.size >= n else None
+
+
+def run_ceiling(
+    c: CeilingConfig,
+    out: Path,
+    *,
+    table1_dirs: Sequence[Path] = (),
+    methods: Sequence[str] = (),
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run the ceiling per class into ``out`` (``ceiling.json``, ``ceiling.md``).
+
+    ``table1_dirs``/``methods``: Table 1 output directories whose chunk files give the
+    per-scenario successes of the named methods on the same scenarios (optional).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for cls in c.classes:
+        t0 = time.perf_counter()
+        sc = sample_class(cls, c.n, c.seed, SimConfig())
+        solved, early, bp, bw = search(sc, c)
+        t_search = time.perf_counter() - t0
+        idx = np.flatnonzero(solved)[: c.verify]
+        ok = replay(sc.take(idx), c, bp[idx], bw[idx]) if idx.size else np.ones(0, bool)
+        if not ok.all():
+            raise RuntimeError(
+                f"class {cls}: {int((~ok).sum())} found trajectories fail in the simulator"
+            )
+        union = solved.copy()
+        by_method: dict[str, float] = {}
+        for m in methods:
+            for d in table1_dirs:
+                ms = _method_success(Path(d), m, cls, c.n)
+                if ms is not None:
+                    by_method[m] = float(ms.mean())
+                    union |= ms
+                    break
+        k = int(union.sum())
+        lo, hi = wilson(k, c.n)
+        ke, ne = int(early.sum()), c.n
+        row = {
+            "class": cls,
+            "n": c.n,
+            "ceiling": k / c.n,
+            "ceiling_ci_low": lo,
+            "ceiling_ci_high": hi,
+            "search_solved": float(solved.mean()),
+            "from_methods": int((union & ~solved).sum()),
+            "entry_by_s": c.entry_by,
+            "ceiling_entry_by": ke / ne,
+            "ceiling_entry_by_ci": list(wilson(ke, ne)),
+            "verified": int(idx.size),
+            "methods_on_subsample": by_method,
+            "wall_s": round(time.perf_counter() - t0, 1),
+            "search_s": round(t_search, 1),
+        }
+        rows.append(row)
+        if progress:
+            print(
+                f"class {cls}: ceiling {100 * k / c.n:.2f} % "
+                f"[{100 * lo:.2f}, {100 * hi:.2f}], entry by {c.entry_by:g} s "
+                f"{100 * ke / ne:.2f} %, {row['wall_s']} s",
+                flush=True,
+            )
+        _write(rows, c, out)
+    return rows
+
+
+def _write(rows: list[dict[str, Any]], c: CeilingConfig, out: Path) -> None:
+    write_json(
+        out / "ceiling.json",
+        {"rows": rows, **run_metadata("reproduce ceiling", dataclasses.asdict(c))},
+    )
+    a = c.a_y if c.a_y is not None else Physics().a_y_plan
+    md = [
+        "# The clairvoyant ceiling",
+        "",
+        (
+            f"First {c.n} scenarios of each class (seed {c.seed}, Table 1's), |a_y| <= {a:g} m/s^2; "
+            "95 % Wilson intervals. 'entry by' is the stricter ceiling with the target "
+            f"lane entered by {c.entry_by:g} s."
+        ),
+        "",
+        "| class | n | ceiling [%] | entry by [%] | search alone [%] | added from methods | method success on the subsample [%] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ms = ", ".join(
+            f"{m} {100 * v:.2f}" for m, v in r["methods_on_subsample"].items()
+        )
+        lo, hi = r["ceiling_entry_by_ci"]
+        md.append(
+            f"| {r['class']} | {r['n']} | {100 * r['ceiling']:.2f} [{100 * r['ceiling_ci_low']:.2f}, {100 * r['ceiling_ci_high']:.2f}] "
+            f"| {100 * r['ceiling_entry_by']:.2f} [{100 * lo:.2f}, {100 * hi:.2f}] | {100 * r['search_solved']:.2f} "
+            f"| {r['from_methods']} | {ms} |"
+        )
+    atomic_write_text(out / "ceiling.md", "\n".join(md) + "\n")
