@@ -55,8 +55,8 @@ def _scenario(horizon: float, **kw: float) -> ScenarioBatch:
 
 
 def test_too_short_a_horizon_has_no_solution() -> None:
-    solved, early, *_ = search(_scenario(1.5), CeilingConfig())
-    assert not solved[0] and not early[0]
+    solved, kmin, *_ = search(_scenario(1.5), CeilingConfig())
+    assert not solved[0] and kmin[0] == np.iinfo(np.int64).max
 
 
 def test_found_trajectories_succeed_in_the_simulator() -> None:

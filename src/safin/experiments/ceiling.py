@@ -18,8 +18,9 @@ the ego's limits (a_x ∈ [−a_x_d, a_x_a] with the speed clipped at 0, |a_y| �
   driver models (F reacts to the ego: a cautious F follows it), for every scenario
   and profile at once.
 - A scenario is solved iff some profile's last overlapping step lb has an entry step
-  k_e(w) ∈ (lb, K] (K: the latest entry that still ends at p_y(T) ≥ w_l/2, or an
-  earlier deadline, :attr:`CeilingConfig.entry_by`).
+  k_e(w) ∈ (lb, K] (K: the latest entry that still ends at p_y(T) ≥ w_l/2). The
+  search also returns each scenario's earliest feasible entry, which gives stricter
+  ceilings: the target lane entered by a deadline (:attr:`CeilingConfig.entry_by`).
 
 Soundness: every success is a concrete trajectory; :func:`replay` drives the found
 trajectories through :func:`~safin.sim.rollout.rollout` (the Table 1 simulator) and the
@@ -72,8 +73,9 @@ class CeilingConfig:
         classes: Classes.
         a_y: Lateral limit A of the search [m/s^2]; None: a_y_plan (the limit of the
             planned lane changes of every method here).
-        entry_by: Latest entry step reported as a second, stricter ceiling [s]
-            (the lane change started and the target lane entered by then).
+        entry_by: Deadlines of the stricter ceilings [s]: the target lane entered
+            (p_y > w_l − w_v) by then; the earliest possible entry is
+            sqrt(2·(w_l − w_v)/A) (1.8 s on the grid at A = 1).
         ax_step: Grid of a_1, a_2 [m/s^2].
         switch_every: Grid of the switch step s [s].
         chunk: Scenarios per vectorised block.
@@ -84,7 +86,7 @@ class CeilingConfig:
     seed: int = 0
     classes: tuple[int, ...] = (1, 2, 3, 4)
     a_y: float | None = None
-    entry_by: float = 5.0
+    entry_by: tuple[float, ...] = (2.0, 2.5, 3.0, 5.0)
     ax_step: float = 1.0
     switch_every: float = 0.5
     chunk: int = 50
@@ -223,14 +225,15 @@ def search(
     over a superset of profiles is at most its earliest over the subset).
 
     Returns:
-        (solved (S,), solved with entry by the deadline (S,), profile index into
-        :func:`ax_profiles` (S,), lateral start step w (S,)); -1 where unsolved.
+        (solved (S,), earliest feasible entry step (S,; int64 max where unsolved),
+        profile index into :func:`ax_profiles` (S,), lateral start step w (S,));
+        -1 where unsolved. The profile and w are those of the earliest entry.
     """
     cfg, phys = sc.cfg, sc.cfg.physics
     a = c.a_y if c.a_y is not None else phys.a_y_plan
     ws, ks = entry_steps(cfg.n_steps, phys, a, cfg.dt)
     prof = ax_profiles(phys, cfg.n_steps, cfg.dt, c)
-    k_dead = round(c.entry_by / cfg.dt)
+    k_dead = round(min(c.entry_by, default=cfg.horizon) / cfg.dt)
     # the constant profiles are the rows with a_1 == a_2 at switch step 0
     const = np.flatnonzero(np.all(prof == prof[:, :1], axis=1))
     const = const[np.unique(prof[const, 0], return_index=True)[1]]
@@ -244,12 +247,11 @@ def search(
         pick[rest] = np.where(better, p2, pick[rest])
     never = np.iinfo(np.int64).max
     solved = kmin < never
-    early = kmin <= k_dead
     best_w = np.full(sc.batch, -1, np.int64)
     if ks.size:
         wj = np.searchsorted(ks, np.where(solved, kmin, ks[0]))
         best_w = np.where(solved, ws[np.minimum(wj, ws.size - 1)], -1)
-    return solved, early, np.where(solved, pick, -1), best_w
+    return solved, kmin, np.where(solved, pick, -1), best_w
 
 
 class ReplayPlanner:
@@ -316,7 +318,7 @@ def run_ceiling(
     for cls in c.classes:
         t0 = time.perf_counter()
         sc = sample_class(cls, c.n, c.seed, SimConfig())
-        solved, early, bp, bw = search(sc, c)
+        solved, kmin, bp, bw = search(sc, c)
         t_search = time.perf_counter() - t0
         idx = np.flatnonzero(solved)[: c.verify]
         ok = replay(sc.take(idx), c, bp[idx], bw[idx]) if idx.size else np.ones(0, bool)
@@ -335,7 +337,10 @@ def run_ceiling(
                     break
         k = int(union.sum())
         lo, hi = wilson(k, c.n)
-        ke, ne = int(early.sum()), c.n
+        by_deadline: dict[str, list[float]] = {}
+        for deadline in c.entry_by:
+            kd = int(np.sum(kmin <= round(deadline / sc.cfg.dt)))
+            by_deadline[f"{deadline:g}"] = [kd / c.n, *wilson(kd, c.n)]
         row = {
             "class": cls,
             "n": c.n,
@@ -344,9 +349,10 @@ def run_ceiling(
             "ceiling_ci_high": hi,
             "search_solved": float(solved.mean()),
             "from_methods": int((union & ~solved).sum()),
-            "entry_by_s": c.entry_by,
-            "ceiling_entry_by": ke / ne,
-            "ceiling_entry_by_ci": list(wilson(ke, ne)),
+            "entry_by": by_deadline,
+            "earliest_entry_mean_s": float(np.mean(kmin[solved]) * sc.cfg.dt)
+            if solved.any()
+            else math.nan,
             "verified": int(idx.size),
             "methods_on_subsample": by_method,
             "wall_s": round(time.perf_counter() - t0, 1),
@@ -356,8 +362,9 @@ def run_ceiling(
         if progress:
             print(
                 f"class {cls}: ceiling {100 * k / c.n:.2f} % "
-                f"[{100 * lo:.2f}, {100 * hi:.2f}], entry by {c.entry_by:g} s "
-                f"{100 * ke / ne:.2f} %, {row['wall_s']} s",
+                f"[{100 * lo:.2f}, {100 * hi:.2f}], entry by "
+                + ", ".join(f"{d} s {100 * v[0]:.2f} %" for d, v in by_deadline.items())
+                + f"; {row['wall_s']} s",
                 flush=True,
             )
         _write(rows, c, out)
@@ -370,26 +377,32 @@ def _write(rows: list[dict[str, Any]], c: CeilingConfig, out: Path) -> None:
         {"rows": rows, **run_metadata("reproduce ceiling", dataclasses.asdict(c))},
     )
     a = c.a_y if c.a_y is not None else Physics().a_y_plan
+    deadlines = [f"{d:g}" for d in c.entry_by]
     md = [
         "# The clairvoyant ceiling",
         "",
         (
-            f"First {c.n} scenarios of each class (seed {c.seed}, Table 1's), |a_y| <= {a:g} m/s^2; "
-            "95 % Wilson intervals. 'entry by' is the stricter ceiling with the target "
-            f"lane entered by {c.entry_by:g} s."
+            f"First {c.n} scenarios of each class (seed {c.seed}, Table 1's), "
+            f"|a_y| <= {a:g} m/s^2; 95 % Wilson intervals. 'entered by t' is the "
+            "stricter ceiling with the target lane entered (p_y > w_l - w_v) by t."
         ),
         "",
-        "| class | n | ceiling [%] | entry by [%] | search alone [%] | added from methods | method success on the subsample [%] |",
-        "|---|---|---|---|---|---|---|",
+        "| class | n | ceiling [%] | "
+        + " | ".join(f"entered by {d} s [%]" for d in deadlines)
+        + " | mean earliest entry [s] | added from methods | method success on the subsample [%] |",
+        "|---|---|---|" + "---|" * len(deadlines) + "---|---|---|",
     ]
     for r in rows:
         ms = ", ".join(
             f"{m} {100 * v:.2f}" for m, v in r["methods_on_subsample"].items()
         )
-        lo, hi = r["ceiling_entry_by_ci"]
+        cells = " | ".join(
+            f"{100 * v[0]:.2f} [{100 * v[1]:.2f}, {100 * v[2]:.2f}]"
+            for v in (r["entry_by"][d] for d in deadlines)
+        )
         md.append(
-            f"| {r['class']} | {r['n']} | {100 * r['ceiling']:.2f} [{100 * r['ceiling_ci_low']:.2f}, {100 * r['ceiling_ci_high']:.2f}] "
-            f"| {100 * r['ceiling_entry_by']:.2f} [{100 * lo:.2f}, {100 * hi:.2f}] | {100 * r['search_solved']:.2f} "
-            f"| {r['from_methods']} | {ms} |"
+            f"| {r['class']} | {r['n']} | {100 * r['ceiling']:.2f} "
+            f"[{100 * r['ceiling_ci_low']:.2f}, {100 * r['ceiling_ci_high']:.2f}] "
+            f"| {cells} | {r['earliest_entry_mean_s']:.2f} | {r['from_methods']} | {ms} |"
         )
     atomic_write_text(out / "ceiling.md", "\n".join(md) + "\n")

@@ -36,7 +36,9 @@ __all__ = [
     "MethodSpec",
     "Table1Config",
     "aggregate",
+    "merge_tables",
     "method_weights",
+    "read_table_csv",
     "run_table1",
     "wilson",
 ]
@@ -701,3 +703,96 @@ def _bars(enabled: bool) -> Callable[[str, int, int], Callable[[int | None], Non
         return update
 
     return make
+
+
+# ------------------------------------------------------------------ merging tables
+
+
+def read_table_csv(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``table1.csv`` (numbers parsed; empty cells dropped)."""
+    lines = path.read_text().splitlines()
+    if not lines:
+        return []
+    cols = lines[0].split(",")
+    rows = []
+    for line in lines[1:]:
+        row: dict[str, Any] = {}
+        for c, v in zip(cols, line.split(","), strict=True):
+            if v == "":
+                continue
+            if c == "method":
+                row[c] = v
+                continue
+            try:
+                row[c] = int(v)
+            except ValueError:
+                try:
+                    row[c] = float(v)
+                except ValueError:
+                    row[c] = v
+        for c in CSV_COLUMNS[:12]:
+            row.setdefault(c, math.nan)
+        # the CSV keeps 6 digits: recover the counts and recompute the intervals
+        n = int(row["n"])
+        for rate, lo, hi in (
+            ("success_rate", "success_ci_low", "success_ci_high"),
+            ("collision_rate", "collision_ci_low", "collision_ci_high"),
+        ):
+            if isinstance(row[rate], (int, float)) and not math.isnan(row[rate]):
+                row[lo], row[hi] = wilson(round(float(row[rate]) * n), n)
+        rows.append(row)
+    return rows
+
+
+def merge_tables(out: Path, sources: Sequence[Path]) -> list[dict[str, Any]]:
+    """Merge the rows of several ``table1.csv`` files into ``out``'s tables.
+
+    Rows are keyed by (class, method); a later source replaces an earlier one's row.
+    This is how rows run in separate output directories (whose chunk files are not
+    at hand together) are shown side by side; each row keeps its own ``n``.
+    """
+    order = {m: i for i, m in enumerate(METHODS)}
+    merged: dict[tuple[int, str], dict[str, Any]] = {}
+    for src in sources:
+        for r in read_table_csv(src):
+            merged[(int(r["class"]), str(r["method"]))] = r
+
+    def key(r: dict[str, Any]) -> tuple[int, int, float, str]:
+        base = str(r["method"]).split("[")[0]
+        a = float(r.get("a_y_evasion", math.nan))
+        return (
+            int(r["class"]),
+            order.get(base, len(order)),
+            -(0.0 if math.isnan(a) else a),
+            str(r["method"]),
+        )
+
+    rows = sorted(merged.values(), key=key)
+    out.mkdir(parents=True, exist_ok=True)
+    write_tables(rows, out)
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m safin.experiments.table1 merge OUT SRC.csv [SRC.csv ...]``."""
+    import sys
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) < 3 or args[0] != "merge":
+        print(
+            "usage: python -m safin.experiments.table1 merge OUT SRC.csv [SRC.csv ...]"
+        )
+        return 2
+    out = Path(args[1])
+    srcs = [Path(a) for a in args[2:]]
+    for s in srcs:
+        if not s.is_file():
+            print(f"{s}: not a file")
+            return 2
+    rows = merge_tables(out, srcs)
+    print(f"wrote {out / 'table1.csv'} and {out / 'table1.md'} ({len(rows)} rows)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
