@@ -11,8 +11,8 @@ L, between L and F, behind F).
 from __future__ import annotations
 
 import argparse
-import itertools
 import dataclasses
+import itertools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
