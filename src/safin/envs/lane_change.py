@@ -41,13 +41,17 @@ def make_core(
     classes: Sequence[int],
     scenarios: ScenarioBatch | str | Path | None,
     reward: RewardConfig | None,
-    shield: bool,
+    shield: bool | str,
     assess: str,
 ) -> LaneChangeCore:
     """Build the batched core shared by the single and the vector environment."""
     source = ScenarioSource(cfg or SimConfig(), classes, scenarios)
-    sh = None
-    if shield:
+    sh: Any = None
+    if isinstance(shield, str):
+        from safin.envs.shield import FilterShield
+
+        sh = FilterShield(shield, source.cfg.physics, dt=source.cfg.dt)
+    elif shield:
         from safin.envs.shield import Shield
 
         sh = Shield(source.cfg.physics, assess, dt=source.cfg.dt)
@@ -82,7 +86,8 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
             ``.jsonl`` file of them, cycled through in order (``reset(options=
             {"scenario_index": i})`` picks one) instead of sampling.
         reward: Reward weights.
-        shield: Pass every action through the SafIn supervisor.
+        shield: Pass every action through the SafIn supervisor (True), or through
+            RSS (``"rss"``) or the CBF filter (``"cbf"``) instead.
         assess: F's assessment for the shield: ``learned``, ``aggressive``, ``oracle``.
         normalize_actions: Act in [−1, 1]^2 instead of physical units.
         render_mode: Not supported (must be None).
@@ -101,7 +106,7 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
         classes: Sequence[int] = (1, 2, 3, 4),
         scenarios: ScenarioBatch | str | Path | None = None,
         reward: RewardConfig | None = None,
-        shield: bool = False,
+        shield: bool | str = False,
         assess: str = "learned",
         normalize_actions: bool = False,
         render_mode: str | None = None,
@@ -121,7 +126,7 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space, self.action_space = _spaces(
             self.core, normalize_actions
         )
-        self.shielded = shield
+        self.shielded = bool(shield)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

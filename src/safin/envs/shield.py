@@ -19,7 +19,14 @@ from safin.config import Physics
 from safin.sim.state import Observation
 from safin.types import BoolB, FloatB, PlanStep
 
-__all__ = ["ASSESSMENTS", "AgentAction", "Shield", "make_assessment"]
+__all__ = [
+    "ASSESSMENTS",
+    "FILTER_SHIELDS",
+    "AgentAction",
+    "FilterShield",
+    "Shield",
+    "make_assessment",
+]
 
 ASSESSMENTS = ("learned", "aggressive", "oracle", "cautious")
 """Names accepted by :func:`make_assessment`."""
@@ -104,3 +111,59 @@ class Shield:
         """
         self.agent.set(ax, ay)
         return self.supervisor(obs)
+
+
+FILTER_SHIELDS = ("rss", "cbf")
+"""The other safety filters usable as a shield (``shield="rss"`` / ``"cbf"``)."""
+
+
+class FilterShield:
+    """RSS or the CBF filter over externally given actions.
+
+    :class:`~safin.planners.rss.RSSPlanner` or :class:`~safin.safety.cbf.CBFFilter`
+    with :class:`AgentAction` as the nominal planner.
+
+    Reports ``decision`` 1 where the filter changed the action (0 otherwise) and
+    ``mode`` −1 (these filters do not assess F), so the environments' intervention
+    penalty and info work as with :class:`Shield`.
+
+    Args:
+        kind: ``"rss"`` or ``"cbf"``.
+        phys: Physical constants.
+        dt: Step [s].
+    """
+
+    def __init__(self, kind: str, phys: Physics, dt: float = 0.1) -> None:
+        self.agent = AgentAction()
+        self.kind = kind
+        if kind == "rss":
+            from safin.planners.rss import RSSPlanner
+
+            self.filter: Any = RSSPlanner(self.agent, phys, dt=dt)
+        elif kind == "cbf":
+            from safin.safety.cbf import CBFFilter
+
+            self.filter = CBFFilter(self.agent, phys, dt=dt)
+        else:
+            raise ValueError(
+                f"shield: expected True, False or one of {', '.join(FILTER_SHIELDS)}, "
+                f"got {kind!r}"
+            )
+
+    def reset_rows(self, rows: np.ndarray, batch: int) -> None:
+        """New episodes start in ``rows``: forget RSS's memory of those pairs."""
+        reset_rows = getattr(self.filter, "reset_rows", None)
+        if callable(reset_rows):
+            reset_rows(rows, batch)
+
+    def __call__(self, obs: Observation, ax: FloatB, ay: FloatB) -> PlanStep:
+        """Filter the agent's (a_x, a_y), each (B,) [m/s^2]."""
+        self.agent.set(ax, ay)
+        plan: PlanStep = self.filter(obs)
+        changed = (np.abs(plan.ax - self.agent.ax) > 1e-12) | (
+            np.abs(plan.ay - self.agent.ay) > 1e-12
+        )
+        info = dict(plan.info)
+        info["decision"] = changed.astype(np.int8)
+        info["mode"] = np.full(obs.state.batch, -1, np.int8)
+        return PlanStep(ax=plan.ax, ay=plan.ay, command=plan.command, info=info)

@@ -66,7 +66,7 @@ class LaneChangeVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         classes: Sequence[int] = (1, 2, 3, 4),
         scenarios: ScenarioBatch | str | Path | None = None,
         reward: RewardConfig | None = None,
-        shield: bool = False,
+        shield: bool | str = False,
         assess: str = "learned",
         normalize_actions: bool = False,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
@@ -94,7 +94,7 @@ class LaneChangeVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         )
         self.num_envs = int(num_envs)
         self.normalize_actions = normalize_actions
-        self.shielded = shield
+        self.shielded = bool(shield)
         self.single_observation_space, self.single_action_space = _spaces(
             self.core, normalize_actions
         )

@@ -124,6 +124,15 @@ class RSSPlanner:
         if callable(reset):
             reset(batch)
 
+    def reset_rows(self, rows: np.ndarray, batch: int) -> None:
+        """New episodes in ``rows`` of a batch of ``batch`` (the gymnasium shield)."""
+        if self._batch != batch or rows.size == batch:
+            self.reset(batch)
+            return
+        self._seen[:, rows] = False
+        self._lon[:, rows] = False
+        self._lat[:, rows] = False
+
     def __call__(self, obs: Observation) -> PlanStep:
         """Nominal action where every pair is RSS-safe, else RSS's proper response."""
         s, phys, p = obs.state, self.phys, self.params
