@@ -19,7 +19,7 @@ def test_filter_shield_cuts_collisions_of_a_reckless_agent(kind: str) -> None:
         for _ in range(60):
             # full lateral acceleration, no braking: collides often unshielded
             act = np.tile(np.array([0.0, 1.0], np.float32), (256, 1))
-            _, _, term, trunc, info = env.step(act)
+            *_, info = env.step(act)
             hits += int(np.sum(info["collided"]))
             interventions += int(np.sum(info.get("decision", np.zeros(1)) > 0))
         env.close()
