@@ -38,6 +38,9 @@ REALWORLD_METHODS: dict[str, tuple[str, str, str]] = {
     "safin": ("SafIn NN", "safin", "learned"),
     "safin-paper": ("SafIn NN, paper's rule", "safin-paper", "learned"),
     "safin-aggressive": ("SafIn NN (F always aggressive)", "safin", "aggressive"),
+    "rss": ("only NN under RSS", "rss", "learned"),
+    "mobil": ("IDM + MOBIL", "mobil", "learned"),
+    "cbf": ("only NN under a CBF filter", "cbf", "learned"),
 }
 
 CSV_COLUMNS = (
