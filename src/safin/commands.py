@@ -20,7 +20,8 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--planner",
         default="safin",
-        help="mpc, mpc-wait, nn, safin, safin-paper, lane-keep, feedback, onnx:PATH, or "
+        help="mpc, mpc-wait, nn, safin, safin-paper, lane-keep, feedback, rss, mobil, cbf, "
+        "onnx:PATH, or "
         "safin:NAME (the supervisor over planner NAME); default: safin",
     )
     p.add_argument(
