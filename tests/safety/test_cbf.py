@@ -108,3 +108,16 @@ def test_barrier_is_invariant_by_brute_force(rng: np.random.Generator) -> None:
         worst = min(worst, float(np.min(s.xl - s.x)))
     # continuous-time invariance, up to the O(dt) error of the hold
     assert worst >= PHYS.l_v - 0.05
+
+
+def test_stopped_behind_a_stopped_leader_does_not_creep() -> None:
+    # both at rest, gap inside the margin: the gap barrier has relative degree 2, its
+    # exponential condition must forbid accelerating (a first-order one cannot see a_x)
+    c = CBFConfig()
+    out = CBFFilter(_nominal(4.0, 0.0), PHYS, cfg=c)(
+        _obs(y=PHYS.w_l, vx=0.0, xl=5.3, vxl=0.0)
+    )
+    gap = 5.3 - PHYS.l_v - c.margin_lon
+    assert gap < 0
+    assert out.ax[0] == pytest.approx(max(c.gamma**2 * gap, -PHYS.a_x_d))
+    assert out.ax[0] < 0

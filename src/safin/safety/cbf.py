@@ -16,7 +16,11 @@ relative-degree-one barrier of the ego's double integrator:
 
 The barrier of O is h_O = max(h_lat, h_lon) (a non-smooth barrier, Glotfelter,
 Cortés and Egerstedt 2017): the constraint ḣ + γ·h ≥ 0 (class-K rate α(h) = γ·h) is
-imposed on the component that attains the max. ḣ uses the measured accelerations of
+imposed on the component that attains the max. While the pair opens (or both stand
+still) h_lon is the gap alone, of relative degree 2 in a_x (its ḣ does not contain
+a_x, so a first-order condition would leave a stopped ego free to creep into a stopped
+L); there the exponential CBF condition ḧ + 2γ·ḣ + γ²·h ≥ 0 (Nguyen and Sreenath
+2016) is imposed instead. ḣ uses the measured accelerations of
 L and F (``obs.al``, ``obs.af``): the filter's model is that they hold them. Each
 component is affine in u = (a_x, a_y): ḣ = L_f h + L_g h·u, so the filter is the QP
 
@@ -123,14 +127,24 @@ def barrier_rows(
     )
     closing = s_term < 0
     h_lon = gap + np.minimum(s_term, 0.0)
-    lon_gx = np.where(closing, np.where(ahead, -s_vx, s_vx) / b_lon, 0.0)
     dv = np.where(ahead, o.v - s_vx, s_vx - o.v)  # d(gap)/dt
-    lon_f = dv + np.where(closing, np.where(ahead, o.v * o.a, -o.v * o.a) / b_lon, 0.0)
+    # closing: h = gap + s_term has relative degree 1 in a_x
+    close_gx = np.where(ahead, -s_vx, s_vx) / b_lon
+    close_f = dv + np.where(ahead, o.v * o.a, -o.v * o.a) / b_lon
+    close_c = -(close_f + gamma * h_lon)
+    # opening (or both at rest): h = gap has relative degree 2; the exponential CBF
+    # condition ḧ + 2γ·ḣ + γ²·h >= 0 with ḧ = ±(a_O − a_x)
+    # O ahead: a_x <= a_O + 2γ·ḣ + γ²·h; O behind: a_x >= a_O − 2γ·ḣ − γ²·h
+    sgn_x = np.where(ahead, -1.0, 1.0)
+    open_gx = sgn_x
+    open_c = sgn_x * o.a - 2.0 * gamma * dv - gamma * gamma * gap
+    lon_gx = np.where(closing, close_gx, open_gx)
+    lon_c = np.where(closing, close_c, open_c)
     lat_active = h_lat >= h_lon
     h = np.maximum(h_lat, h_lon)
     gx = np.where(lat_active, 0.0, lon_gx)
     gy = np.where(lat_active, lat_gy, 0.0)
-    c = -np.where(lat_active, lat_f + gamma * h_lat, lon_f + gamma * h_lon)
+    c = np.where(lat_active, -(lat_f + gamma * h_lat), lon_c)
     return gx, gy, c, h
 
 
