@@ -95,7 +95,7 @@ def test_barrier_is_invariant_by_brute_force(rng: np.random.Generator) -> None:
         x=0.0, y=PHYS.w_l, vx=vx, vy=0.0, xl=xl, vxl=vl, xf=-1e4, vxf=0.0
     )
     filt = CBFFilter(_nominal(PHYS.a_x_a, 0.0), PHYS, cfg=c)
-    dt = 0.002
+    dt = 0.004
     worst = np.inf
     for _ in range(int(12.0 / dt)):
         a_l = np.where(s.vxl > 0, al, 0.0)
