@@ -114,6 +114,14 @@ def gap_analysis(
                 for m, r in res.items()
                 if m != "safin"
             },
+            "safin_fails_slots": {
+                m: _slots(r, r.outcome.success & fail)
+                for m, r in res.items()
+                if m != "safin"
+            },
+            "safin_fail_final_y": float(res["safin"].outcome.final_y[fail].mean())
+            if "safin" in res and fail.any()
+            else float("nan"),
         }
         rows.append(row)
         write_json(
@@ -162,8 +170,12 @@ def _write_md(rows: list[dict[str, Any]], methods: Sequence[str], out: Path) -> 
         "",
         "## SafIn's failure rate by L's acceleration a_l and by v_l − v at t = 0",
         "",
-        "| class | a_l [m/s^2]: failure rate (n) | v_l − v [m/s]: failure rate (n) | SafIn's failures that others complete |",
-        "|---|---|---|---|",
+        (
+            "| class | a_l [m/s^2]: failure rate (n) | v_l − v [m/s]: failure rate (n) "
+            "| SafIn's failures that others complete (ahead of L / between / behind F) "
+            "| SafIn's final p_y in them [m] |"
+        ),
+        "|---|---|---|---|---|",
     ]
     for r in rows:
         a = ", ".join(
