@@ -22,9 +22,10 @@ the ego's limits (a_x ∈ [−a_x_d, a_x_a] with the speed clipped at 0, |a_y| �
   search also returns each scenario's earliest feasible entry, which gives stricter
   ceilings: the target lane entered by a deadline (:attr:`CeilingConfig.entry_by`).
 
-Soundness: every success is a concrete trajectory; :func:`replay` drives the found
-trajectories through :func:`~safin.sim.rollout.rollout` (the Table 1 simulator) and the
-run asserts each is a success there. The search covers a family, so the rate is a
+Soundness: every success is a concrete trajectory; :func:`replay` drives found
+trajectories through :func:`~safin.sim.rollout.rollout` (the Table 1 simulator), and
+:func:`run_ceiling` raises unless the first :attr:`CeilingConfig.verify` of each class
+all succeed there (``safin.experiments.ceiling_gap`` replays every one). The search covers a family, so the rate is a
 lower bound on the true clairvoyant optimum; to keep it an upper bound for the
 methods measured, a scenario that any given method solved (Table 1's chunk files)
 counts as solved too (``from_methods`` counts them).
