@@ -187,9 +187,13 @@ def _write_md(rows: list[dict[str, Any]], methods: Sequence[str], out: Path) -> 
             for lo, hi, k, f in r["safin_fail_by_dv"]
         )
         o = ", ".join(
-            f"{m} {100 * v:.1f} %" for m, v in r["safin_fails_solved_by"].items()
+            f"{m} {100 * v:.1f} % ("
+            + " / ".join(f"{100 * x:.0f}" for x in r["safin_fails_slots"][m])
+            + ")"
+            for m, v in r["safin_fails_solved_by"].items()
         )
-        md.append(f"| {r['class']} | {a} | {d} | {o} |")
+        fy = r["safin_fail_final_y"]
+        md.append(f"| {r['class']} | {a} | {d} | {o} | {fy:.2f} |")
     atomic_write_text(out / "gap.md", "\n".join(md) + "\n")
 
 
