@@ -1,11 +1,11 @@
-"""The safe-evasion analysis of SPEC 5 (paper section 3.3), exact and vectorized.
+"""The safe-evasion analysis of docs/method.md §5 (paper section 3.3), exact and vectorized.
 
 A state is *safe* when the ego has an evasion manoeuvre back to the original lane that
 keeps both centre gaps at least p_m + tol while it overlaps the target lane, against
-the worst case of L and F (SPEC 5.2):
+the worst case of L and F (docs/method.md §5.2):
 
 * lateral: a_y = −a on [0, t_1], +a on [t_1, t_yf], reaching p_y = y_s with v_y = 0
-  (SPEC 5.1; a = ``phys.a_y_evasion``);
+  (docs/method.md §5.1; a = ``phys.a_y_evasion``);
 * longitudinal: a_x = +A on [0, t_2], then −D until the ego stops (A = ``a_x_a``,
   D = ``a_x_d``), for the best t_2 ∈ [0, t_yf];
 * L brakes at D from t = 0 until it stops;
@@ -14,14 +14,14 @@ the worst case of L and F (SPEC 5.2):
 
 The gaps are checked on the window [t_in, t_yf] in which the ego overlaps the target
 lane: t_in = 0 for an ego already in it, t_in > 0 for an ego entering it (the exact
-variant of SPEC 5.1, which the brute force of SPEC 9 agrees with).
+variant of docs/method.md §5.1, which the brute force of docs/method.md §9 agrees with).
 
-Tolerance (SPEC 5.2): the search for the largest t_2 aims the leader gap at exactly
+Tolerance (docs/method.md §5.2): the search for the largest t_2 aims the leader gap at exactly
 p_m + tol, and a state is accepted when every gap is >= p_m + tol − ε with the
 rounding guard ε = tol/1000 (:data:`ROUNDING_SLACK`). The guard matters for the
 supervisor's induction: one step into a verified evasion whose acceleration phase
 ends inside the step, the continuation sits exactly on p_m + tol, and without ε
-~1e-15 m of rounding could reject it (SPEC 9: "a state sat on the boundary at
+~1e-15 m of rounding could reject it (docs/method.md §9: "a state sat on the boundary at
 −2.8e-14"). Every accepted evasion keeps its gaps >= p_m + 0.999 tol > p_m.
 
 The pieces live in one module each and are re-exported here: the worst-case motions
@@ -32,10 +32,15 @@ and executing the evasion plus the supervisor's in-step gap check
 (:mod:`safin.safety.execution`). This module holds the follower constraint, the test
 itself and a robustness measure (:func:`robust_margin`).
 
-Everything here is numpy only, vectorized over a batch (B,), pure. Batches of at most
-:data:`SCALAR_BATCH_MAX` rows take a scalar path (:func:`safe_evasion_fast_scalar`, the
-same closed form on Python floats), which is much faster than numpy on tiny arrays.
+Everything here is numpy only, vectorized over a batch (B,), pure, and computed in
+E's frame (:mod:`safin.safety.frame`: the verdict depends on the gaps only). Batches of
+at most :data:`SCALAR_BATCH_MAX` rows take a scalar path
+(:func:`safe_evasion_fast_scalar`, the same closed form on Python floats in the same
+operation order, so both return the same bits), which is much faster than numpy on
+tiny arrays.
 """
+
+import dataclasses
 
 import numpy as np
 
@@ -48,6 +53,12 @@ from safin.safety.execution import (
     executed_t1,
     step_check_needed,
     step_min_gap,
+)
+from safin.safety.frame import ego_frame
+from safin.safety.own_leader import (
+    own_lane_entry_time,
+    own_leader_min_gap,
+    own_leader_t2,
 )
 from safin.safety.t2_search import leader_min_gap, t2_star
 from safin.safety.verdict import (
@@ -91,6 +102,7 @@ __all__ = [
     "robust_margin",
     "safe_evasion",
     "safe_evasion_fast_scalar",
+    "safe_evasion_own_leader",
     "safe_evasion_vectorized",
     "step_check_needed",
     "step_min_gap",
@@ -104,7 +116,7 @@ SCALAR_BATCH_MAX = 4
 _INF = np.inf
 
 
-# ------------------------------------------------ follower constraint (SPEC 5.5, 5.6)
+# ------------------------------------------------ follower constraint (docs/method.md §5.5, 5.6)
 
 
 def follower_min_gap(
@@ -115,19 +127,19 @@ def follower_min_gap(
     aggressive: bool,
     phys: Physics,
 ) -> FloatB:
-    """Smallest F gap p_E − p_F over [t_lo, t_yf] along the evasion (SPEC 5.5, 5.6).
+    """Smallest F gap p_E − p_F over [t_lo, t_yf] along the evasion (docs/method.md §5.5, 5.6).
 
-    Aggressive F (paper Eq. 4, SPEC 5.5): with a_{x,f,a} >= A the gap is concave
+    Aggressive F (paper Eq. 4, docs/method.md §5.5): with a_{x,f,a} >= A the gap is concave
     (g_F' = v_E − v_F constant on [0, t_2], then decreasing), so its minimum is at
     t_lo or t_yf; with a_{x,f,a} < A the vertex (v_f − v)/(A − a_{x,f,a}) on
     [0, t_2] is added.
 
-    Cautious F (SPEC 5.6, exact): with a_{x,f,d} = D the relative speed
+    Cautious F (docs/method.md §5.6, exact): with a_{x,f,d} = D the relative speed
     w = v_E − v_F increases on [0, t_2] and keeps its sign afterwards, so g_F is
     unimodal with its minimum at t = 0 if v >= v_f, at t* = (v_f − v)/(A + D) if
     t* <= t_2, and at F's stop t_Fs = v_f/D otherwise; that time is clipped to the
     window. For a_{x,f,d} != D every breakpoint and vertex of the piecewise-quadratic
-    gap is evaluated (the generic form of SPEC 5.6).
+    gap is evaluated (the generic form of docs/method.md §5.6).
 
     Args:
         state: (B,) states.
@@ -175,7 +187,7 @@ def follower_min_gap(
     return np.asarray(g, dtype=np.float64)
 
 
-# ----------------------------------------------------------------- the test (SPEC 5.7)
+# ----------------------------------------------------------------- the test (docs/method.md §5.7)
 
 
 def evasion_gaps(
@@ -186,7 +198,7 @@ def evasion_gaps(
     aggressive: BoolB,
     phys: Physics,
 ) -> tuple[FloatB, FloatB]:
-    """(:func:`leader_min_gap`, :func:`follower_min_gap`) in one pass (SPEC 5.3-5.6).
+    """(:func:`leader_min_gap`, :func:`follower_min_gap`) in one pass (docs/method.md §5.3-5.6).
 
     The same reductions, sharing the ego positions between the two constraints and
     handling a batch of mixed F modes without gathering rows; the general-limit
@@ -257,11 +269,11 @@ def evasion_gaps(
 def safe_evasion(
     state: TrafficState, aggressive: BoolB | bool, phys: Physics
 ) -> EvasionResult:
-    """Whether a safe evasion exists from each state (SPEC 5.7, paper section 3.3).
+    """Whether a safe evasion exists from each state (docs/method.md §5.7, paper section 3.3).
 
-    The algorithm of SPEC 5.7 with the exact pieces: lateral times (SPEC 5.1), the
-    largest L-safe t_2 in closed form (SPEC 5.3, 5.4), then F's constraint at that
-    t_2 (paper Eq. 4 / SPEC 5.5 aggressive, SPEC 5.6 cautious), over the window
+    The algorithm of docs/method.md §5.7 with the exact pieces: lateral times (docs/method.md §5.1), the
+    largest L-safe t_2 in closed form (docs/method.md §5.3, 5.4), then F's constraint at that
+    t_2 (paper Eq. 4 / docs/method.md §5.5 aggressive, docs/method.md §5.6 cautious), over the window
     [t_in, t_yf] in which the ego overlaps the target lane. Gaps must be >= p_m + tol
     (less the rounding guard of :data:`ROUNDING_SLACK`).
 
@@ -278,6 +290,8 @@ def safe_evasion(
     Returns:
         The per-row :class:`EvasionResult`.
     """
+    if state.xp is not None:
+        return safe_evasion_own_leader(state, aggressive, phys, small_path=True)
     if state.batch <= SCALAR_BATCH_MAX:
         return _safe_evasion_small(state, aggressive, phys)
     return safe_evasion_vectorized(state, aggressive, phys)
@@ -289,9 +303,14 @@ def safe_evasion_vectorized(
     """:func:`safe_evasion` without the small-batch scalar path (always numpy).
 
     Only the rows with t_yf > 0 matter (they are gathered when they are few enough
-    for that to pay off); the gaps come from :func:`evasion_gaps`.
+    for that to pay off); the gaps come from :func:`evasion_gaps`. States with an
+    own-lane leader go to :func:`safe_evasion_own_leader`. The state is analysed in
+    E's frame (:func:`~safin.safety.frame.ego_frame`), so the verdict depends on the
+    gaps only, not on where the vehicles are.
     """
-    s = state
+    if state.xp is not None:
+        return safe_evasion_own_leader(state, aggressive, phys)
+    s = ego_frame(state)
     b = s.batch
     aggr = aggressive_mask(aggressive, b)
     t1, t_yf, t_in = lateral_times(s.y, s.vy, phys)
@@ -341,6 +360,88 @@ def safe_evasion_vectorized(
     )
 
 
+def safe_evasion_own_leader(
+    state: TrafficState,
+    aggressive: BoolB | bool,
+    phys: Physics,
+    *,
+    small_path: bool = False,
+) -> EvasionResult:
+    """:func:`safe_evasion` of states with an own-lane leader P (docs: own_leader).
+
+    The evasion must also keep p_P − p_E >= p_m + tol, with P braking at D, over
+    [t_P, ∞) (:func:`~safin.safety.own_leader.own_lane_entry_time`): the ego ends
+    the evasion in P's lane and stays there. The L and P gaps are non-increasing and
+    the F gap non-decreasing in t_2, so a safe evasion exists iff braking at once
+    keeps the L and P gaps and the F gap holds at t_2* = min(t_2 from L, t_2 from P)
+    (each exact: :func:`~safin.safety.t2_search.t2_star` and
+    :func:`~safin.safety.own_leader.own_leader_t2`). Rows with t_yf = 0 are safe iff
+    braking at once keeps the P gap for ever (always, where the row has no P).
+    ``t2_best`` is t_2* where L and P allow one, else 0 (brake at once); ``reason``
+    gains :attr:`Violation.OWN_LEADER` and ``margin_own_leader`` the P part of
+    ``margin``. Rows without P (``has_p`` false) get the result of the P-free
+    analysis bit for bit (:func:`safe_evasion` when ``small_path``, else
+    :func:`safe_evasion_vectorized`). Computed in E's frame, as the P-free analysis.
+    """
+    s = ego_frame(state)
+    b = s.batch
+    hp = s.p_mask()
+    aggr = aggressive_mask(aggressive, b)
+    plain = s.without_own_leader()
+    base = (
+        safe_evasion(plain, aggr, phys)
+        if small_path
+        else safe_evasion_vectorized(plain, aggr, phys)
+    )
+    if not hp.any():
+        return dataclasses.replace(base, margin_own_leader=np.full(b, _INF))
+    rows = np.flatnonzero(hp)
+    sub = s.take(rows)
+    t_yf, t_in = base.t_yf[rows], base.t_in[rows]
+    active = t_yf > 0.0
+    t_p = own_lane_entry_time(sub.y, sub.vy, phys)
+    t2_l, feas_l = t2_star(sub.without_own_leader(), t_in, t_yf, phys)
+    t2_l = np.where(active, t2_l, 0.0)
+    feas_l |= ~active
+    t2_p, feas_p = own_leader_t2(sub, t_p, t_yf, phys)
+    feasible = feas_l & feas_p
+    t2 = np.where(feasible, np.minimum(t2_l, t2_p), 0.0)
+    g_l, g_f = evasion_gaps(sub.without_own_leader(), t_in, t_yf, t2, aggr[rows], phys)
+    g_p = own_leader_min_gap(sub, t_p, t2, phys)
+    f_ok = (g_f >= accept_level(phys)) | ~active
+    safe_p = feasible & f_ok
+    code = (~feas_l).astype(np.uint8) * np.uint8(Violation.LEADER)
+    code |= (~f_ok).astype(np.uint8) * np.uint8(Violation.FOLLOWER)
+    code |= (~feas_p).astype(np.uint8) * np.uint8(Violation.OWN_LEADER)
+    ml = np.where(active, g_l - phys.p_m, _INF)
+    mf = np.where(active, g_f - phys.p_m, _INF)
+    mp = g_p - phys.p_m
+
+    def put(full: np.ndarray, part: np.ndarray) -> np.ndarray:
+        out = full.copy()
+        out[rows] = part
+        return out
+
+    safe = put(base.safe, safe_p)
+    t2_best = put(base.t2_best, t2)
+    margin_l = put(base.margin_leader, ml)
+    margin_f = put(base.margin_follower, mf)
+    margin_p = put(np.full(b, _INF), mp)
+    return EvasionResult(
+        safe=safe,
+        t1=base.t1,
+        t_yf=base.t_yf,
+        t_in=base.t_in,
+        t2=np.where(safe, t2_best, np.nan),
+        t2_best=t2_best,
+        margin=np.minimum(np.minimum(margin_l, margin_f), margin_p),
+        reason=put(base.reason, code).astype(np.uint8),
+        margin_leader=margin_l,
+        margin_follower=margin_f,
+        margin_own_leader=margin_p,
+    )
+
+
 def robust_margin(
     state: TrafficState,
     aggressive: BoolB | bool,
@@ -349,9 +450,9 @@ def robust_margin(
 ) -> FloatB:
     """Max over t_2 ∈ [0, t_yf] of (the smaller gap − p_m) along the evasion [m].
 
-    A robustness measure (SPEC 9's brute force reports the same quantity): by how much
+    A robustness measure (the brute force of docs/method.md §9 reports the same quantity): by how much
     the best-balanced evasion clears p_m. The L gap is non-increasing and the F gap
-    non-decreasing in t_2 (SPEC 5.4), so the maximum of their minimum is at t_2 = 0,
+    non-decreasing in t_2 (docs/method.md §5.4), so the maximum of their minimum is at t_2 = 0,
     at t_2 = t_yf, or where they cross, found by bisection; each gap is the exact
     reduction of :func:`evasion_gaps`. Not used by the supervisor (it is ~20x the
     cost of :func:`safe_evasion`).
@@ -363,15 +464,25 @@ def robust_margin(
         iters: Bisection steps on t_2.
 
     Returns:
-        (B,) margin [m]; +inf where t_yf == 0. A state is safe iff it is >= tol
-        (up to the rounding guard).
+        (B,) margin [m]; +inf where t_yf == 0 (with an own-lane leader P there: the
+        P margin of braking at once). A state is safe iff it is >= tol (up to the
+        rounding guard). P's gap joins L's (both non-increasing in t_2).
     """
-    s = state
+    s = ego_frame(state)
     aggr = aggressive_mask(aggressive, s.batch)
     _, t_yf, t_in = lateral_times(s.y, s.vy, phys)
+    hp = s.p_mask()
+    s0 = s.without_own_leader()
+    t_p = own_lane_entry_time(s.y, s.vy, phys) if hp.any() else t_in
 
     def gaps(t2: FloatB) -> tuple[FloatB, FloatB]:
-        return evasion_gaps(s, t_in, t_yf, t2, aggr, phys)
+        g_l, g_f = evasion_gaps(s0, t_in, t_yf, t2, aggr, phys)
+        if hp.any():
+            # P's gap, like L's, is non-increasing in t_2 (own_leader).
+            g_l = np.where(
+                hp, np.minimum(g_l, own_leader_min_gap(s, t_p, t2, phys)), g_l
+            )
+        return g_l, g_f
 
     lo = np.zeros(s.batch)
     hi = t_yf.copy()
@@ -385,4 +496,9 @@ def robust_margin(
     for t2 in (np.zeros(s.batch), t_yf, lo, hi):
         g_l, g_f = gaps(t2)
         best = np.maximum(best, np.minimum(g_l, g_f))
-    return np.asarray(np.where(t_yf > 0.0, best - phys.p_m, _INF), dtype=np.float64)
+    out = np.where(t_yf > 0.0, best - phys.p_m, _INF)
+    if hp.any():  # rows out of the target lane: braking at once against P
+        free_p = hp & (t_yf <= 0.0)
+        g_p0 = own_leader_min_gap(s, t_p, np.zeros(s.batch), phys) - phys.p_m
+        out = np.where(free_p, g_p0, out)
+    return np.asarray(out, dtype=np.float64)

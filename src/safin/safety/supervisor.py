@@ -1,4 +1,4 @@
-"""Safety-driven behaviour adjustment: proceed / hesitate / abort (SPEC 6, paper 3.3).
+"""Safety-driven behaviour adjustment: proceed / hesitate / abort (docs/method.md §6, paper 3.3).
 
 :class:`Supervisor` wraps any planner (a callable returning ``(a_x, a_y)`` or a
 :class:`~safin.types.PlanStep`) and is itself a planner. At every step:
@@ -19,11 +19,19 @@
    (:func:`~safin.safety.evasion.evasion_command`): lateral bang-bang, +A until t_2,
    then −D; where t_yf = 0, lateral braking at a_y_evasion with a_x^NN kept.
 
+With an own-lane leader P in the state (:class:`~safin.sim.state.TrafficState`
+``xp``, ``vxp``, ``has_p``) every candidate must also keep the P gap: the predicted
+state (P braking at D) must have a P-safe evasion
+(:mod:`safin.safety.own_leader`) and, with ``within_step``, the P gap must hold
+inside the step while the ego overlaps the original lane; the abort uses the t_2 that
+keeps both L and P gaps, and where t_yf = 0 it brakes at D instead of keeping a_x^NN
+(braking at once is the P-safe evasion there).
+
 Choices: the hesitate limit a_ym is ``phys.a_y_plan`` (it is planned, comfortable
-motion; SPEC 1 keeps a_y_evasion for the evasion and the abort); the abort uses the
+motion; docs/method.md §10.1 keeps a_y_evasion for the evasion and the abort); the abort uses the
 largest t_2 that keeps the L gap where one exists (the best one for F as well) and
 t_2 = 0 (brake at once) otherwise; and the in-step check (``within_step``, on by
-default) is an addition to SPEC 6, which checks the predicted state only: with a
+default) is an addition to docs/method.md §6, which checks the predicted state only: with a
 planner that exceeds the limits (a_x in [−8, 6] m/s²), checking only the 0.1 s
 instants let the gaps fall up to ~0.8 m below p_m between them (tests/safety).
 """
@@ -50,6 +58,11 @@ from safin.safety.evasion import (
     safe_evasion_fast_scalar,
     step_check_needed,
     step_min_gap,
+)
+from safin.safety.frame import ego_frame
+from safin.safety.own_leader import (
+    own_leader_step_check_needed,
+    own_leader_step_min_gap,
 )
 from safin.sim.dynamics import integrate_command
 from safin.sim.state import Observation, TrafficState
@@ -84,7 +97,7 @@ def candidate_safe(
     *,
     within_step: bool = True,
 ) -> BoolB:
-    """Whether holding (a_x, a_y) for dt keeps a safe evasion (SPEC 6 step 3).
+    """Whether holding (a_x, a_y) for dt keeps a safe evasion (docs/method.md §6 step 3).
 
     The predicted state (:func:`~safin.safety.evasion.predict_worst`) must pass
     :func:`~safin.safety.evasion.safe_evasion`; with ``within_step`` the worst-case
@@ -100,20 +113,32 @@ def candidate_safe(
         dt: Step [s].
         phys: Constants.
         within_step: Also check the gaps inside the step.
+
+    The prediction and the checks run in E's frame
+    (:func:`~safin.safety.frame.ego_frame`): the answer depends on the gaps only.
     """
-    if state.batch <= SCALAR_BATCH_MAX:
+    if state.xp is not None and not state.p_mask().any():
+        state = state.without_own_leader()  # no row has P: the P-free path
+    if state.batch <= SCALAR_BATCH_MAX and state.xp is None:
         return _candidate_safe_small(state, ax, ay, aggressive, dt, phys, within_step)
+    state = ego_frame(state)
     nxt = predict_worst(state, ax, ay, aggressive, dt, phys)
     ok = np.array(safe_evasion(nxt, aggressive, phys).safe, dtype=bool, copy=True)
     if within_step:
-        idx = np.flatnonzero(
-            ok & step_check_needed(state, nxt, ay, aggressive, dt, phys)
-        )
+        s0 = state.without_own_leader()
+        n0 = nxt.without_own_leader()
+        idx = np.flatnonzero(ok & step_check_needed(s0, n0, ay, aggressive, dt, phys))
         if idx.size:
-            m = step_min_gap(
-                state.take(idx), ax[idx], ay[idx], aggressive[idx], dt, phys
-            )
+            m = step_min_gap(s0.take(idx), ax[idx], ay[idx], aggressive[idx], dt, phys)
             ok[idx] = m >= phys.tol
+        if state.xp is not None:
+            # The own-lane leader P inside the step (safin.safety.own_leader).
+            idx = np.flatnonzero(
+                ok & own_leader_step_check_needed(state, nxt, ay, dt, phys)
+            )
+            if idx.size:
+                m = own_leader_step_min_gap(state.take(idx), ax[idx], dt, phys)
+                ok[idx] = m >= phys.tol
     return ok
 
 
@@ -148,7 +173,8 @@ def _candidate_safe_small(
         s.vxl.tolist(), s.xf.tolist(), s.vxf.tolist(), ax.tolist(), ay.tolist(),
         aggressive.tolist(), strict=True,
     )  # fmt: skip
-    for i, (x, y, vx, vy, xl, vxl, xf, vxf, a_x, a_y, ag) in enumerate(rows):
+    for i, (x0, y, vx, vy, xl0, vxl, xf0, vxf, a_x, a_y, ag) in enumerate(rows):
+        x, xl, xf = 0.0, xl0 - x0, xf0 - x0  # E's frame, as ego_frame
         x1, vx1 = _clipped_step(x, vx, a_x, dt)
         y1, vy1 = y + vy * dt + 0.5 * a_y * dt * dt, vy + a_y * dt
         xl1, vxl1 = _clipped_step(xl, vxl, -d, dt)
@@ -178,7 +204,7 @@ def _candidate_safe_small(
 
 
 class Supervisor:
-    """The proceed / hesitate / abort supervisor of SPEC 6 around any planner.
+    """The proceed / hesitate / abort supervisor of docs/method.md §6 around any planner.
 
     It is a :class:`~safin.types.Planner`: ``reset(batch)`` then ``sup(obs)`` every
     step, returning a :class:`~safin.types.PlanStep` whose ``info`` holds
@@ -201,13 +227,13 @@ class Supervisor:
         within_step: Also require the gaps to hold inside the step (continuous-time
             safety, not only at the 0.1 s instants).
         ax_search: Longitudinal accelerations [m/s^2] to try, in place of the
-            planner's a_x, when a candidate fails with it (an extension of SPEC 6: a
+            planner's a_x, when a candidate fails with it (an extension of docs/method.md §6: a
             minimally invasive filter). For each rejected row, the safe value closest
             to a_x^NN is taken, first with the planner's a_y (still *proceed*), then
             with the hesitate a_y; only if none is safe does the row abort. Empty:
             the paper's rule (a_x^NN kept). ``info["ax_adjusted"]`` marks the rows.
         assessment_use: How the assessment enters (:data:`ASSESSMENT_USES`).
-            ``"always"`` (SPEC 6): every candidate is checked under the assessed
+            ``"always"`` (docs/method.md §6): every candidate is checked under the assessed
             mode. ``"to-avoid-abort"``: candidates are checked with F aggressive
             first, and a cautious assessment is relied on only in the rows where
             that leaves nothing but an abort (an extension: the learned assessment
@@ -276,7 +302,7 @@ class Supervisor:
         return ax, ay, info
 
     def __call__(self, obs: Observation) -> PlanStep:
-        """One supervised step (SPEC 6) of the wrapped planner's action."""
+        """One supervised step (docs/method.md §6) of the wrapped planner's action."""
         ax_nn, ay_nn, info = self._plan(obs)
         return self.filter(obs, ax_nn, ay_nn, info)
 
@@ -345,7 +371,7 @@ class Supervisor:
     def _candidates(
         self, s: TrafficState, ax_nn: FloatB, ay_nn: FloatB, aggr: BoolB
     ) -> tuple[FloatB, FloatB, np.ndarray, BoolB]:
-        """Steps 3 of SPEC 6 (with the a_x search) under the F modes ``aggr``.
+        """Steps 3 of docs/method.md §6 (with the a_x search) under the F modes ``aggr``.
 
         Returns:
             (a_x, a_y, decision, adjusted), each (B,): the first safe candidate of
@@ -409,9 +435,7 @@ class Supervisor:
         cands = np.asarray(self.ax_search)  # (K,)
         k, n = cands.shape[0], rows.shape[0]
         # Evaluate all K candidates for all rows in one batch: (K * n,).
-        big = TrafficState(
-            *(np.tile(getattr(sub, f), k) for f in sub.__dataclass_fields__)
-        )
+        big = sub.tile(k)
         ax_c = np.repeat(cands, n)
         ok = candidate_safe(
             big,
@@ -445,7 +469,11 @@ class Supervisor:
         b = s.batch
         sub = s.take(abort)
         res = safe_evasion(sub, aggr[abort], phys)
-        cmd_a = evasion_command(sub, res, dt, phys, ax_free=ax_nn[abort])
+        ax_free = ax_nn[abort]
+        if sub.xp is not None:
+            # Out of the target lane with P ahead, the evasion brakes at once.
+            ax_free = np.where(sub.p_mask(), -phys.a_x_d, ax_free)
+        cmd_a = evasion_command(sub, res, dt, phys, ax_free=ax_free)
         x1, vx1, y1, vy1 = integrate_command(sub.x, sub.vx, sub.y, sub.vy, cmd_a)
         ax[abort] = (vx1 - sub.vx) / dt
         ay[abort] = (vy1 - sub.vy) / dt

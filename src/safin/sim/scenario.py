@@ -1,7 +1,9 @@
-"""Scenario batches: the paper's sampler (SPEC 8.1) and scenario files (SPEC 11.1).
+"""Scenario batches: the paper's sampler (docs/method.md §8.1) and scenario files (docs/formats.md §1).
 
 A :class:`ScenarioBatch` is everything a rollout needs: initial states, the driver
-models of L and F, and the simulation config shared by the batch.
+models of L and F (and of the optional own-lane leader P), and the simulation config
+shared by the batch. Class 5 (:data:`OWN_LEADER_CLASSES`) is class 4 plus a P that
+brakes.
 """
 
 from __future__ import annotations
@@ -16,20 +18,24 @@ from typing import Any
 
 import numpy as np
 
-from safin.config import Physics, SimConfig, physics_from_overrides
+from safin.config import IDMConfig, Physics, SimConfig, physics_from_overrides
 from safin.sim.behavior import Behavior, Kind
-from safin.sim.idm import AGGRESSIVE, CAUTIOUS
+from safin.sim.idm import AGGRESSIVE, CAUTIOUS, min_standstill_gap
 from safin.sim.state import STATE_FIELDS, TrafficState
 from safin.types import IntB
 
 __all__ = [
     "CLASSES",
+    "OWN_LEADER_CLASSES",
     "SAMPLE_BLOCK",
     "ClassSpec",
+    "OwnLeaderSpec",
     "ScenarioBatch",
     "ScenarioError",
+    "follower_accel_bounds",
     "load_scenario_file",
     "load_scenario_lines",
+    "paper_class",
     "parse_scenario",
     "sample_class",
     "scenario_to_dict",
@@ -42,12 +48,12 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ClassSpec:
-    """One experimental class of Table 1 (SPEC 8.1).
+    """One experimental class of Table 1 (docs/method.md §8.1).
 
     Attributes:
         a_l: Range of L's constant acceleration [m/s^2].
         dp: Range of the initial L-E centre distance p_{x,l} − p_x [m].
-        dp_f: Range of the initial E-F centre distance p_x − p_{x,f} [m] (SPEC: same as dp).
+        dp_f: Range of the initial E-F centre distance p_x − p_{x,f} [m] (docs/method.md §8.1: same as dp).
         v: Range of the three initial speeds [m/s].
         h_s: Range of F's IDM standstill gap [m].
         t_g: Range of F's IDM time gap [s].
@@ -69,7 +75,51 @@ CLASSES: dict[int, ClassSpec] = {
     3: ClassSpec(a_l=(-6.0, 4.0), dp=(7.0, 17.0), dp_f=(7.0, 17.0)),
     4: ClassSpec(a_l=(-6.0, 0.0), dp=(7.0, 17.0), dp_f=(7.0, 17.0)),
 }
-"""The four experimental classes of the paper's Table 1 (SPEC 8.1)."""
+"""The four experimental classes of the paper's Table 1 (docs/method.md §8.1)."""
+
+
+def paper_class(cls: int, phys: Physics) -> ClassSpec:
+    """Class ``cls`` of Table 1 under the constants ``phys``.
+
+    The paper's L accelerations [−6, 4] and [−6, 0] m/s² are [−a_x_d, a_x_a] and
+    [−a_x_d, 0] (L is bound by the limits the supervisor assumes), so they follow
+    the constants; with the defaults this is :data:`CLASSES` exactly.
+    """
+    spec = CLASSES[cls]
+    hi = float(phys.a_x_a) if spec.a_l[1] > 0.0 else 0.0
+    return dataclasses.replace(spec, a_l=(-float(phys.a_x_d), hi))
+
+
+@dataclass(frozen=True, slots=True)
+class OwnLeaderSpec:
+    """The own-lane leader P of an experimental class (class 5: class 4's traffic + P).
+
+    P starts ahead of E in E's lane at speed v_P = v + dv (clipped at 0) and the
+    initial gap g_0 + extra, where g_0 = p_m + max(0, v² − v_P²)/(2 a_x_d) is the
+    smallest gap from which E, braking at once, keeps p_m to a P that brakes at
+    a_x_d at once (every run starts P-safe). P drives at constant speed, then brakes
+    at ``decel`` from ``onset`` for ``duration`` seconds (a schedule; speed clipped
+    at 0), then holds its speed. Why these ranges: README, "Class 5".
+
+    Attributes:
+        base: The class whose L and F (the same draws) the class reuses.
+        dv: Range of v_P − v [m/s].
+        extra: Range of the initial gap above g_0 [m].
+        onset: Range of the time P starts braking [s].
+        decel: Range of P's braking acceleration (negative) [m/s^2].
+        duration: Range of the braking duration [s].
+    """
+
+    base: int = 4
+    dv: tuple[float, float] = (-5.0, 5.0)
+    extra: tuple[float, float] = (0.5, 30.0)
+    onset: tuple[float, float] = (0.0, 6.0)
+    decel: tuple[float, float] = (-6.0, -2.0)
+    duration: tuple[float, float] = (1.0, 5.0)
+
+
+OWN_LEADER_CLASSES: dict[int, OwnLeaderSpec] = {5: OwnLeaderSpec()}
+"""Experimental classes with an own-lane leader P (class 5: class 4 + a braking P)."""
 
 SAMPLE_BLOCK = 10_000
 """Scenarios are drawn in blocks of this size, each from its own seed, so that the first
@@ -85,8 +135,13 @@ class ScenarioBatch:
         leader: L's driver model.
         follower: F's driver model.
         cfg: Simulation config (dt, horizon, physics) of the whole batch.
-        cls: (B,) experimental class (1-4), 0 for other scenarios.
+        cls: (B,) experimental class (1-5), 0 for other scenarios.
         names: Optional scenario names, one per row.
+        own_leader: Driver model of the own-lane leader P, the optional vehicle
+            ahead of E in E's original lane (scenario files: ``"own_leader"``); None
+            when no row has one. Its initial state is ``state0.xp``, ``state0.vxp``
+            and the rows that have it ``state0.has_p`` (the others carry a
+            placeholder behaviour that is never used).
     """
 
     state0: TrafficState
@@ -95,6 +150,13 @@ class ScenarioBatch:
     cfg: SimConfig
     cls: IntB
     names: tuple[str, ...] | None = None
+    own_leader: Behavior | None = None
+
+    def __post_init__(self) -> None:
+        if (self.own_leader is None) != (self.state0.xp is None):
+            raise ValueError(
+                "own_leader: the behaviour and the state's P fields go together"
+            )
 
     @property
     def batch(self) -> int:
@@ -113,6 +175,7 @@ class ScenarioBatch:
             self.cfg,
             self.cls[idx],
             names,
+            None if self.own_leader is None else self.own_leader.take(idx),
         )
 
     @staticmethod
@@ -131,6 +194,16 @@ class ScenarioBatch:
                 for f in STATE_FIELDS
             )
         )
+        own: Behavior | None = None
+        if any(p.own_leader is not None for p in parts):
+            # Parts without P get placeholder rows (has_p false).
+            filled = [_with_placeholder_p(p) for p in parts]
+            state = state.with_own_leader(
+                np.concatenate([p.state0.xp for p in filled]),
+                np.concatenate([p.state0.vxp for p in filled]),
+                np.concatenate([p.state0.has_p for p in filled]),
+            )
+            own = Behavior.concat([p.own_leader for p in filled])  # type: ignore[misc]
         names = None
         if all(p.names is not None for p in parts):
             names = tuple(n for p in parts for n in (p.names or ()))
@@ -141,7 +214,19 @@ class ScenarioBatch:
             cfg,
             np.concatenate([p.cls for p in parts]),
             names,
+            own,
         )
+
+
+def _with_placeholder_p(batch: ScenarioBatch) -> ScenarioBatch:
+    """``batch`` itself if it has P fields, else with a placeholder P on no row."""
+    if batch.own_leader is not None:
+        return batch
+    b = batch.batch
+    s = batch.state0.with_own_leader(np.zeros(b), np.zeros(b), np.zeros(b, bool))
+    return dataclasses.replace(
+        batch, state0=s, own_leader=Behavior.constant(np.zeros(b))
+    )
 
 
 def _sample_block(
@@ -172,7 +257,7 @@ def sample_class(
     start: int = 0,
     spec: ClassSpec | None = None,
 ) -> ScenarioBatch:
-    """Scenarios ``start .. start+n-1`` of experimental class ``cls`` (SPEC 8.1).
+    """Scenarios ``start .. start+n-1`` of experimental class ``cls`` (docs/method.md §8.1).
 
     E starts at p_x = 0 in its lane centre with v_y = 0; L ahead at δp with a constant
     acceleration; F behind at δp_f, an IDM driver that is aggressive with probability
@@ -183,17 +268,19 @@ def sample_class(
         cls: Class 1-4 of Table 1 (or any id when ``spec`` is given).
         n: Number of scenarios.
         seed: Seed of the class's scenario stream.
-        cfg: Simulation config; the SPEC defaults when None.
+        cfg: Simulation config; the defaults (docs/method.md §1) when None.
         start: Index of the first scenario in the stream.
-        spec: Ranges to use instead of ``CLASSES[cls]``.
+        spec: Ranges to use instead of :func:`paper_class` ``(cls, cfg.physics)``.
     """
+    cfg = cfg or SimConfig()
+    if spec is None and cls in OWN_LEADER_CLASSES:
+        return _sample_own_leader_class(cls, n, seed, cfg, start)
     if spec is None:
         if cls not in CLASSES:
-            raise ValueError(f"class: expected one of 1, 2, 3, 4, got {cls}")
-        spec = CLASSES[cls]
+            raise ValueError(f"class: expected one of 1, 2, 3, 4, 5, got {cls}")
+        spec = paper_class(cls, cfg.physics)
     if n < 0 or start < 0:
         raise ValueError(f"n and start must be >= 0, got n={n}, start={start}")
-    cfg = cfg or SimConfig()
     first, last = start // SAMPLE_BLOCK, (start + n - 1) // SAMPLE_BLOCK
     blocks = (
         [_sample_block(cls, spec, seed, b) for b in range(first, last + 1)] if n else []
@@ -226,10 +313,70 @@ def sample_class(
     )
 
 
+def _sample_own_leader_block(
+    cls: int, spec: OwnLeaderSpec, seed: int, block: int
+) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(np.random.SeedSequence([seed, cls, block]))
+    n = SAMPLE_BLOCK
+    # The draw order is part of the reproducibility contract: do not reorder.
+    return {
+        "dv": rng.uniform(*spec.dv, n),
+        "extra": rng.uniform(*spec.extra, n),
+        "onset": rng.uniform(*spec.onset, n),
+        "decel": rng.uniform(*spec.decel, n),
+        "duration": rng.uniform(*spec.duration, n),
+    }
+
+
+def _sample_own_leader_class(
+    cls: int, n: int, seed: int, cfg: SimConfig | None, start: int
+) -> ScenarioBatch:
+    """Class ``cls`` of :data:`OWN_LEADER_CLASSES`: its base class's draws plus P."""
+    spec = OWN_LEADER_CLASSES[cls]
+    base = sample_class(spec.base, n, seed, cfg, start=start)
+    phys = base.cfg.physics
+    if n < 0 or start < 0:
+        raise ValueError(f"n and start must be >= 0, got n={n}, start={start}")
+    first, last = start // SAMPLE_BLOCK, (start + n - 1) // SAMPLE_BLOCK
+    blocks = (
+        [_sample_own_leader_block(cls, spec, seed, b) for b in range(first, last + 1)]
+        if n
+        else []
+    )
+    off = start - first * SAMPLE_BLOCK
+    cols = {
+        k: np.concatenate([b[k] for b in blocks])[off : off + n]
+        if blocks
+        else np.zeros(0)
+        for k in ("dv", "extra", "onset", "decel", "duration")
+    }
+    s = base.state0
+    vxp = np.maximum(s.vx + cols["dv"], 0.0)
+    g0 = phys.p_m + np.maximum(s.vx * s.vx - vxp * vxp, 0.0) / (2.0 * phys.a_x_d)
+    xp = s.x + g0 + cols["extra"]
+    times = np.stack([cols["onset"], cols["onset"] + cols["duration"]], axis=1)
+    # P brakes within the limit the supervisor assumes of it (the same as L's).
+    decel = np.maximum(cols["decel"], -phys.a_x_d)
+    accels = np.stack([decel, np.zeros(n)], axis=1)
+    own = (
+        Behavior.schedule(list(times), list(accels))
+        if n
+        else Behavior.constant(np.zeros(0))
+    )
+    return dataclasses.replace(
+        base,
+        state0=s.with_own_leader(xp, vxp),
+        own_leader=own,
+        cls=np.full(n, cls, dtype=np.int8),
+    )
+
+
 # ------------------------------------------------------------------- scenario files
 
 
-_TOP_KEYS = {"name", "dt", "horizon", "ego", "leader", "follower", "params"}
+_TOP_KEYS = {
+    "name", "dt", "horizon", "ego", "leader", "follower", "own_leader", "params"
+}  # fmt: skip
 _EGO_KEYS = {"x", "y", "vx", "vy"}
 _VEH_KEYS = {"x", "vx", "behavior"}
 _BEHAVIOR_KEYS = {
@@ -322,6 +469,15 @@ def _increasing(a: np.ndarray, name: str) -> None:
         raise ScenarioError(f"{name}[{i}]: times must be strictly increasing")
 
 
+def follower_accel_bounds(phys: Physics) -> tuple[float, float]:
+    """F's acceleration range [m/s^2]: [−a_x_d, min(a_x_a, a_x_f_a)].
+
+    a_x_f_a is what the analysis assumes an aggressive F accelerates at most (paper
+    Eq. 4), so no driver model of F may exceed it (nor a_x_a, every vehicle's limit).
+    """
+    return -float(phys.a_x_d), float(min(phys.a_x_a, phys.a_x_f_a))
+
+
 def _parse_behavior(
     obj: Any, where: str, x0: float, v0: float, phys: Physics
 ) -> Behavior:
@@ -337,7 +493,11 @@ def _parse_behavior(
         )
     req, opt = _BEHAVIOR_KEYS[kind]
     _keys(obj, where, req | {"type"}, opt)
-    a_lo, a_hi = -phys.a_x_d, phys.a_x_a
+    a_lo, a_hi = (
+        follower_accel_bounds(phys)
+        if where.startswith("follower")
+        else (-phys.a_x_d, phys.a_x_a)
+    )
     if kind == "constant":
         return Behavior.constant([_num(obj, "accel", where, lo=a_lo, hi=a_hi)])
     if kind == "idm":
@@ -347,6 +507,12 @@ def _parse_behavior(
                 f'{where}.mode: expected "cautious" or "aggressive", got {json.dumps(mode)}'
             )
         h_s = _num(obj, "h_s", where, lo=0.0, strict_lo=True)
+        h_min = min_standstill_gap(phys, IDMConfig())
+        if mode == "cautious" and where.startswith("follower") and h_s < h_min:
+            raise ScenarioError(
+                f"{where}.h_s: must be >= {h_min:.3g} m for a cautious F (below it F "
+                f"brakes more weakly than the cautious model assumes), got {h_s:g}"
+            )
         t_g = _num(obj, "t_g", where, lo=0.0, strict_lo=True)
         v_m = (
             _num(obj, "v_m", where, lo=0.0, strict_lo=True) if "v_m" in obj else np.nan
@@ -381,8 +547,27 @@ def _parse_behavior(
     return Behavior.trajectory([t], [x], [vx])
 
 
+def _check_magnitudes(
+    ex: float, vehicles: Sequence[tuple[str, float, Behavior]], phys: Physics
+) -> None:
+    """Positions float64 holds to tol/4 (:func:`safin.safety.frame.max_position`)."""
+    from safin.safety.frame import check_positions
+
+    try:
+        check_positions(np.array([ex]), phys, "ego.x")
+        for role, x0, b in vehicles:
+            check_positions(np.array([x0]), phys, f"{role}.x")
+            if b.kind[0] == Kind.TRAJECTORY:
+                check_positions(b.traj_x[0], phys, f"{role}.behavior.x")
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
+
+
 def parse_scenario(obj: Any) -> ScenarioBatch:
-    """Validate one scenario object (SPEC 11.1) and build a one-row batch.
+    """Validate one scenario object (docs/formats.md §1) and build a one-row batch.
+
+    The optional ``"own_leader"`` (same fields and behaviours as ``"leader"``) adds
+    the own-lane leader P, ahead of the ego (by at least l_v) in its original lane.
 
     Raises:
         ScenarioError: On unknown keys, missing fields, wrong types, non-finite or
@@ -434,6 +619,7 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
             _parse_behavior(v["behavior"], f"{role}.behavior", x, vx, phys),
         )
     (xl, vxl, bl), (xf, vxf, bf) = vehicles["leader"], vehicles["follower"]
+    _check_magnitudes(ex, [("leader", xl, bl), ("follower", xf, bf)], phys)
     if xl - xf < phys.l_v:
         raise ScenarioError(
             f"leader.x: L must be at least l_v = {phys.l_v:g} m ahead of F in the same lane "
@@ -446,7 +632,26 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
     state = TrafficState.from_arrays(
         x=ex, y=ey, vx=evx, vy=evy, xl=xl, vxl=vxl, xf=xf, vxf=vxf
     )
-    return ScenarioBatch(state, bl, bf, cfg, np.zeros(1, dtype=np.int8), (name,))
+    own: Behavior | None = None
+    if "own_leader" in obj:
+        v = obj["own_leader"]
+        _keys(v, "own_leader", _VEH_KEYS)
+        xp = _num(v, "x", "own_leader")
+        vxp = _num(v, "vx", "own_leader", lo=0.0)
+        own = _parse_behavior(v["behavior"], "own_leader.behavior", xp, vxp, phys)
+        _check_magnitudes(ex, [("own_leader", xp, own)], phys)
+        if xp - ex < phys.l_v:
+            raise ScenarioError(
+                f"own_leader.x: P must be at least l_v = {phys.l_v:g} m ahead of the "
+                f"ego in its original lane (got x_p - x = {xp - ex:g})"
+            )
+        if own.kind[0] == Kind.IDM and own.mode[0] == CAUTIOUS:
+            raise ScenarioError(
+                "own_leader.behavior.mode: an IDM own-lane leader drives on a free "
+                'road; use "aggressive"'
+            )
+        state = state.with_own_leader([xp], [vxp])
+    return ScenarioBatch(state, bl, bf, cfg, np.zeros(1, dtype=np.int8), (name,), own)
 
 
 def _read_json(text: str, where: str) -> Any:
@@ -459,7 +664,7 @@ def _read_json(text: str, where: str) -> Any:
 
 
 def load_scenario_file(path: str | Path) -> ScenarioBatch:
-    """Read and validate one scenario file (SPEC 11.1); errors name the file and field."""
+    """Read and validate one scenario file (docs/formats.md §1); errors name the file and field."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -542,7 +747,7 @@ def _behavior_to_dict(b: Behavior, i: int) -> dict[str, Any]:
 def scenario_to_dict(
     batch: ScenarioBatch, i: int, name: str | None = None
 ) -> dict[str, Any]:
-    """Row ``i`` of a batch as a SPEC 11.1 scenario object (inverse of parse_scenario)."""
+    """Row ``i`` of a batch as a docs/formats.md §1 scenario object (inverse of parse_scenario)."""
     s = batch.state0
     defaults = Physics().to_dict()
     params = {k: v for k, v in batch.cfg.physics.to_dict().items() if v != defaults[k]}
@@ -568,6 +773,14 @@ def scenario_to_dict(
             "behavior": _behavior_to_dict(batch.follower, i),
         },
     }
+    if batch.own_leader is not None and bool(s.p_mask()[i]):
+        assert s.xp is not None
+        assert s.vxp is not None
+        out["own_leader"] = {
+            "x": float(s.xp[i]),
+            "vx": float(s.vxp[i]),
+            "behavior": _behavior_to_dict(batch.own_leader, i),
+        }
     if params:
         out["params"] = params
     return out
