@@ -121,3 +121,33 @@ def test_stopped_behind_a_stopped_leader_does_not_creep() -> None:
     assert gap < 0
     assert out.ax[0] == pytest.approx(max(c.gamma**2 * gap, -PHYS.a_x_d))
     assert out.ax[0] < 0
+
+
+def test_own_lane_leader_is_one_more_barrier() -> None:
+    # E in its own lane, P 15 m ahead and 2 m/s slower (h_lon just below 0, above
+    # the lateral component -2.1 m): the P barrier bounds a_x
+    s = TrafficState.from_arrays(
+        x=0.0,
+        y=0.0,
+        vx=30.0,
+        vy=0.0,
+        xl=80.0,
+        vxl=30.0,
+        xf=-80.0,
+        vxf=30.0,
+        xp=15.0,
+        vxp=28.0,
+    )
+    obs = Observation(
+        s, 0.0, np.zeros(1), np.zeros(1), np.zeros(1, np.int8), np.zeros(1)
+    )
+    filt = CBFFilter(_nominal(2.0, 0.0), PHYS)
+    assert len(filt.barriers(obs)) == 3
+    out = filt(obs)
+    assert out.ax[0] < 0
+    # without P the nominal action passes
+    s2 = TrafficState.from_arrays(
+        x=0.0, y=0.0, vx=30.0, vy=0.0, xl=80.0, vxl=30.0, xf=-80.0, vxf=30.0
+    )
+    obs2 = Observation(s2, 0.0, np.zeros(1), np.zeros(1), np.zeros(1, np.int8))
+    assert filt(obs2).ax[0] == 2.0

@@ -37,7 +37,10 @@ P's lane, its longitudinal one the same stopping-distance barrier.
 
 Guarantee: forward invariance of {h_O ≥ 0} for the continuous-time model with O's
 acceleration held; not in sampled time with a zero-order hold, and not when O
-changes its acceleration (a braking L, a reacting F).
+changes its acceleration (a braking L, a reacting F). A state already outside both sets, where the
+component that attains the max has no control authority (E in P's lane with v_y = 0
+and h_lon below h_lat = −2.1 m, say), gets no bound from that barrier: the filter does
+not steer back into its safe set from there.
 """
 
 from __future__ import annotations
@@ -180,12 +183,26 @@ class CBFFilter:
             reset(batch)
 
     def barriers(self, obs: Observation) -> list[Barrier]:
-        """The other vehicles as barriers: L and F (an own-lane leader would be one more)."""
+        """The other vehicles as barriers: L and F, and the own-lane leader P where
+        the state has one (its lane centre is 0; rows without P get a P far ahead at
+        the ego's speed, whose constraint never binds)."""
         s, w = obs.state, self.phys.w_l
-        return [
+        out = [
             Barrier(s.xl, s.vxl, np.asarray(obs.al, float), w),
             Barrier(s.xf, s.vxf, np.asarray(obs.af, float), w),
         ]
+        if s.xp is not None and s.vxp is not None:
+            has = s.has_p if s.has_p is not None else np.ones(s.batch, bool)
+            ap = np.zeros(s.batch) if obs.ap is None else np.asarray(obs.ap, float)
+            out.append(
+                Barrier(
+                    np.where(has, s.xp, s.x + 1e6),
+                    np.where(has, s.vxp, s.vx),
+                    np.where(has, ap, 0.0),
+                    0.0,
+                )
+            )
+        return out
 
     def __call__(self, obs: Observation) -> PlanStep:
         """The minimally changed (a_x, a_y) that satisfies every barrier constraint."""
