@@ -80,3 +80,48 @@ def test_parallel_backends_give_the_serial_data(tmp_path: Path, backend: str) ->
     with pytest.raises(ValueError, match="--backend"):
         synthesize_planner_data(_cfg(), tmp_path / "x", progress=False, backend="mpi")
     assert not (tmp_path / "x").exists()
+
+
+def test_manifest_hashes_shards_and_sums_counters(tmp_path: Path) -> None:
+    import hashlib
+
+    from safin.learning.synthesize import data_fingerprint
+    from safin.learning.train import _shard_paths
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    ma = synthesize_planner_data(_cfg(planner="mpc"), a, progress=False)
+    mb = synthesize_planner_data(_cfg(planner="mpc", jobs=2), b, progress=False)
+    for e in ma["shards"]:
+        assert e["sha256"] == hashlib.sha256((a / e["file"]).read_bytes()).hexdigest()
+    # Same config, other process count: the same bytes, so the same fingerprint.
+    assert [e["sha256"] for e in ma["shards"]] == [e["sha256"] for e in mb["shards"]]
+    assert ma["fingerprint_sha256"] == mb["fingerprint_sha256"]
+    assert _shard_paths(a)[1] == ma["fingerprint_sha256"]
+    # The summary is the sum of what the shards measured (the MPC's counters).
+    s = ma["summary"]
+    assert s["n"] == 3 and s["rows"] == ma["rows"]
+    for k in ("qp", "admm", "osqp", "failed", "fallback", "collided_sims", "iters"):
+        assert s[k] == sum(e[k] for e in ma["shards"])
+    assert s["qp"] > 0 and s["iters"] > 0
+    # The fingerprint follows the content: one changed byte in a shard is refused.
+    p = a / "shard-00002.parquet"
+    raw = bytearray(p.read_bytes())
+    raw[len(raw) // 2] ^= 1
+    p.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="shard-00002.parquet: its SHA-256 differs"):
+        _shard_paths(a)
+    changed = [dict(e) for e in ma["shards"]]
+    changed[2]["sha256"] = hashlib.sha256(bytes(raw)).hexdigest()
+    assert data_fingerprint(changed) != ma["fingerprint_sha256"]
+
+
+def test_resume_hashes_an_unlisted_shard(tmp_path: Path) -> None:
+    m = synthesize_planner_data(_cfg(), tmp_path, progress=False)
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    man["shards"] = man["shards"][:1]  # killed between a shard's rename and the manifest
+    man["shards"][0].pop("sha256")  # and an entry of an older safin without a hash
+    (tmp_path / "manifest.json").write_text(json.dumps(man))
+    m2 = synthesize_planner_data(_cfg(), tmp_path, progress=False)
+    assert m2["fingerprint_sha256"] == m["fingerprint_sha256"]
+    # The re-read shards lack the planner's counters, so no total of them is claimed.
+    assert "collided_sims" not in m2["summary"] and m2["summary"]["rows"] == m["rows"]

@@ -10,12 +10,15 @@ Work is split into shards of ``shard_sims`` simulations; shard j always holds th
 simulations (each class's stream is indexed by the shard), is written to a temporary
 file and renamed when complete, so a killed run never leaves a half-written shard and a
 restarted one skips the shards it finds. ``manifest.json`` records the config, the safin
-version and the row count of every shard.
+version and commit, and for every shard its row count, the SHA-256 of its bytes and the
+planner's counters; ``summary`` sums those counters over the shards and
+``fingerprint_sha256`` (:func:`data_fingerprint`) identifies the data by content.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -34,7 +37,10 @@ from safin.sim.scenario import ScenarioBatch, sample_class
 __all__ = [
     "PLANNER_COLUMNS",
     "SynthConfig",
+    "data_fingerprint",
+    "file_sha256",
     "read_planner_data",
+    "shards_summary",
     "synthesize_planner_data",
 ]
 
@@ -85,6 +91,42 @@ class SynthConfig:
     def n_shards(self) -> int:
         """Number of shards."""
         return -(-self.n_sims // self.shard_sims)
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex), read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def data_fingerprint(shards: list[dict[str, Any]]) -> str:
+    """SHA-256 identifying a dataset: of its shard list (file, rows, sha256 per shard).
+
+    With a ``sha256`` per shard the fingerprint changes exactly when some shard's
+    bytes, name or row count do; timings and planner counters do not enter it.
+    Entries without ``sha256`` (data written before the shard hashes) give the
+    older fingerprint of names and row counts only.
+    """
+    keep = [{k: e[k] for k in ("file", "rows", "sha256") if k in e} for e in shards]
+    return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()
+
+
+def shards_summary(shards: list[dict[str, Any]]) -> dict[str, int]:
+    """Totals over the shard entries: ``n`` shards, ``rows`` and every counter.
+
+    Only counters that every shard reports are summed (a counter some shard lacks
+    was not measured there, so no total of it is written).
+    """
+    out = {"n": len(shards), "rows": int(sum(int(e["rows"]) for e in shards))}
+    skip = {"index", "file", "rows", "sha256"}
+    keys = set.intersection(*(set(e) - skip for e in shards)) if shards else set()
+    for k in sorted(keys):
+        if all(isinstance(e[k], int) and not isinstance(e[k], bool) for e in shards):
+            out[k] = int(sum(e[k] for e in shards))
+    return out
 
 
 def shard_scenarios(cfg: SynthConfig, shard: int) -> tuple[ScenarioBatch, np.ndarray]:
@@ -193,13 +235,18 @@ def synthesize_planner_data(
     manifest["columns"] = list(PLANNER_COLUMNS)
 
     def save_manifest() -> None:
-        manifest["shards"] = [shards[k] for k in sorted(shards)]
-        manifest["rows"] = int(sum(s["rows"] for s in shards.values()))
+        listed = [shards[k] for k in sorted(shards)]
+        manifest["shards"] = listed
+        manifest["rows"] = int(sum(s["rows"] for s in listed))
         manifest["complete"] = len(shards) == cfg.n_shards
+        manifest["summary"] = shards_summary(listed)
+        manifest["fingerprint_sha256"] = data_fingerprint(listed)
         write_json(manifest_path, manifest)
 
     # A shard file without a manifest entry (killed between rename and manifest write)
-    # is re-read for its row count.
+    # is re-read for its row count and hash (its planner counters are lost, so the
+    # summary then totals only the counters every shard has); an entry without a
+    # hash (data of an older safin) gets one.
     for j in range(cfg.n_shards):
         p = _shard_path(out, j)
         if p.exists() and j not in shards:
@@ -210,6 +257,9 @@ def synthesize_planner_data(
                 shards[j] = {"index": j, "file": p.name, "rows": rows}
             except Exception:  # noqa: BLE001  (pyarrow raises several types; a corrupt shard is recomputed)
                 p.unlink()
+                continue
+        if p.exists() and "sha256" not in shards[j]:
+            shards[j]["sha256"] = file_sha256(p)
     todo = [
         j
         for j in range(cfg.n_shards)
@@ -235,6 +285,7 @@ def synthesize_planner_data(
             "index": j,
             "file": _shard_path(out, j).name,
             "rows": rows,
+            "sha256": hashlib.sha256(data).hexdigest(),
             **stats,
         }
         save_manifest()

@@ -21,7 +21,6 @@ input/output normalisation, data fingerprint, validation metrics, safin version.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import itertools
 import json
 import math
@@ -132,18 +131,23 @@ ASSESSOR_TRAIN = TrainConfig(hidden=(64, 64))
 # data
 
 
-def _shard_paths(data_dir: Path) -> tuple[list[Path], str]:
+def _shard_paths(data_dir: Path, verify: bool = True) -> tuple[list[Path], str]:
     """Parquet shards of a data directory and a fingerprint of the data.
 
     Shards are those listed under ``shards`` in ``manifest.json`` when present, else
-    every ``*.parquet`` file (sorted). The fingerprint is the SHA-256 of the shard
-    list (file names, row counts and, where the manifest has them, shard hashes), so
-    it does not change when a manifest is rewritten with new timings.
+    every ``*.parquet`` file (sorted). The fingerprint is
+    :func:`safin.learning.synthesize.data_fingerprint` of the shard list (file
+    names, row counts and, where the manifest has them, the shards' SHA-256), so it
+    does not change when a manifest is rewritten with new timings. With ``verify``
+    every listed hash is checked against the file's bytes.
 
     Raises:
-        ValueError: No shards, bad manifest, or a manifest marked incomplete.
+        ValueError: No shards, bad manifest, a manifest marked incomplete, or a
+            shard whose bytes do not match its listed SHA-256.
     """
     import pyarrow.parquet as pq
+
+    from safin.learning.synthesize import data_fingerprint, file_sha256
 
     mpath = data_dir / "manifest.json"
     entries: list[dict[str, Any]] = []
@@ -169,8 +173,15 @@ def _shard_paths(data_dir: Path) -> tuple[list[Path], str]:
             )
     if not entries:
         raise ValueError(f"{data_dir}: no Parquet shards found")
-    blob = json.dumps(entries, sort_keys=True).encode()
-    return [data_dir / e["file"] for e in entries], hashlib.sha256(blob).hexdigest()
+    if verify:
+        for e in entries:
+            p = data_dir / e["file"]
+            if "sha256" in e and p.is_file() and file_sha256(p) != e["sha256"]:
+                raise ValueError(
+                    f"{p}: its SHA-256 differs from the manifest's; the shard was "
+                    "changed after synthesis"
+                )
+    return [data_dir / e["file"] for e in entries], data_fingerprint(entries)
 
 
 def planner_features(
