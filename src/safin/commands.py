@@ -235,7 +235,8 @@ def _add_reproduce(sub: Any) -> None:
         type=_str_list,
         default=None,
         help="e.g. mpc,nn,safin (default: mpc,nn,nn-paper,safin,safin-paper,"
-        "safin-aggressive,safin-oracle; also safin-nn-paper, feedback, lane-keep)",
+        "safin-aggressive,safin-oracle; also safin-nn-paper, safin-paper-nn-paper (the paper's "
+        "7-input NN under the paper's rule), feedback, lane-keep)",
     )
     p.add_argument(
         "--a-y-evasion",

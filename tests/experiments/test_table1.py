@@ -218,3 +218,61 @@ def test_aggregate_pads_code_counts_across_chunks() -> None:
     r = aggregate([a, b])
     assert r["n"] == 2
     assert r["abort_frac"] == pytest.approx(1 / 11)
+
+
+def test_rows_of_a_committed_csv_are_kept_without_their_parts(tmp_path: Path) -> None:
+    import shutil
+
+    run_table1(
+        dataclasses.replace(CFG, methods=("lane-keep",)), tmp_path, progress=False
+    )
+    before_md = (tmp_path / "table1.md").read_text()
+    # A fresh clone: the table files are committed, the chunk files are not.
+    shutil.rmtree(tmp_path / "parts")
+    run_table1(
+        dataclasses.replace(CFG, methods=("feedback",)), tmp_path, progress=False
+    )
+    rows = _rows(tmp_path)
+    assert [(r["class"], r["method"]) for r in rows] == [
+        ("1", "feedback"),
+        ("1", "lane-keep"),
+        ("4", "feedback"),
+        ("4", "lane-keep"),
+    ]
+    keep = [ln for ln in before_md.splitlines() if "lane keeping" in ln]
+    after = (tmp_path / "table1.md").read_text().splitlines()
+    assert keep and all(ln in after for ln in keep)
+    # A re-run row replaces the kept one.
+    shutil.rmtree(tmp_path / "parts")
+    run_table1(
+        dataclasses.replace(CFG, n=1500, methods=("lane-keep",)),
+        tmp_path,
+        progress=False,
+    )
+    got = {(r["class"], r["method"]): r["n"] for r in _rows(tmp_path)}
+    assert got[("1", "lane-keep")] == "1500" and got[("1", "feedback")] == "2500"
+    # The intervals come back exactly from six-digit rates (round(rate * n)).
+    r = t1.read_table_csv(tmp_path / "table1.csv")[0]
+    k = round(r["success_rate"] * r["n"])
+    assert (r["success_ci_low"], r["success_ci_high"]) == wilson(k, r["n"])
+
+
+def test_paper_faithful_method_is_the_papers_rule_over_the_seven_input_nn() -> None:
+    from safin.config import Physics
+    from safin.planners.neural import NNPlanner
+    from safin.planners.registry import make_planner
+
+    spec = t1.METHODS["safin-paper-nn-paper"]
+    sup = make_planner(spec.planner, Physics(), assess="aggressive")
+    assert sup.ax_search == () and sup.assessment_use == "always"  # type: ignore[attr-defined]
+    inner = sup.planner  # type: ignore[attr-defined]
+    assert isinstance(inner, NNPlanner) and len(inner.inputs) == 7
+    w = t1.method_weights(spec)
+    assert set(w) == {
+        "planner_x.safetensors",
+        "planner_y.safetensors",
+        "assessor_wide.safetensors",
+        "supervisor",
+    }
+    assert '"always"' in w["supervisor"] and '"ax_search": []' in w["supervisor"]
+    assert t1.PAPER_TABLE1[(4, "safin-paper-nn-paper")] == t1.PAPER_TABLE1[(4, "safin")]

@@ -108,7 +108,7 @@ def test_manifest_hashes_shards_and_sums_counters(tmp_path: Path) -> None:
     raw = bytearray(p.read_bytes())
     raw[len(raw) // 2] ^= 1
     p.write_bytes(bytes(raw))
-    with pytest.raises(ValueError, match="shard-00002.parquet: its SHA-256 differs"):
+    with pytest.raises(ValueError, match=r"shard-00002\.parquet: its SHA-256 differs"):
         _shard_paths(a)
     changed = [dict(e) for e in ma["shards"]]
     changed[2]["sha256"] = hashlib.sha256(bytes(raw)).hexdigest()

@@ -37,6 +37,7 @@ __all__ = [
     "Table1Config",
     "aggregate",
     "method_weights",
+    "read_table_csv",
     "run_table1",
     "wilson",
 ]
@@ -72,6 +73,11 @@ METHODS: dict[str, MethodSpec] = {
     "safin-nn-paper": MethodSpec(
         "SafIn over only NN with the paper's 7 inputs", "safin:nn-paper", "learned"
     ),
+    "safin-paper-nn-paper": MethodSpec(
+        "SafIn as in the paper (7-input NN, paper's rule)",
+        "safin-paper:nn-paper",
+        "learned",
+    ),
     "feedback": MethodSpec("feedback lane change (no supervisor)", "feedback"),
     "lane-keep": MethodSpec("lane keeping", "lane-keep"),
 }
@@ -95,24 +101,28 @@ PAPER_TABLE1: dict[tuple[int, str], tuple[float, float, float, float]] = {
     (1, "safin"): (1.90, 2.73, 80.31, 0.0),
     (1, "safin-paper"): (1.90, 2.73, 80.31, 0.0),
     (1, "safin-nn-paper"): (1.90, 2.73, 80.31, 0.0),
+    (1, "safin-paper-nn-paper"): (1.90, 2.73, 80.31, 0.0),
     (2, "mpc"): (1.90, 3.46, 87.46, 12.54),
     (2, "nn"): (1.68, 3.30, 82.37, 17.63),
     (2, "nn-paper"): (1.68, 3.30, 82.37, 17.63),
     (2, "safin"): (2.08, 2.44, 67.89, 0.0),
     (2, "safin-paper"): (2.08, 2.44, 67.89, 0.0),
     (2, "safin-nn-paper"): (2.08, 2.44, 67.89, 0.0),
+    (2, "safin-paper-nn-paper"): (2.08, 2.44, 67.89, 0.0),
     (3, "mpc"): (1.90, 3.44, 83.06, 16.94),
     (3, "nn"): (1.73, 3.24, 84.53, 15.47),
     (3, "nn-paper"): (1.73, 3.24, 84.53, 15.47),
     (3, "safin"): (1.97, 2.23, 61.51, 0.0),
     (3, "safin-paper"): (1.97, 2.23, 61.51, 0.0),
     (3, "safin-nn-paper"): (1.97, 2.23, 61.51, 0.0),
+    (3, "safin-paper-nn-paper"): (1.97, 2.23, 61.51, 0.0),
     (4, "mpc"): (1.90, 3.46, 71.82, 28.18),
     (4, "nn"): (1.71, 3.29, 74.32, 25.68),
     (4, "nn-paper"): (1.71, 3.29, 74.32, 25.68),
     (4, "safin"): (2.34, 1.66, 38.76, 0.0),
     (4, "safin-paper"): (2.34, 1.66, 38.76, 0.0),
     (4, "safin-nn-paper"): (2.34, 1.66, 38.76, 0.0),
+    (4, "safin-paper-nn-paper"): (2.34, 1.66, 38.76, 0.0),
 }
 """The paper's Table 1."""
 
@@ -454,7 +464,7 @@ def method_weights(spec: MethodSpec) -> dict[str, str]:
     )
 
     name = spec.planner
-    inner = name.split(":", 1)[1] if name.startswith("safin:") else name
+    inner = name.split(":", 1)[1] if name.startswith("safin") and ":" in name else name
     files: list[Path] = []
     if inner == "nn-paper":
         files += [shipped_path(PLANNER_X_FILE), shipped_path(PLANNER_Y_FILE)]
@@ -542,9 +552,13 @@ def run_table1(
 
     Writes ``out/table1.csv``, ``out/table1.md``, ``out/run.json`` (config, version,
     commit) and the chunk files under ``out/parts``; the tables are rewritten after every
-    finished (class, method) so partial results are never lost.
+    finished (class, method) so partial results are never lost. Rows of an existing
+    ``out/table1.csv`` that ``out/parts`` does not hold (a table built by earlier
+    invocations whose chunk files are gone, e.g. a fresh clone's committed table) are
+    kept as they are; ``run.json`` keeps those invocations under ``earlier_runs``.
     """
     out.mkdir(parents=True, exist_ok=True)
+    kept = read_table_csv(out / "table1.csv")
     key = _config_key(cfg)
     parts_dir = out / "parts"
     meta_path = parts_dir / "key.json"
@@ -607,7 +621,7 @@ def run_table1(
         )
         rows_by_id[(job.cls, job.row)] = row
         write_json(job.chunks[0][2].parent / "row.json", row)
-        write_tables(_all_rows(parts_dir), out)
+        write_tables(_all_rows(parts_dir, kept), out)
         if on_row is not None:
             on_row(row)
 
@@ -652,11 +666,52 @@ def run_table1(
     return [rows_by_id[(j.cls, j.row)] for j in jobs]
 
 
-def _all_rows(parts_dir: Path) -> list[dict[str, Any]]:
+def read_table_csv(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``table1.csv`` written by :func:`write_tables` ([] if none).
+
+    Empty cells are left out of a row, but for the means that are NaN when no run
+    changed lanes (``lane_change_time``, ``final_y``); numbers come back as int or
+    float (floats
+    with the six significant digits the CSV holds). The Wilson intervals are
+    recomputed from the counts round(rate · n), which six digits give exactly for
+    n up to 500,000, so a table rewritten from its CSV shows the same intervals.
+    """
+    if not path.is_file():
+        return []
+    import csv
+
+    def value(v: str) -> Any:
+        for conv in (int, float):
+            try:
+                return conv(v)
+            except ValueError:
+                pass
+        return v
+
+    with path.open(newline="") as f:
+        rows = [
+            {k: value(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)
+        ]
+    for r in rows:
+        for k in ("lane_change_time", "final_y"):
+            r.setdefault(k, math.nan)
+        n = r.get("n")
+        for what in ("success", "collision"):
+            rate = r.get(f"{what}_rate")
+            if isinstance(n, int) and 0 < n <= 500_000 and isinstance(rate, (int, float)):
+                lo, hi = wilson(round(rate * n), n)
+                r[f"{what}_ci_low"], r[f"{what}_ci_high"] = lo, hi
+    return rows
+
+
+def _all_rows(
+    parts_dir: Path, kept: Sequence[dict[str, Any]] = ()
+) -> list[dict[str, Any]]:
     """Every finished (class, method) row of an output directory, in table order.
 
     Rows of earlier runs into the same directory (other methods, other evasion limits)
-    are kept, so a table can be built up by several invocations.
+    are kept, so a table can be built up by several invocations; rows of ``kept``
+    (an earlier ``table1.csv``) stay where ``parts_dir`` has no row of theirs.
     """
     order = {m: i for i, m in enumerate(METHODS)}
     rows = [
@@ -666,6 +721,8 @@ def _all_rows(parts_dir: Path) -> list[dict[str, Any]]:
         }
         for p in parts_dir.glob("*/class*/row.json")
     ]
+    have = {(int(r["class"]), str(r["method"])) for r in rows}
+    rows += [r for r in kept if (int(r["class"]), str(r["method"])) not in have]
 
     def key(r: dict[str, Any]) -> tuple[int, int, float, str]:
         base = str(r["method"]).split("[")[0]

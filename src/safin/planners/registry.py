@@ -57,8 +57,11 @@ def make_planner(
     """Build the planner called ``name`` for the given physical constants.
 
     Args:
-        name: One of :data:`PLANNER_CHOICES`, ``onnx:PATH``, or ``safin:NAME`` (the
-            supervisor over the planner ``NAME``, e.g. ``safin:onnx:model.onnx``).
+        name: One of :data:`PLANNER_CHOICES`, ``onnx:PATH``, ``safin:NAME`` (the
+            supervisor over the planner ``NAME``, e.g. ``safin:onnx:model.onnx``) or
+            ``safin-paper:NAME`` (the supervisor under the paper's rule over ``NAME``:
+            no a_x search, F's assessment used at every step; ``safin-paper:nn-paper``
+            is the paper's system as written, its seven-input networks included).
         phys: Physical constants of the scenarios it will drive.
         assess: For ``safin``: how F is assessed (:data:`ASSESS_CHOICES`).
         dt: Planner step [s].
@@ -107,24 +110,27 @@ def make_planner(
             ax_search=() if paper else AX_SEARCH,
             assessment_use="always" if paper else "to-avoid-abort",
         )
-    if name.startswith("safin:"):
-        # The supervisor under any other planner, e.g. safin:onnx:model.onnx, safin:mpc.
+    if name.startswith(("safin:", "safin-paper:")):
+        # The supervisor under any other planner, e.g. safin:onnx:model.onnx, safin:mpc;
+        # 'safin-paper:' with the paper's rule, as 'safin-paper' over the shipped NN.
         from safin.safety.supervisor import Supervisor
 
-        inner = make_planner(name[len("safin:") :], phys, assess=assess, dt=dt)
+        prefix, inner_name = name.split(":", 1)
+        paper = prefix == "safin-paper"
+        inner = make_planner(inner_name, phys, assess=assess, dt=dt)
         return Supervisor(
             inner,
             phys,
             make_assessment(assess, phys),
             dt=dt,
-            ax_search=AX_SEARCH,
-            assessment_use="to-avoid-abort",
+            ax_search=() if paper else AX_SEARCH,
+            assessment_use="always" if paper else "to-avoid-abort",
         )
     if name.startswith("onnx:"):
         from safin.planners.onnx import OnnxPlanner
 
         return OnnxPlanner(name[len("onnx:") :])
     raise ValueError(
-        f"--planner: expected one of {', '.join(PLANNER_CHOICES)}, onnx:PATH or "
-        f"safin:NAME, got {name!r}"
+        f"--planner: expected one of {', '.join(PLANNER_CHOICES)}, onnx:PATH, "
+        f"safin:NAME or safin-paper:NAME, got {name!r}"
     )
