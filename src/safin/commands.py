@@ -311,7 +311,9 @@ def _add_synthesize(sub: Any) -> None:
         "--n-sims",
         type=_positive_int,
         default=None,
-        help="planner-data: closed-loop simulations (default 360,000: ~36 M rows)",
+        help="planner-data: closed-loop simulations (default 360,000: 32.4 M rows; "
+        "the paper's 36 M is 360,000 x 100 steps, and a run that collides is logged "
+        "only up to its collision)",
     )
     p.add_argument(
         "--n",

@@ -161,6 +161,12 @@ def test_train_planners_learns_and_exports(tmp_path, with_al):
         assert m["data"]["split"].startswith("by simulation")
         assert m["config"]["hidden"] == [16, 16]
         assert tuple(m["inputs"]) == inputs
+        # provenance: the commit of the code and the data's content fingerprint
+        from safin.io import git_commit
+        from safin.learning.train import _shard_paths
+
+        assert m["commit"] == git_commit()
+        assert m["data"]["fingerprint_sha256"] == _shard_paths(tmp_path / "p")[1]
     # exported weights run on numpy and reproduce the policy
     planner = NNPlanner(
         tmp_path / "out" / f"{px}.safetensors",

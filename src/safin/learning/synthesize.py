@@ -56,7 +56,9 @@ class SynthConfig:
     """Settings of ``safin synthesize planner-data``.
 
     Attributes:
-        n_sims: Closed-loop simulations (the paper: about 360,000, 36 M entries).
+        n_sims: Closed-loop simulations (the paper: about 360,000, 36 M entries, i.e.
+            360,000 × 100 steps; here a run is logged only up to its collision, so
+            the default gives 32.4 M rows).
         seed: Seed of the scenario streams (Table 1 uses its own seed, 0 by default;
             the default 1 keeps training scenarios apart from evaluation scenarios).
         shard_sims: Simulations per shard (a multiple of 4: the classes share a shard).

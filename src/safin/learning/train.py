@@ -418,7 +418,7 @@ def _split(
 def _stats(a: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std (floored at 1e-6 → 1) per column of ``a[rows]``, in float64.
 
-    Two passes over chunks of ``rows`` (no full copy of the 36 M-row matrix).
+    Two passes over chunks of ``rows`` (no full copy of the 32.4 M-row matrix).
     """
     step = 1 << 20
     s = np.zeros(a.shape[1])
@@ -614,7 +614,10 @@ def _train_models(
         return {}
 
     # --- export ----------------------------------------------------------------------
+    from safin.io import git_commit
+
     elapsed = elapsed_before + time.perf_counter() - t_start
+    commit = git_commit()
     meta_all: dict[str, dict[str, Any]] = {}
     for k, (stem, cols) in enumerate(heads):
         state = best_states[k]
@@ -647,6 +650,7 @@ def _train_models(
         meta: dict[str, Any] = {
             "name": stem,
             "safin_version": __version__,
+            "commit": commit,
             "architecture": {"sizes": list(mlp.sizes), "activation": "relu"},
             "inputs": list(input_names),
             "outputs": [output_names[c] for c in cols_l],
