@@ -234,3 +234,49 @@ def test_bad_input_raises() -> None:
         BatchADMM(s).solve(np.zeros((2, 3)), np.zeros((2, s.m)), np.zeros((2, s.m)))
     with pytest.raises(ValueError, match="positive definite"):
         BatchADMM(QPStructure(np.zeros((2, 2)), np.zeros((1, 2)), 0, 1))
+
+
+def _solve_in_pieces(solver: BatchADMM, pr, piece: int):
+    parts = [
+        solver.solve(
+            pr.q[a : a + piece],
+            pr.l[a : a + piece],
+            pr.u[a : a + piece],
+            None if pr.h is None else pr.h[a : a + piece],
+        )
+        for a in range(0, pr.q.shape[0], piece)
+    ]
+    return (
+        np.concatenate([p.x for p in parts]),
+        np.concatenate([p.iters for p in parts]),
+    )
+
+
+def test_own_rho_schedule_makes_a_problem_independent_of_its_batch() -> None:
+    """With rho_schedule "own" a problem's iterates do not depend on its batch.
+
+    In float64 the batch changes only OpenBLAS's rounding (1e-12); under the default
+    "batch" schedule, ρ also adapts when other problems of the batch finish, and the
+    solutions move within the solver tolerance.
+    """
+    pl, probs = mpc_problems(seed=4, n=240)
+    pr = probs["lon"]
+    base = dict(rho=0.1, eps_abs=1e-3, eps_rel=1e-3, chunk=64)
+    own = BatchADMM(pl.s_lon, ADMMSettings(**base, rho_schedule="own", dtype="float64"))
+    x_all, it_all = _solve_in_pieces(own, pr, 240)
+    for piece in (7, 50, 120):
+        x, it = _solve_in_pieces(own, pr, piece)
+        np.testing.assert_array_equal(it, it_all)
+        assert np.abs(x - x_all).max() < 1e-9
+    # float32 (the MPC's setting): the same up to float32 rounding
+    own32 = BatchADMM(pl.s_lon, ADMMSettings(**base, rho_schedule="own"))
+    x_all, _ = _solve_in_pieces(own32, pr, 240)
+    x, _ = _solve_in_pieces(own32, pr, 7)
+    assert np.percentile(np.abs(x - x_all).max(axis=1), 99) < 1e-3
+    # the default schedule: iteration counts (and solutions) depend on the batch
+    batch = BatchADMM(pl.s_lon, ADMMSettings(**base, dtype="float64"))
+    _, it_all = _solve_in_pieces(batch, pr, 240)
+    _, it = _solve_in_pieces(batch, pr, 7)
+    assert np.any(it != it_all)
+    with pytest.raises(ValueError, match="rho_schedule"):
+        ADMMSettings(rho_schedule="never")

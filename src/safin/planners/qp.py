@@ -293,6 +293,18 @@ class ADMMSettings:
             iterate together).
         adapt_every: ρ is adapted (and problems regrouped) at least every this many
             checks.
+        rho_schedule: When ρ adapts. ``"batch"`` (the default, which made the
+            shipped data and tables): every ``adapt_every``-th check of a run and
+            also whenever finished problems are dropped, so a problem's iterates
+            depend on when the *other* problems of its batch finish (an MPC step
+            of 400 scenarios solved in batches of 100 moved a_x by up to 0.07 m/s²,
+            within the solver tolerance, and rare closed-loop outcomes flip with
+            the batch size). ``"own"``: only at the problem's own iteration counts
+            that are multiples of ``check_every · adapt_every``, so the iterates
+            are those of the problem alone up to float32 rounding: OpenBLAS's
+            products round differently for different column counts (the same
+            400 scenarios then differ by at most 2e-4 m/s²; with ``dtype`` float64
+            by about 1e-12).
         scaling_iters: Ruiz equilibration passes (0: no scaling).
         dtype: ``"float32"`` or ``"float64"`` for the iterations (the result is
             float64 either way).
@@ -319,6 +331,7 @@ class ADMMSettings:
     compact_frac: float = 0.2
     straggler_frac: float = 0.05
     adapt_every: int = 3
+    rho_schedule: str = "batch"
     scaling_iters: int = 10
     dtype: str = "float32"
     osqp_fallback: bool = True
@@ -360,6 +373,10 @@ class ADMMSettings:
                 raise ValueError(f"{name}: must be in [0, 1), got {v!r}")
         if self.scaling_iters < 0:
             raise ValueError(f"scaling_iters: must be >= 0, got {self.scaling_iters!r}")
+        if self.rho_schedule not in ("batch", "own"):
+            raise ValueError(
+                f"rho_schedule: expected 'batch' or 'own', got {self.rho_schedule!r}"
+            )
         if self.dtype not in ("float32", "float64"):
             raise ValueError(
                 f"dtype: expected 'float32' or 'float64', got {self.dtype!r}"
@@ -728,6 +745,7 @@ class BatchADMM:
         n, m, mh = s.n, s.m, s.m_hinge
         D, E, c = self.D[:, None], self.E[:, None], self.c
         alpha, beta = dt.type(cfg.alpha), dt.type(1.0 - cfg.alpha)
+        own = cfg.rho_schedule == "own"
         checks = 0
         while wk.idx.size and it < it_max:
             nb = wk.idx.size
@@ -814,18 +832,31 @@ class BatchADMM:
                 out.status[wk.idx[conv & done]] = STATUS_ADMM
                 wk.active &= ~done
             # Compact (drop finished problems, regroup by a new ρ) only now and then:
-            # the gathers cost about as much as an iteration.
+            # the gathers cost about as much as an iteration. With rho_schedule
+            # "own", ρ adapts at fixed counts of the problems' own iterations, never
+            # because other problems finished; with "batch" also at every
+            # compaction, and the count restarts with each run (phase).
             n_act = int(wk.active.sum())
             checks += 1
             if n_act == 0:
                 return None
-            if n_act < min_active:
-                break
-            if n_act > (1.0 - cfg.compact_frac) * nb and checks % cfg.adapt_every:
-                continue
+            compact = n_act <= (1.0 - cfg.compact_frac) * nb
+            if own:
+                adapt_now = (it // cfg.check_every) % cfg.adapt_every == 0
+                stop = n_act < min_active
+                if not (adapt_now or stop or compact):
+                    continue
+            else:
+                if n_act < min_active:
+                    break
+                stop = False
+                adapt_now = compact or checks % cfg.adapt_every == 0
+                if not adapt_now:
+                    continue
+            adapt_now = adapt_now and cfg.adaptive_rho
             keep = wk.active
             new_lev = lev[keep]
-            if cfg.adaptive_rho:
+            if adapt_now:
                 new_lev = self._adapt(new_lev, pr[keep], n_p[keep], dr[keep], n_d[keep])
             if n_act < nb or not np.array_equal(new_lev, lev[keep]):
                 order = np.argsort(new_lev, kind="stable")
@@ -835,6 +866,8 @@ class BatchADMM:
                 # keep y = ρ·u when ρ changes
                 wk.u *= (self.rho[lev[sel]] / self.rho[new_lev]).T.astype(dt)
                 wk.lev = new_lev
+            if stop:
+                break
         if wk.idx.size and not np.all(wk.active):
             wk = wk.take(np.flatnonzero(wk.active))
         wk.it = it
