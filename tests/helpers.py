@@ -29,3 +29,16 @@ def uniform_states(
         xf=-rng.uniform(*gap, n),
         vxf=rng.uniform(*v, n),
     )
+
+
+def idm_paper(gap: float, v: float, v_lead: float, h_s: float, t_g: float) -> float:
+    """The paper's IDM written with literals, to pin the model's constants.
+
+    a = a_{x,a} = 4, b = a_{x,d} = 6 (paper, section 3.2), δ = 4, the output clipped to
+    [−6, 4], v_m = v_lead; safin's floors: bumper gap ≥ 0.1 m, v_m ≥ 1 m/s.
+    """
+    s = max(gap, 0.1)
+    vm = max(v_lead, 1.0)
+    s_star = h_s + max(0.0, v * t_g + v * (v - v_lead) / (2.0 * np.sqrt(4.0 * 6.0)))
+    acc = 4.0 * (1.0 - (v / vm) ** 4 - (s_star / s) ** 2)
+    return float(min(max(acc, -6.0), 4.0))

@@ -145,6 +145,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             classes=a.classes or (1, 2, 3, 4),
             methods=a.methods or DEFAULT_METHODS,
             a_y_evasion=a.a_y_evasion or (2.0,),
+            chunk=a.chunk_size,
             jobs=a.jobs,
         )
         run_table1(cfg, out, progress=not a.quiet, backend=a.backend, address=a.address)
@@ -243,6 +244,16 @@ def _add_reproduce(sub: Any) -> None:
         type=_float_list,
         default=None,
         help="evasion lateral limits to run SafIn under, e.g. 1,2 (default: 2)",
+    )
+    p.add_argument(
+        "--chunk-size",
+        type=_positive_int,
+        default=10_000,
+        help="table1: scenarios per unit of work and per simulated batch (divides "
+        "10,000 or is a multiple of it; default 10,000). The scenarios do not depend "
+        "on it; the batch size reaches the results only through the rounding of "
+        "batched matrix products and, for the MPC, its solver's step-size "
+        "adaptation, so rare MPC outcomes differ (README, 'MPC and chunk size')",
     )
     p.add_argument(
         "--jobs", type=int, default=0, help="worker processes (default: one per core)"

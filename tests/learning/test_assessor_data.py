@@ -88,3 +88,23 @@ def test_bad_inputs_raise(tmp_path):
         AssessorDataConfig(v_range=(40.0, 20.0))
     with pytest.raises(ValueError, match=r"manifest\.json"):
         load_assessor_data(tmp_path)
+
+
+def test_assessor_data_uses_the_papers_ranges_and_idm(rng):
+    """Pinned: Δp U[5, 40] m, speeds U[20, 40] m/s, h_s U[5, 8] m, t_g U[1, 2] s, and
+    the targets from the paper's IDM (a = 4, b = 6, δ = 4; literals in idm_paper)."""
+    from tests.helpers import idm_paper
+
+    cfg = AssessorDataConfig()
+    assert (cfg.dp_range, cfg.v_range) == ((5.0, 40.0), (20.0, 40.0))
+    assert (cfg.h_s_range, cfg.t_g_range) == ((5.0, 8.0), (1.0, 2.0))
+    assert cfg.physics.l_v == 5.0
+    d = sample_assessor_entries(4000, rng, AssessorDataConfig(mean_grid=2))
+    assert 5.0 <= d["h_s"].min() < 5.02 and 7.98 < d["h_s"].max() <= 8.0
+    assert 1.0 <= d["t_g"].min() < 1.01 and 1.99 < d["t_g"].max() <= 2.0
+    for i in range(0, 4000, 13):
+        a1 = idm_paper(d["dp_f"][i] - 5.0, d["v_xf"][i], d["v_x"][i], d["h_s"][i], d["t_g"][i])
+        gap0 = d["dp_l"][i] + d["dp_f"][i] - 5.0
+        a0 = idm_paper(gap0, d["v_xf"][i], d["v_xl"][i], d["h_s"][i], d["t_g"][i])
+        assert d["a1"][i] == pytest.approx(a1, abs=1e-12)
+        assert d["a0"][i] == pytest.approx(a0, abs=1e-12)

@@ -217,3 +217,96 @@ def test_same_inputs_same_plan() -> None:
     assert a is not None and b is not None
     np.testing.assert_array_equal(a.ax, b.ax)
     np.testing.assert_array_equal(a.ay, b.ay)
+
+
+# ------------------------------------------------- the paper's MPC ("always", Table 1)
+
+
+def _occupied_gaps(res) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    """Smallest centre distances to F and to L over the steps with p_y > y_s."""
+    st = res.traj.states
+    occ = st["y"] > PHYS.y_s
+    gf = np.where(occ, st["x"] - st["xf"], np.inf).min(axis=0)
+    gl = np.where(occ, st["xl"] - st["x"], np.inf).min(axis=0)
+    return gf, gl
+
+
+@pytest.mark.parametrize(
+    ("xl", "xf", "sign"),
+    [(150.0, -4.5, 1.0), (4.5, -150.0, -1.0)],
+    ids=["F-close-behind", "L-close-ahead"],
+)
+def test_always_mode_keeps_the_gap_window_it_can_reach(
+    xl: float, xf: float, sign: float
+) -> None:
+    """F 4.5 m behind (or L 4.5 m ahead): the ego first gains (or gives up) the
+    missing 0.5 m, and in the target lane stays p_m = 5 m from both."""
+    sc = constant_traffic(xl=[xl], vxl=30.0, al=0.0, xf=[xf], vxf=30.0)
+    res = rollout(MPCPlanner(PHYS, MPCConfig(lane_decision="always")), sc)
+    assert res.traj is not None
+    gf, gl = _occupied_gaps(res)
+    assert gf[0] >= PHYS.p_m - 1e-3 and gl[0] >= PHYS.p_m - 1e-3
+    assert res.outcome.success[0]
+    assert sign * res.traj.ax[0, 0] > 0.99  # at the jerk limit, at once
+    np.testing.assert_array_equal(res.traj.info["mpc_wait"], 0)
+
+
+def test_always_mode_enters_a_window_it_cannot_reach() -> None:
+    """A 10 m window with F 2 m behind: 'always' enters and collides (the paper's
+    MPC, success + collision = 100 %), and its planned shortfall says so."""
+    sc = constant_traffic(xl=[8.0], vxl=30.0, al=0.0, xf=[-2.0], vxf=30.0)
+    res = rollout(MPCPlanner(PHYS, MPCConfig(lane_decision="always")), sc)
+    assert res.traj is not None
+    assert res.outcome.collided[0] and not res.outcome.success[0]
+    assert res.traj.info["mpc_gap_short"][0, 0] > MPCConfig().viol_tol
+    assert res.traj.states["y"].max() > PHYS.y_s
+
+
+def test_always_mode_honours_every_window_it_plans_for() -> None:
+    """Random constant traffic (the MPC's prediction is then exact): wherever the
+    plan's shortfall stayed within viol_tol, the closed loop keeps p_m to L and F in
+    the target lane to within 1e-3 m; the others are entered anyway."""
+    rng = np.random.default_rng(7)
+    n = 300
+    sc = constant_traffic(
+        xl=rng.uniform(3, 40, n),
+        vxl=rng.uniform(25, 35, n),
+        al=rng.uniform(-3, 2, n),
+        xf=-rng.uniform(3, 40, n),
+        vxf=rng.uniform(25, 35, n),
+    )
+    res = rollout(MPCPlanner(PHYS, MPCConfig(lane_decision="always")), sc)
+    tr = res.traj
+    assert tr is not None
+    short = np.where(tr.alive[:-1], tr.info["mpc_gap_short"], 0.0).max(axis=0)
+    planned = short <= MPCConfig().viol_tol
+    gf, gl = _occupied_gaps(res)
+    achieved = np.maximum(PHYS.p_m - gf, PHYS.p_m - gl)
+    assert planned.sum() >= 100
+    assert achieved[planned].max() < 1e-3
+    assert np.all(tr.states["y"][-1][planned] > PHYS.y_s)  # all of them entered
+    assert achieved[~planned].max() > 1.0
+    np.testing.assert_array_equal(tr.info["mpc_wait"], 0)
+
+
+def test_mpc_limits_are_the_papers() -> None:
+    """Pinned: |a_x| within [−6, 4], |a_y| ≤ 1, jerk 1 m/s² per 0.1 s step, 3 s horizon;
+    and the closed loop reaches those limits (a smaller limit would show)."""
+    p = Physics()
+    assert (p.a_x_a, p.a_x_d, p.a_y_plan, p.a_y_evasion) == (4.0, 6.0, 1.0, 2.0)
+    assert (p.a_x_f_a, p.a_x_f_d, p.a_th) == (4.0, 6.0, 0.5)
+    assert (p.w_l, p.w_v, p.l_v, p.p_m, p.y_s) == (3.5, 2.0, 5.0, 5.0, 0.75)
+    c = MPCConfig()
+    assert (c.horizon, c.jerk, c.w_f) == (30, 1.0, 1.0)
+    assert SimConfig().dt == 0.1 and SimConfig().horizon == 10.0
+    sc = sample_class(4, 60, seed=11)
+    res = rollout(MPCPlanner(PHYS, MPCConfig(lane_decision="always")), sc)
+    tr = res.traj
+    assert tr is not None
+    alive = tr.alive[:-1]
+    ax, ay = tr.ax[alive], tr.ay[alive]
+    assert ax.min() == pytest.approx(-6.0) and ax.max() == pytest.approx(4.0)
+    assert ay.min() == pytest.approx(-1.0) and ay.max() == pytest.approx(1.0)
+    both = alive[1:] & alive[:-1]
+    dax = np.abs(np.diff(tr.ax, axis=0))[both]
+    assert dax.max() == pytest.approx(1.0, abs=1e-9)

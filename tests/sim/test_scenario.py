@@ -167,3 +167,28 @@ def test_file_errors_name_the_file(tmp_path: Path) -> None:
     p.write_text("[]")
     with pytest.raises(ScenarioError, match=r"s.json: scenario: expected an object"):
         load_scenario_file(p)
+
+
+def test_class_sampling_uses_the_papers_ranges() -> None:
+    """h_s ~ U[5, 8] m, t_g ~ U[1, 2] s, F aggressive w.p. 0.5, speeds U[25, 35] (paper)."""
+    from safin.config import SimConfig
+    from safin.sim.scenario import CLASSES, sample_class
+
+    expect = {1: (4.0, 37.0), 2: (0.0, 37.0), 3: (4.0, 17.0), 4: (0.0, 17.0)}
+    for c, spec in CLASSES.items():
+        assert (spec.h_s, spec.t_g, spec.p_aggressive) == ((5.0, 8.0), (1.0, 2.0), 0.5)
+        assert spec.a_l == (-6.0, expect[c][0]) and spec.v == (25.0, 35.0)
+        assert spec.dp == spec.dp_f == (7.0, expect[c][1])
+        sc = sample_class(c, 20_000, seed=2, cfg=SimConfig())
+        hs, tg = sc.follower.h_s, sc.follower.t_g
+        assert 5.0 <= hs.min() < 5.01 and 7.99 < hs.max() <= 8.0
+        assert 1.0 <= tg.min() < 1.01 and 1.99 < tg.max() <= 2.0
+        assert abs(hs.mean() - 6.5) < 0.05 and abs(tg.mean() - 1.5) < 0.02
+        assert abs((sc.follower.mode == 1).mean() - 0.5) < 0.02
+        s = sc.state0
+        for v in (s.vx, s.vxl, s.vxf):
+            assert 25.0 <= v.min() < 25.05 and 34.95 < v.max() <= 35.0
+        dp, dpf = s.xl - s.x, s.x - s.xf
+        top = expect[c][1]
+        assert 7.0 <= dp.min() < 7.05 and top - 0.05 < dp.max() <= top
+        assert 7.0 <= dpf.min() < 7.05 and top - 0.05 < dpf.max() <= top

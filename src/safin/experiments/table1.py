@@ -173,7 +173,7 @@ class Table1Config:
                 raise ValueError(f"--a-y-evasion: must be positive, got {a}")
         if self.chunk <= 0 or (SAMPLE_BLOCK % self.chunk and self.chunk % SAMPLE_BLOCK):
             raise ValueError(
-                f"--chunk: must divide or be a multiple of {SAMPLE_BLOCK}, got {self.chunk}"
+                f"--chunk-size: must divide or be a multiple of {SAMPLE_BLOCK}, got {self.chunk}"
             )
         if self.jobs < 0:
             raise ValueError(f"--jobs: must be >= 0, got {self.jobs}")
