@@ -103,7 +103,9 @@ def test_assessor_data_uses_the_papers_ranges_and_idm(rng):
     assert 5.0 <= d["h_s"].min() < 5.02 and 7.98 < d["h_s"].max() <= 8.0
     assert 1.0 <= d["t_g"].min() < 1.01 and 1.99 < d["t_g"].max() <= 2.0
     for i in range(0, 4000, 13):
-        a1 = idm_paper(d["dp_f"][i] - 5.0, d["v_xf"][i], d["v_x"][i], d["h_s"][i], d["t_g"][i])
+        a1 = idm_paper(
+            d["dp_f"][i] - 5.0, d["v_xf"][i], d["v_x"][i], d["h_s"][i], d["t_g"][i]
+        )
         gap0 = d["dp_l"][i] + d["dp_f"][i] - 5.0
         a0 = idm_paper(gap0, d["v_xf"][i], d["v_xl"][i], d["h_s"][i], d["t_g"][i])
         assert d["a1"][i] == pytest.approx(a1, abs=1e-12)

@@ -118,7 +118,9 @@ def test_manifest_hashes_shards_and_sums_counters(tmp_path: Path) -> None:
 def test_resume_hashes_an_unlisted_shard(tmp_path: Path) -> None:
     m = synthesize_planner_data(_cfg(), tmp_path, progress=False)
     man = json.loads((tmp_path / "manifest.json").read_text())
-    man["shards"] = man["shards"][:1]  # killed between a shard's rename and the manifest
+    man["shards"] = man["shards"][
+        :1
+    ]  # killed between a shard's rename and the manifest
     man["shards"][0].pop("sha256")  # and an entry of an older safin without a hash
     (tmp_path / "manifest.json").write_text(json.dumps(man))
     m2 = synthesize_planner_data(_cfg(), tmp_path, progress=False)

@@ -698,7 +698,11 @@ def read_table_csv(path: Path) -> list[dict[str, Any]]:
         n = r.get("n")
         for what in ("success", "collision"):
             rate = r.get(f"{what}_rate")
-            if isinstance(n, int) and 0 < n <= 500_000 and isinstance(rate, (int, float)):
+            if (
+                isinstance(n, int)
+                and 0 < n <= 500_000
+                and isinstance(rate, (int, float))
+            ):
                 lo, hi = wilson(round(rate * n), n)
                 r[f"{what}_ci_low"], r[f"{what}_ci_high"] = lo, hi
     return rows
