@@ -232,6 +232,7 @@ def synthesize_assessor_data(
     import pyarrow.parquet as pq
 
     from safin import __version__
+    from safin.io import git_commit
 
     cfg = cfg or AssessorDataConfig()
     if n is not None:
@@ -255,6 +256,7 @@ def synthesize_assessor_data(
     manifest: dict[str, Any] = {
         "kind": "safin-assessor-data",
         "safin_version": __version__,
+        "commit": git_commit(),
         "rows": cfg.n,
         "seed": cfg.seed,
         "columns": list(ASSESSOR_COLUMNS),
