@@ -33,7 +33,12 @@ def _run(work: Path, dest: Path) -> subprocess.CompletedProcess[str]:
         "OMP_NUM_THREADS": "1",
     }
     return subprocess.run(
-        ["bash", str(SCRIPT)], env=env, capture_output=True, text=True, timeout=600
+        ["bash", str(SCRIPT)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
     )
 
 
@@ -74,5 +79,7 @@ def test_regenerate_small_scale_end_to_end(tmp_path: Path) -> None:
 
 def test_regenerate_refuses_an_unknown_scale(tmp_path: Path) -> None:
     env = {**os.environ, "SCALE": "huge", "WORK": str(tmp_path)}
-    r = subprocess.run(["bash", str(SCRIPT)], env=env, capture_output=True, text=True)
+    r = subprocess.run(
+        ["bash", str(SCRIPT)], env=env, capture_output=True, text=True, check=False
+    )
     assert r.returncode == 2 and "SCALE" in r.stderr
