@@ -276,3 +276,19 @@ def test_paper_faithful_method_is_the_papers_rule_over_the_seven_input_nn() -> N
     }
     assert '"always"' in w["supervisor"] and '"ax_search": []' in w["supervisor"]
     assert t1.PAPER_TABLE1[(4, "safin-paper-nn-paper")] == t1.PAPER_TABLE1[(4, "safin")]
+
+
+def test_cli_chunk_size(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--chunk-size sets the batch; the scenarios do not depend on it (lane-keep here)."""
+    from safin.cli import main
+
+    base = ["reproduce", "table1", "--n", "600", "--classes", "1", "--jobs", "1"]
+    base += ["--methods", "feedback", "--quiet"]
+    for size in (200, 1000):
+        argv = [*base, "--chunk-size", str(size), "--out", str(tmp_path / str(size))]
+        assert main(argv) == 0
+    assert len(list((tmp_path / "200" / "parts").glob("*/class1/chunk*.npz"))) == 3
+    a, b = _rows(tmp_path / "200"), _rows(tmp_path / "1000")
+    assert [{k: r[k] for k in KEYS} for r in a] == [{k: r[k] for k in KEYS} for r in b]
+    assert main([*base, "--chunk-size", "3000", "--out", str(tmp_path / "x")]) == 2
+    assert "--chunk-size" in capsys.readouterr().err
