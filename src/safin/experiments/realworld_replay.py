@@ -25,6 +25,7 @@ from safin.experiments.realworld import (
 )
 from safin.io import atomic_write_text, run_metadata, write_json
 from safin.planners.registry import make_planner
+from safin.sim.model_check import model_excess_fields
 from safin.sim.rollout import RolloutResult, rollout
 from safin.sim.scenario import ScenarioBatch, parse_scenario
 
@@ -44,6 +45,7 @@ CSV_COLUMNS = (
     "event", "method", "collided", "collision_time", "collided_with", "success",
     "lane_change_time", "final_y", "min_gap_leader", "min_gap_follower",
     "occupancy_violation", "horizon", "v_ego0", "lane_width",
+    "model_excess_leader_m", "model_excess_follower_m",
 )  # fmt: skip
 
 
@@ -75,9 +77,12 @@ def replay_events(
                     "method": m,
                     "collided": bool(o.collided[0]),
                     "collision_time": float(o.collision_time[0]),
-                    "collided_with": {0: "", 1: "leader", 2: "follower"}[
-                        int(o.collided_with[0])
-                    ],
+                    "collided_with": {
+                        0: "",
+                        1: "leader",
+                        2: "follower",
+                        3: "own_leader",
+                    }[int(o.collided_with[0])],
                     "success": bool(o.success[0]),
                     "lane_change_time": float(o.lane_change_time[0]),
                     "final_y": float(o.final_y[0]),
@@ -87,6 +92,7 @@ def replay_events(
                     "horizon": sc.cfg.horizon,
                     "v_ego0": float(sc.state0.vx[0]),
                     "lane_width": sc.cfg.physics.w_l,
+                    **model_excess_fields(sc),
                 }
             )
             runs[(i, m)] = (res, sc)
@@ -203,14 +209,25 @@ def reproduce_realworld(
     methods: Sequence[str] = tuple(REALWORLD_METHODS),
     horizon: float | None = None,
     figures: bool = True,
+    progress: bool = False,
 ) -> dict[str, Any]:
-    """Extract the events in ``data``, replay them, write CSV, summary and figures."""
+    """Extract the events in ``data``, replay them, write CSV, summary and figures.
+
+    ``progress`` shows a bar over the stages (extraction, replay, each figure).
+    """
+    from safin.progress import progress_bar
+
     if not data.is_dir():
         raise ValueError(f"--data: {data} is not a directory")
+    bar = progress_bar(total=2, desc="realworld", unit="step", disable=not progress)
     events = extract_events(data)
     if not events:
+        bar.close()
         raise ValueError(f"--data: no lane-change events found in {data}")
+    bar.total = 2 + (len(events) if figures else 0)
+    bar.update(1)
     rows, runs = replay_events(events, methods, horizon=horizon)
+    bar.update(1)
     summary = summarize(rows, methods)
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
@@ -253,6 +270,8 @@ def reproduce_realworld(
             plot_event(
                 ev, {m: runs[(i, m)] for m in methods}, fig_dir / f"{ev.name}.png"
             )
+            bar.update(1)
+    bar.close()
     meta = {"events": len(events), "summary": summary}
     write_json(
         out / "realworld.json",

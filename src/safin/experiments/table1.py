@@ -1,7 +1,11 @@
 """Table 1 of the paper at full scale: four classes x methods on the same scenarios.
 
+Class 5 (beyond the paper) is class 4's traffic plus an own-lane leader P that brakes
+(:data:`~safin.sim.scenario.OWN_LEADER_CLASSES`); its rows add the collisions with P
+and the smallest P gap of the runs without a collision.
+
 The scenarios of a class are drawn in blocks of :data:`~safin.sim.scenario.SAMPLE_BLOCK`
-from ``(seed, class, block)`` (SPEC 8.1), so every method sees the same scenarios and a
+from ``(seed, class, block)`` (docs/method.md §8.1), so every method sees the same scenarios and a
 chunk is the unit of work, of parallelism and of resumption: each finished chunk is
 written to ``OUT/parts/<method>/class<c>/chunk<j>.npz`` (atomically), a stopped run
 skips the chunks it finds, and the table is a pure function of the chunk files, so a
@@ -36,6 +40,7 @@ __all__ = [
     "MethodSpec",
     "Table1Config",
     "aggregate",
+    "format_bound",
     "method_weights",
     "read_table_csv",
     "run_table1",
@@ -131,7 +136,11 @@ CLASS_LABELS = {
     2: "-6 <= a_xl <= 0, 7 <= dp <= 37",
     3: "-6 <= a_xl <= 4, 7 <= dp <= 17",
     4: "-6 <= a_xl <= 0, 7 <= dp <= 17",
+    5: "class 4 + an own-lane leader P that brakes (README, 'Class 5')",
 }
+
+TABLE_CLASSES = (1, 2, 3, 4, 5)
+"""Classes of ``--classes``: the paper's four and class 5 (class 4 + a braking P)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,7 +152,7 @@ class Table1Config:
         seed: Seed of the scenario streams.
         classes: Classes to run.
         methods: Method ids (:data:`METHODS`).
-        a_y_evasion: Lateral limits of the evasion to run SafIn under (SPEC 1 asks for
+        a_y_evasion: Lateral limits of the evasion to run SafIn under (docs/method.md §10.1 reports
             both readings, 1 and 2 m/s^2); methods without a supervisor run once.
         chunk: Scenarios per unit of work (a multiple of the sampling block or less).
         jobs: Worker processes (0: one per CPU core).
@@ -161,8 +170,8 @@ class Table1Config:
         if self.n <= 0:
             raise ValueError(f"--n: must be positive, got {self.n}")
         for c in self.classes:
-            if c not in (1, 2, 3, 4):
-                raise ValueError(f"--classes: expected values in 1-4, got {c}")
+            if c not in TABLE_CLASSES:
+                raise ValueError(f"--classes: expected values in 1-5, got {c}")
         for m in self.methods:
             if m not in METHODS and not m.startswith("onnx:"):
                 raise ValueError(
@@ -210,7 +219,28 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # k = 0 and k = n give exactly 0 and 1 (not 1e-17 or 1 - 1e-16)
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return (lo, hi)
+
+
+def format_bound(pct: float, decimals: int = 2) -> str:
+    """A confidence bound in %, printed so that only a bound of 0 reads as 0.
+
+    0 and 100 print as ``0`` and ``100``, bounds below 10^-decimals with two
+    significant digits (``0.0019``, not ``0.00``), the rest with ``decimals``
+    decimals.
+    """
+    if math.isnan(pct):
+        return "-"
+    if pct == 0.0:
+        return "0"
+    if pct == 100.0:
+        return "100"
+    if abs(pct) < 10.0**-decimals:
+        return f"{pct:.2g}"
+    return f"{pct:.{decimals}f}"
 
 
 # ------------------------------------------------------------------ one chunk (worker)
@@ -246,6 +276,8 @@ def run_chunk(
         "occupancy_violation": o.occupancy_violation,
         "f_aggressive": sc.follower.mode == 1,
     }
+    if o.min_gap_own_leader is not None:  # classes with an own-lane leader P
+        arrays["min_gap_own_leader"] = o.min_gap_own_leader.astype(np.float32)
     for key, counts in res.info_counts.items():
         arrays[f"count_{key}"] = counts.astype(np.int16)
     stats = getattr(planner, "stats", None)
@@ -275,7 +307,7 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
 
 
 def aggregate(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
-    """Table 1 metrics (SPEC 7) from per-scenario chunk results."""
+    """Table 1 metrics (docs/method.md §7) from per-scenario chunk results."""
     cat: dict[str, np.ndarray] = {}
     for k in parts[0]:
         if k.startswith("stat_"):
@@ -303,6 +335,10 @@ def aggregate(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
     row["collision_leader_rate"] = float(np.mean(cat["collided_with"] == 1))
     row["collision_follower_rate"] = float(np.mean(cat["collided_with"] == 2))
     row["occupancy_violation_rate"] = float(np.mean(cat["occupancy_violation"]))
+    if "min_gap_own_leader" in cat:  # only classes with an own-lane leader P
+        row["collision_own_leader_rate"] = float(np.mean(cat["collided_with"] == 3))
+        gp = cat["min_gap_own_leader"].astype(np.float64)[~coll]
+        row["min_gap_own_leader"] = float(gp.min()) if gp.size else math.nan
     agg = cat["f_aggressive"].astype(bool)
     row["collision_rate_f_aggressive"] = (
         float(coll[agg].mean()) if agg.any() else math.nan
@@ -397,7 +433,7 @@ def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
         ) -> str:
             s = "-" if math.isnan(v) else format(v, fmt)
             if ci is not None and not math.isnan(v):
-                s += f" [{ci[0]:.2f}, {ci[1]:.2f}]"
+                s += f" [{format_bound(ci[0])}, {format_bound(ci[1])}]"
             if p is not None:
                 s += f" ({format(p, fmt)})"
             return s
@@ -744,11 +780,9 @@ def _bars(enabled: bool) -> Callable[[str, int, int], Callable[[int | None], Non
     def make(desc: str, total: int, initial: int) -> Callable[[int | None], None]:
         if not enabled:
             return lambda n: None
-        from tqdm import tqdm
+        from safin.progress import progress_bar
 
-        bar = tqdm(
-            total=total, initial=initial, desc=desc, unit="sim", dynamic_ncols=True
-        )
+        bar = progress_bar(total=total, initial=initial, desc=desc, unit="sim")
 
         def update(n: int | None) -> None:
             if n is None:

@@ -1,16 +1,16 @@
-"""Plain-Python scalar references of the safe-evasion analysis (SPEC 5, 9).
+"""Plain-Python scalar references of the safe-evasion analysis (docs/method.md §5, 9).
 
 Two analyses, one state at a time, with the ``math`` module and loops only:
 
-* :func:`safe_evasion_scalar`: the *exact* analysis of SPEC 5 computed in a way that
+* :func:`safe_evasion_scalar`: the *exact* analysis of docs/method.md §5 computed in a way that
   shares no algebra with :mod:`safin.safety.evasion`. The smallest gap over a window
   is found generically (the gap's derivative is the piecewise-linear relative speed;
   its minima lie at the window ends or where the relative speed turns from − to +),
   and the largest L-safe t_2 by bisection on that minimum, which is monotone in t_2
-  (SPEC 5.4 "Fallback"). It is slow (~1 ms a state) and used by the tests for the
+  (docs/method.md §5.4 "Fallback"). It is slow (~1 ms a state) and used by the tests for the
   batched == scalar equivalence.
-* :func:`paper_safe_evasion_scalar`: the *paper-faithful* variant of SPEC 9: C_1/C_2
-  (paper Eqs. 'leading vehicle brakes'), t_2 from them (SPEC 5.4 paper formulas),
+* :func:`paper_safe_evasion_scalar`: the *paper-faithful* variant of docs/method.md §9: C_1/C_2
+  (paper Eqs. 'leading vehicle brakes'), t_2 from them (docs/method.md §5.4 paper formulas),
   then Eq. 4 for an aggressive F and its naive analogue for a cautious F (the
   constraint evaluated at t_yf only). It is known to be unsound for a cautious F.
 
@@ -30,6 +30,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.safety.evasion import EvasionResult, Violation, accept_level, aggressive_mask
+from safin.safety.own_leader import P_LATERAL_GUARD, own_lane_level
 from safin.sim.state import STATE_FIELDS, TrafficState
 from safin.types import BoolB
 
@@ -37,6 +38,8 @@ __all__ = [
     "ScalarEvasion",
     "lateral_times_scalar",
     "leader_min_gap_scalar",
+    "own_lane_entry_scalar",
+    "own_leader_min_gap_scalar",
     "paper_safe_evasion",
     "paper_safe_evasion_scalar",
     "safe_evasion_reference",
@@ -61,6 +64,7 @@ class ScalarEvasion:
     reason: int
     margin_leader: float
     margin_follower: float
+    margin_own_leader: float = math.inf
 
 
 # ----------------------------------------------------------------------- kinematics
@@ -69,7 +73,7 @@ class ScalarEvasion:
 def lateral_times_scalar(
     y: float, vy: float, phys: Physics
 ) -> tuple[float, float, float]:
-    """(t_1, t_yf, t_in) of SPEC 5.1 for one state, by cases [s]."""
+    """(t_1, t_yf, t_in) of docs/method.md §5.1 for one state, by cases [s]."""
     a = phys.a_y_evasion
     d = y - phys.y_s
     if d <= 0.0 and vy <= 0.0:  # case 1: out of the target lane, moving away
@@ -88,7 +92,7 @@ def lateral_times_scalar(
 
 
 def _ego(p: float, v: float, t2: float, phys: Physics) -> _Motion:
-    """+A on [0, t_2], then −D until stopped (SPEC 5.2)."""
+    """+A on [0, t_2], then −D until stopped (docs/method.md §5.2)."""
     aa, d = phys.a_x_a, phys.a_x_d
     v2 = v + aa * t2
     p2 = p + v * t2 + 0.5 * aa * t2 * t2
@@ -185,6 +189,56 @@ def _follower_min_gap_scalar(
 # ------------------------------------------------------------ exact, by brute algebra
 
 
+def own_lane_entry_scalar(y: float, vy: float, phys: Physics) -> float:
+    """Start t_P of the window in which the evasion overlaps the original lane [s].
+
+    Generic: the lateral return (−a until t_1, then +a until v_y = 0, then at rest)
+    is evaluated piece by piece and its descending crossing of y_P + guard (the
+    level of :mod:`safin.safety.own_leader`) is found by bisection; 0 where the ego
+    starts at or below it (the hull of the overlap).
+    """
+    h = own_lane_level(phys) + P_LATERAL_GUARD
+    if y <= h:
+        return 0.0
+    a = phys.a_y_evasion
+    t1, _, _ = lateral_times_scalar(y, vy, phys)
+    y1, v1 = y + vy * t1 - 0.5 * a * t1 * t1, vy - a * t1
+    t_e = t1 + max(-v1, 0.0) / a
+
+    def height(t: float) -> float:
+        if t <= t1:
+            return y + vy * t - 0.5 * a * t * t
+        u = min(t, t_e) - t1
+        return y1 + v1 * u + 0.5 * a * u * u
+
+    lo, hi = min(max(vy, 0.0) / a, t1), t_e  # apex (above h), end (at y_s < h)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        if height(mid) > h:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def own_leader_min_gap_scalar(
+    p: float, v: float, pp: float, vp: float, t_lo: float, t2: float, phys: Physics
+) -> float:
+    """Smallest p_P − p_E over [t_lo, ∞) along the evasion with t_2 (generic) [m].
+
+    P brakes at D until it stops; after both have stopped the gap is constant, so
+    the window is cut there.
+    """
+    d = phys.a_x_d
+    t_es = t2 + (v + phys.a_x_a * t2) / d
+    t_end = max(t_es, vp / d, t_lo) + 1.0
+    return _min_gap(
+        _braking(pp, vp, d), _ego(p, v, t2, phys), t_lo, t_end, (t2, t_es, vp / d)
+    )
+
+
 def safe_evasion_scalar(
     x: float,
     y: float,
@@ -196,8 +250,15 @@ def safe_evasion_scalar(
     vxf: float,
     aggressive: bool,
     phys: Physics,
+    own_leader: tuple[float, float] | None = None,
 ) -> ScalarEvasion:
-    """The exact analysis of SPEC 5 for one state, by bisection over t_2 (SPEC 5.4).
+    """The exact analysis of docs/method.md §5 for one state, by bisection over t_2 (docs/method.md §5.4).
+
+    ``own_leader`` = (p_P, v_P) adds the own-lane leader P: the evasion must also
+    keep p_P − p_E >= p_m + tol over [t_P, ∞) (:func:`own_lane_entry_scalar`) with
+    P braking at D; the bisection runs on min(L gap, P gap), non-increasing in t_2,
+    and a state out of the target lane (t_yf = 0) is safe iff braking at once keeps
+    the P gap.
 
     Args:
         x: Ego position [m].
@@ -210,20 +271,36 @@ def safe_evasion_scalar(
         vxf: F speed [m/s].
         aggressive: Treat F as aggressive (else cautious).
         phys: Constants.
+        own_leader: (p_P [m], v_P [m/s]) of the own-lane leader P, or None.
     """
     t1, t_yf, t_in = lateral_times_scalar(y, vy, phys)
-    if t_yf <= 0.0:
-        return ScalarEvasion(
-            True, t1, 0.0, 0.0, 0.0, 0.0, math.inf, 0, math.inf, math.inf
-        )
     m = phys.p_m + phys.tol
     m_acc = accept_level(phys)
+    t_p = own_lane_entry_scalar(y, vy, phys) if own_leader is not None else 0.0
+
+    def u_p(t2: float) -> float:
+        if own_leader is None:
+            return math.inf
+        return own_leader_min_gap_scalar(x, vx, *own_leader, t_p, t2, phys)
+
+    if t_yf <= 0.0:
+        g_p = u_p(0.0)
+        ok = g_p >= m_acc
+        return ScalarEvasion(
+            ok, t1, 0.0, 0.0, 0.0 if ok else math.nan, 0.0, g_p - phys.p_m,
+            0 if ok else int(Violation.OWN_LEADER), math.inf, math.inf,
+            g_p - phys.p_m,
+        )  # fmt: skip
+
+    def u_l(t2: float) -> float:
+        return leader_min_gap_scalar(x, vx, xl, vxl, t_in, t_yf, t2, phys)
 
     def u(t2: float) -> float:
-        return leader_min_gap_scalar(x, vx, xl, vxl, t_in, t_yf, t2, phys)
+        return min(u_l(t2), u_p(t2))
 
     u0 = u(0.0)
     feasible = u0 >= m_acc
+    feas_l, feas_p = u_l(0.0) >= m_acc, u_p(0.0) >= m_acc
     if not feasible or u0 < m:
         t2 = 0.0
     elif u(t_yf) >= m:
@@ -239,11 +316,14 @@ def safe_evasion_scalar(
             else:
                 hi = mid
         t2 = lo
-    g_l = u(t2)
+    g_l = u_l(t2)
+    g_p = u_p(t2)
     g_f = _follower_min_gap_scalar(x, vx, xf, vxf, t_in, t_yf, t2, aggressive, phys)
     f_ok = g_f >= m_acc
-    reason = (0 if feasible else int(Violation.LEADER)) | (
-        0 if f_ok else int(Violation.FOLLOWER)
+    reason = (
+        (0 if feas_l else int(Violation.LEADER))
+        | (0 if f_ok else int(Violation.FOLLOWER))
+        | (0 if feas_p else int(Violation.OWN_LEADER))
     )
     safe = feasible and f_ok
     return ScalarEvasion(
@@ -253,10 +333,11 @@ def safe_evasion_scalar(
         t_in,
         t2 if safe else math.nan,
         t2,
-        min(g_l, g_f) - phys.p_m,
+        min(g_l, g_f, g_p) - phys.p_m,
         reason,
         g_l - phys.p_m,
         g_f - phys.p_m,
+        g_p - phys.p_m,
     )
 
 
@@ -275,15 +356,15 @@ def paper_safe_evasion_scalar(
     aggressive: bool,
     phys: Physics,
 ) -> ScalarEvasion:
-    """The paper-faithful analysis of SPEC 9 for one state (known unsound if cautious).
+    """The paper-faithful analysis of docs/method.md §9 for one state (known unsound if cautious).
 
     Window [0, t_yf] (the paper has no t_in). L (paper Eqs. 'leading vehicle
     brakes'): if v_l >= v, braking alone is safe iff p_l − p >= p_m; otherwise C_1
     (t_xf = v/D >= t_yf) or C_2 (t_xf < t_yf) must be < 0. In both cases t_2 comes
     from the same regime: t_2 = t_yf − √(t_yf² + 2C_1/(A+D)) (t_yf if the radicand is
     negative) or t_2 = (−v + √(v² − 2AD C_2/(A+D)))/A, clipped to [0, t_yf]
-    (SPEC 5.4 paper formulas; for v_l >= v the paper gives no t_2, and this use of
-    them is the optimistic reading that SPEC 9 measured). F: paper Eq. 4 at t_yf with +a_{x,f,a} t_yf²/2 (aggressive), or the
+    (docs/method.md §5.4 paper formulas; for v_l >= v the paper gives no t_2, and this use of
+    them is the optimistic reading that docs/method.md §9 measured). F: paper Eq. 4 at t_yf with +a_{x,f,a} t_yf²/2 (aggressive), or the
     naive analogue with −a_{x,f,d} t_yf²/2 and no stop of F (cautious). The current
     gaps are also required where the ego is in the target lane. p_m is replaced by
     p_m + tol throughout, as in the exact analysis.
@@ -363,7 +444,7 @@ def paper_safe_evasion_scalar(
 # ----------------------------------------------------------------- batch wrappers
 
 
-def _pack(rows: list[ScalarEvasion]) -> EvasionResult:
+def _pack(rows: list[ScalarEvasion], with_p: bool = False) -> EvasionResult:
     def col(name: str) -> np.ndarray:
         return np.array([getattr(r, name) for r in rows], dtype=np.float64)
 
@@ -378,6 +459,7 @@ def _pack(rows: list[ScalarEvasion]) -> EvasionResult:
         reason=np.array([r.reason for r in rows], dtype=np.uint8),
         margin_leader=col("margin_leader"),
         margin_follower=col("margin_follower"),
+        margin_own_leader=col("margin_own_leader") if with_p else None,
     )
 
 
@@ -389,7 +471,21 @@ def _loop(
 ) -> EvasionResult:
     aggr = aggressive_mask(aggressive, state.batch).tolist()
     cols = [getattr(state, f).tolist() for f in STATE_FIELDS]
-    return _pack([fn(*row, ag, phys) for *row, ag in zip(*cols, aggr, strict=True)])
+    if state.xp is None:
+        rows = [fn(*row, ag, phys) for *row, ag in zip(*cols, aggr, strict=True)]
+        return _pack(rows)
+    assert state.vxp is not None
+    p_rows = [
+        (xp, vp) if hp else None
+        for xp, vp, hp in zip(
+            state.xp.tolist(), state.vxp.tolist(), state.p_mask().tolist(), strict=True
+        )
+    ]
+    rows = [
+        fn(*row, ag, phys, own_leader=pr)
+        for *row, ag, pr in zip(*cols, aggr, p_rows, strict=True)
+    ]
+    return _pack(rows, with_p=True)
 
 
 def safe_evasion_reference(
