@@ -108,7 +108,7 @@ def test_simulate_in_the_world(
     ]
     assert main([*args, "--planner", "safin", "--assess", "aggressive"]) == 0
     assert json.loads(out.read_text())["collided"] is False
-    assert main([*args, "--planner", "safin-nominal"]) == 0
+    assert main([*args, "--planner", "safin-nominal", "--force"]) == 0
 
 
 def test_check_reads_the_committed_commands(tmp_path: Path) -> None:

@@ -20,7 +20,8 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--planner",
         default="safin",
-        help="mpc, mpc-wait, nn, safin, safin-paper, lane-keep, feedback, onnx:PATH, or "
+        help="mpc, mpc-wait, nn, safin, safin-paper, lane-keep, feedback, rss, mobil, cbf, "
+        "onnx:PATH, or "
         "safin:NAME (the supervisor over planner NAME); default: safin",
     )
     p.add_argument(
@@ -57,11 +58,46 @@ def _noise_arg(p: argparse.ArgumentParser, default: str = "uniform") -> None:
     )
 
 
-def _out_path(value: str) -> Path:
+def _out_path(value: str, force: bool = False, what: str = "--out") -> Path:
+    """An output file path: not a directory, and not an earlier result unless force."""
+    from safin.io import refuse_overwrite
+
     p = Path(value)
     if p.exists() and p.is_dir():
         raise UsageError(f"{value}: is a directory, expected a file path")
+    refuse_overwrite(p, force=force, what=what)
     return p
+
+
+def _out_dir(value: str, force: bool = False) -> Path:
+    """An output directory of a command that cannot resume: empty unless force."""
+    from safin.io import refuse_overwrite
+
+    p = Path(value)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"--out: {p} exists and is not a directory")
+    refuse_overwrite(p, force=force)
+    return p
+
+
+def _force_arg(p: argparse.ArgumentParser, what: str = "--out") -> None:
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help=f"overwrite an earlier result at {what} (default: refuse)",
+    )
+
+
+def _weights_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--weights",
+        metavar="DIR",
+        action="append",
+        default=None,
+        help="folder of retrained weights (what `safin train` writes), searched "
+        "before the shipped ones; repeatable, or comma-separated (default: "
+        "$SAFIN_WEIGHTS, then the shipped weights)",
+    )
 
 
 # ----------------------------------------------------------------------- simulate
@@ -75,8 +111,8 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         raise UsageError("simulate: give SCENARIO.json or --batch SCENARIOS.jsonl")
     if a.batch is not None and a.scenario is not None:
         raise UsageError("simulate: give either SCENARIO.json or --batch, not both")
-    out = _out_path(a.out) if a.out else None
-    plot = _out_path(a.plot) if a.plot else None
+    out = _out_path(a.out, a.force) if a.out else None
+    plot = _out_path(a.plot, a.force, "--plot") if a.plot else None
     summary = simulate_files(
         scenario=Path(a.scenario) if a.scenario else None,
         batch=Path(a.batch) if a.batch else None,
@@ -87,6 +123,7 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         params=parse_params_dict(a.params),
         noise=a.noise,
         seed=a.seed,
+        strict_model=a.strict_model,
     )
     print(summary)
     return 0
@@ -94,7 +131,9 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 
 def _add_simulate(sub: Any) -> None:
     p = sub.add_parser("simulate", help="run one scenario file (or a JSON-lines batch)")
-    p.add_argument("scenario", nargs="?", help="scenario JSON file (SPEC 11.1)")
+    p.add_argument(
+        "scenario", nargs="?", help="scenario JSON file (docs/formats.md §1)"
+    )
     p.add_argument(
         "--batch", metavar="SCENARIOS.jsonl", help="one scenario object a line"
     )
@@ -110,6 +149,14 @@ def _add_simulate(sub: Any) -> None:
     _params_arg(p)
     _noise_arg(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the perception errors")
+    p.add_argument(
+        "--strict-model",
+        action="store_true",
+        help="refuse (exit 2) a replayed trajectory that leaves the worst-case model "
+        "(L braking beyond a_x_d, F accelerating beyond a_x_f_a); default: a warning",
+    )
+    _force_arg(p, "--out and --plot")
+    _weights_arg(p)
     p.set_defaults(handler=_cmd_simulate)
 
 
@@ -169,6 +216,15 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     out = Path(a.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
+    # Table 1 resumes from its chunk files; the other parts cannot resume, so they
+    # refuse to overwrite an earlier result (all of them are checked before any runs).
+    if a.what in ("table2", "figures", "realworld"):
+        _out_dir(a.out, a.force)
+    elif a.what == "all":
+        from safin.io import refuse_overwrite
+
+        for part in ("table2", "figures", "realworld"):
+            refuse_overwrite(out / part, force=a.force)
     if a.what == "table1":
         from safin.experiments.check import parse_params_dict
         from safin.experiments.table1 import DEFAULT_METHODS, Table1Config, run_table1
@@ -179,6 +235,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             classes=a.classes or (1, 2, 3, 4),
             methods=a.methods or DEFAULT_METHODS,
             a_y_evasion=a.a_y_evasion or (2.0,),
+            chunk=a.chunk_size,
             jobs=a.jobs,
             params=tuple(sorted(parse_params_dict(a.params).items())),
             noise=a.noise,
@@ -212,7 +269,10 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
                 "reproduce realworld: --data DIR is required (CommonRoad NGSIM files)"
             )
         meta = reproduce_realworld(
-            Path(a.data), out, methods=a.methods or tuple(REALWORLD_METHODS)
+            Path(a.data),
+            out,
+            methods=a.methods or tuple(REALWORLD_METHODS),
+            progress=not a.quiet,
         )
         for s in meta["summary"]:
             print(
@@ -220,6 +280,23 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
                 f"in {s['events']} events"
             )
         print(f"wrote {out / 'realworld.csv'}, {out / 'realworld.md'} and figures")
+        return 0
+    if a.what == "ceiling":
+        from safin.experiments.ceiling import CeilingConfig, run_ceiling
+
+        ccfg = CeilingConfig(
+            n=a.n if a.n is not None else 2000,
+            seed=a.seed,
+            classes=a.classes or (1, 2, 3, 4),
+        )
+        dirs = [Path(d) for d in a.table1.split(",")] if a.table1 else []
+        for d in dirs:
+            if not d.is_dir():
+                raise UsageError(f"--table1: {d} is not a directory")
+        run_ceiling(
+            ccfg, out, table1_dirs=dirs, methods=a.methods or (), progress=not a.quiet
+        )
+        print(f"wrote {out / 'ceiling.json'} and {out / 'ceiling.md'}")
         return 0
     if a.what == "table2":
         from safin.experiments.table2 import run_table2
@@ -237,6 +314,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             table1_dir=out.parent / "table1"
             if (out.parent / "table1").is_dir()
             else None,
+            progress=not a.quiet,
         )
         for k, v in summary.items():
             print(
@@ -269,7 +347,9 @@ def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
     p.add_argument(
         "what",
-        choices=("table1", "table2", "figures", "realworld", "robustness", "all"),
+        choices=(
+            "table1", "table2", "figures", "realworld", "ceiling", "robustness", "all"
+        ),
     )
     p.add_argument(
         "--n",
@@ -282,14 +362,22 @@ def _add_reproduce(sub: Any) -> None:
         "--out", default="results", help="output directory (default: results)"
     )
     p.add_argument(
-        "--classes", type=_int_list, default=None, help="e.g. 1,3 (default: all four)"
+        "--classes",
+        type=_int_list,
+        default=None,
+        help=(
+            "e.g. 1,3 (default: the paper's four); 5 is class 4 with an own-lane "
+            "leader that brakes"
+        ),
     )
     p.add_argument(
         "--methods",
         type=_str_list,
         default=None,
         help="e.g. mpc,nn,safin (default: mpc,nn,nn-paper,safin,safin-paper,"
-        "safin-aggressive,safin-oracle; also safin-nn-paper, feedback, lane-keep)",
+        "safin-aggressive,safin-oracle; also safin-nn-paper, safin-paper-nn-paper (the paper's "
+        "7-input NN under the paper's rule), rss, mobil, cbf, feedback, lane-keep); "
+        "ceiling: methods whose Table 1 successes count as solved",
     )
     p.add_argument(
         "--a-y-evasion",
@@ -298,10 +386,25 @@ def _add_reproduce(sub: Any) -> None:
         help="evasion lateral limits to run SafIn under, e.g. 1,2 (default: 2)",
     )
     p.add_argument(
+        "--chunk-size",
+        type=_positive_int,
+        default=10_000,
+        help="table1: scenarios per unit of work and per simulated batch (divides "
+        "10,000 or is a multiple of it; default 10,000). The scenarios do not depend "
+        "on it; the batch size reaches the results only through the rounding of "
+        "batched matrix products and, for the MPC, its solver's step-size "
+        "adaptation, so rare MPC outcomes differ (README, 'MPC and chunk size')",
+    )
+    p.add_argument(
         "--jobs", type=int, default=0, help="worker processes (default: one per core)"
     )
     p.add_argument(
         "--data", default=None, help="realworld: directory of NGSIM/CommonRoad files"
+    )
+    p.add_argument(
+        "--table1",
+        default=None,
+        help="ceiling: comma-separated Table 1 output directories (their chunk files)",
     )
     _add_backend_args(p, "chunks")
     _params_arg(p)
@@ -320,6 +423,13 @@ def _add_reproduce(sub: Any) -> None:
         "(default 0,0.25,0.5,1)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite an earlier table2, figures or realworld result in --out "
+        "(table1 always resumes from its chunk files)",
+    )
+    _weights_arg(p)
     p.set_defaults(handler=_cmd_reproduce)
 
 
@@ -357,6 +467,7 @@ def _cmd_synthesize(a: argparse.Namespace) -> int:
         synthesize_assessor_data,
     )
 
+    _out_dir(a.out, a.force)  # assessor data are written in one go: no resume
     ranges = {k: getattr(a, k) for k in ("dp_range", "v_range") if getattr(a, k)}
     try:
         acfg = AssessorDataConfig(**ranges)
@@ -379,7 +490,9 @@ def _add_synthesize(sub: Any) -> None:
         "--n-sims",
         type=_positive_int,
         default=None,
-        help="planner-data: closed-loop simulations (default 360,000: ~36 M rows)",
+        help="planner-data: closed-loop simulations (default 360,000: 32.4 M rows; "
+        "the paper's 36 M is 360,000 x 100 steps, and a run that collides is logged "
+        "only up to its collision)",
     )
     p.add_argument(
         "--n",
@@ -397,7 +510,7 @@ def _add_synthesize(sub: Any) -> None:
         "--dp-range",
         type=_range,
         default=None,
-        help="assessor-data: LO,HI of the gaps [m] (default SPEC 3.2's 5,40; the "
+        help="assessor-data: LO,HI of the gaps [m] (default 5,40, the range of docs/method.md §3.2; the "
         "shipped wide-range assessor: 0,120)",
     )
     p.add_argument(
@@ -420,6 +533,12 @@ def _add_synthesize(sub: Any) -> None:
     )
     _add_backend_args(p, "planner-data: shards")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="assessor-data: overwrite an earlier result in --out (planner-data "
+        "resumes a run with the same config and refuses another)",
+    )
     p.set_defaults(handler=_cmd_synthesize)
 
 
@@ -431,6 +550,7 @@ def _cmd_train(a: argparse.Namespace) -> int:
     data = Path(a.data)
     if not data.is_dir():
         raise UsageError(f"--data: {data} is not a directory")
+    tr._torch()  # a missing PyTorch is reported before any data are read
     base = tr.PLANNER_TRAIN if a.what == "planners" else tr.ASSESSOR_TRAIN
     changes: dict[str, Any] = {"progress": not a.quiet}
     for name in (
@@ -476,7 +596,7 @@ def _add_train(sub: Any) -> None:
         "--hidden",
         type=_int_list,
         default=None,
-        help="hidden layer widths, e.g. 32,32 (default: SPEC 3's 64,64,64 / 64,64)",
+        help="hidden layer widths, e.g. 32,32 (default: 64,64,64 / 64,64, docs/method.md §3)",
     )
     p.add_argument("--epochs", type=_positive_int, default=None)
     p.add_argument("--batch-size", type=_positive_int, default=None)
@@ -522,9 +642,7 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
     from safin.experiments.check import parse_params_dict
     from safin.experiments.falsify import FalsifyConfig, falsify
 
-    out = Path(a.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out: {out} exists and is not a directory")
+    out = _out_dir(a.out, a.force)
     cfg = FalsifyConfig(
         planner=a.planner,
         assess=a.assess,
@@ -542,6 +660,8 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
         params=tuple(sorted(parse_params_dict(a.params).items())),
         noise=a.noise,
         error_segments=a.error_segments,
+        with_p=a.with_p,
+        p_gap=a.p_gap,
     )
     s = falsify(cfg, out, progress=not a.quiet)
     print(
@@ -609,7 +729,20 @@ def _add_falsify(sub: Any) -> None:
         default=2,
         help="adversarial noise: piecewise-constant segments of the searched errors",
     )
+    p.add_argument(
+        "--with-p",
+        action="store_true",
+        help="add an own-lane leader P (initial state and accelerations searched)",
+    )
+    p.add_argument(
+        "--p-gap",
+        type=float,
+        default=30.0,
+        help="largest initial P gap above the smallest P-safe one [m] (default 30)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _force_arg(p)
+    _weights_arg(p)
     p.set_defaults(handler=_cmd_falsify)
 
 
@@ -619,7 +752,7 @@ def _add_falsify(sub: Any) -> None:
 def _cmd_check(a: argparse.Namespace) -> int:
     from safin.experiments.check import check_file
 
-    out = _out_path(a.out)
+    out = _out_path(a.out, a.force)
     r = check_file(Path(a.states), a.mode, out, a.params)
     print(
         f"{r['states']} states, {r['safe']} with a safe evasion ({a.mode} F); wrote {out}"
@@ -630,11 +763,21 @@ def _cmd_check(a: argparse.Namespace) -> int:
 def _add_check(sub: Any) -> None:
     p = sub.add_parser("check", help="safe-evasion verdict for each logged state")
     p.add_argument(
-        "states", metavar="STATES.csv", help="columns x,y,vx,vy,xl,vxl,xf,vxf"
+        "states",
+        metavar="STATES.csv",
+        help="columns x,y,vx,vy,xl,vxl,xf,vxf [m, m/s] (optional xp,vxp: an own-lane "
+        "leader): CSV, or Parquet (.parquet)",
     )
     p.add_argument("--mode", required=True, choices=("aggressive", "cautious"))
-    p.add_argument("--out", required=True, metavar="OUT.csv")
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="OUT.csv",
+        help="the states with safe, t_yf, t2, margin; the format follows the "
+        "extension: .csv, .parquet, .jsonl (JSON lines)",
+    )
     _params_arg(p)
+    _force_arg(p)
     p.set_defaults(handler=_cmd_check)
 
 
@@ -644,8 +787,12 @@ def _cmd_verify(a: argparse.Namespace) -> int:
 
     phys = parse_params(a.params)
     if phys.exact_world:
-        table = verify(a.n, a.seed, phys)
+        table = verify(a.n, a.seed, phys, with_p=a.with_p, progress=not a.quiet)
     else:
+        if a.with_p:
+            raise ValueError(
+                "--with-p: not yet supported with latency or perception errors"
+            )
         from safin.safety.verify_robust import verify_robust
 
         table = verify_robust(a.n, a.seed, phys)
@@ -663,6 +810,12 @@ def _add_verify(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     _params_arg(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--with-p",
+        action="store_true",
+        help="every state also has an own-lane leader P ahead of E in its lane",
+    )
     p.set_defaults(handler=_cmd_verify)
 
 
@@ -678,7 +831,7 @@ def _cmd_export(a: argparse.Namespace) -> int:
         ) from None
     from safin.planners.neural import shipped_planner
 
-    out = _out_path(a.out)
+    out = _out_path(a.out, a.force, "OUT.onnx")
     planner = shipped_planner("paper" if a.planner == "nn-paper" else "leader-accel")
     try:
         path = export_onnx(out, planner)
@@ -701,6 +854,8 @@ def _add_export(sub: Any) -> None:
         default="nn",
         help="which shipped planners: nn (8 inputs, with a_xl; default) or nn-paper",
     )
+    _force_arg(p, "OUT.onnx")
+    _weights_arg(p)
     p.set_defaults(handler=_cmd_export)
 
 
@@ -717,6 +872,8 @@ def _cmd_cosim(a: argparse.Namespace) -> int:
         )
     if a.n <= 0:
         raise UsageError(f"--n: expected a positive integer, got {a.n}")
+    if getattr(a, "out", None):
+        _out_dir(a.out, a.force)
     try:
         return cosim_main(a)
     except SumoError as e:
@@ -732,6 +889,8 @@ def _add_cosim(sub: Any) -> None:
     )
     q = inner.add_parser("sumo", help="episodes in Eclipse SUMO traffic")
     add_cosim_arguments(q)
+    _force_arg(q)
+    _weights_arg(q)
     q.set_defaults(handler=_cmd_cosim)
 
 

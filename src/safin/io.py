@@ -1,4 +1,4 @@
-"""Files safin writes: atomic writes, result objects (SPEC 11.2) and run metadata."""
+"""Files safin writes: atomic writes, result objects (docs/formats.md §2) and run metadata."""
 
 from __future__ import annotations
 
@@ -8,34 +8,58 @@ import os
 import platform
 import subprocess
 import tempfile
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from safin.sim.rollout import RolloutResult
+from safin.sim.rollout import COLLIDED_WITH, RolloutResult
 
 __all__ = [
     "DECISION_NAMES",
     "atomic_write_bytes",
     "atomic_write_text",
+    "current_umask",
+    "refuse_overwrite",
     "result_to_dict",
     "run_metadata",
     "write_json",
 ]
 
 DECISION_NAMES = ("proceed", "hesitate", "abort")
-"""Names of the supervisor's decision codes 0, 1, 2 (SPEC 6)."""
+"""Names of the supervisor's decision codes 0, 1, 2 (docs/method.md §6)."""
 MODE_NAMES = {0: "cautious", 1: "aggressive"}
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's file-creation mask (read without changing it where possible)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    with _UMASK_LOCK:  # os.umask can only be read by setting it
+        old = os.umask(0o022)
+        os.umask(old)
+    return old
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file and rename (never half-written)."""
+    """Write ``data`` to ``path`` via a temporary file and rename (never half-written).
+
+    The file gets the mode an ordinary ``open(path, "w")`` would give it (0666 less
+    the umask), not the 0600 of the temporary file.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -44,6 +68,32 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def refuse_overwrite(path: str | Path, *, force: bool, what: str = "--out") -> None:
+    """Refuse to overwrite an earlier result: an existing file or a non-empty directory.
+
+    Commands that cannot resume call this before writing anything; ``force`` (the
+    ``--force`` flag) lets them overwrite.
+
+    Raises:
+        ValueError: ``path`` exists (a file) or holds files (a directory), and not
+            ``force``; the message names the path and the way out.
+    """
+    if force:
+        return
+    p = Path(path)
+    if p.is_dir():
+        if any(p.iterdir()):
+            raise ValueError(
+                f"{what}: {p} is not empty (an earlier result?); use --force to "
+                "overwrite, or another path"
+            )
+    elif p.exists():
+        raise ValueError(
+            f"{what}: {p} exists (an earlier result?); use --force to overwrite, "
+            "or another path"
+        )
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -84,13 +134,15 @@ def _fnum(v: float) -> float | None:
 
 
 def result_to_dict(
-    res: RolloutResult, i: int, planner: str, name: str
+    res: RolloutResult, i: int, planner: str, name: str, *, has_p: bool = False
 ) -> dict[str, Any]:
-    """Scenario ``i`` of a recorded rollout as a SPEC 11.2 RESULT object.
+    """Scenario ``i`` of a recorded rollout as a docs/formats.md §2 RESULT object.
 
     Time series are aligned with ``t`` (T+1 values). Actions (``ax``, ``ay``,
     ``decision``, ``mode``) apply from t_k to t_{k+1}, so their last value, and every
-    value after a collision, is null.
+    value after a collision, is null. ``has_p``: the scenario has an own-lane leader
+    P; its series (``own_leader``: ``x``, ``vx``) and ``min_gap_own_leader`` are
+    added (``collided_with`` may then be ``"own_leader"``).
     """
     o = res.outcome
     tr = res.traj
@@ -114,7 +166,7 @@ def result_to_dict(
         "planner": planner,
         "collided": bool(o.collided[i]),
         "collision_time": _fnum(o.collision_time[i]),
-        "collided_with": {0: None, 1: "leader", 2: "follower"}[int(o.collided_with[i])],
+        "collided_with": COLLIDED_WITH[int(o.collided_with[i])],
         "success": bool(o.success[i]),
         "lane_change_time": _fnum(o.lane_change_time[i]),
         "final_y": float(o.final_y[i]),
@@ -133,6 +185,10 @@ def result_to_dict(
         "leader": {"x": series(st["xl"]), "vx": series(st["vxl"])},
         "follower": {"x": series(st["xf"]), "vx": series(st["vxf"])},
     }
+    if has_p and "xp" in st:
+        out["own_leader"] = {"x": series(st["xp"]), "vx": series(st["vxp"])}
+        if o.min_gap_own_leader is not None:
+            out["min_gap_own_leader"] = _fnum(o.min_gap_own_leader[i])
     assert len(out["t"]) == n
     alive = tr.alive[:-1, i]
     if "decision" in tr.info:
@@ -176,6 +232,7 @@ def run_metadata(command: str, config: Mapping[str, Any]) -> dict[str, Any]:
         "config": dict(config),
         "safin_version": __version__,
         "commit": git_commit(),
+        "weights": os.environ.get("SAFIN_WEIGHTS") or None,
         "python": platform.python_version(),
         "numpy": np.__version__,
         "platform": platform.platform(),

@@ -1,7 +1,7 @@
-"""Training data for the neural planners: closed-loop MPC runs logged to Parquet (SPEC 3.1).
+"""Training data for the neural planners: closed-loop MPC runs logged to Parquet (docs/method.md §3.1).
 
 ``safin synthesize planner-data`` simulates ``n_sims`` scenarios of the paper's
-distribution (SPEC 8.1; the four classes in equal shares, F's mode and IDM parameters
+distribution (docs/method.md §8.1; the four classes in equal shares, F's mode and IDM parameters
 random) under the MPC and logs, at every step until the end or the collision, the eight
 state variables of the paper's table of NN inputs and the MPC's (a_x, a_y), with the
 scenario id, step, class, F mode and IDM parameters.
@@ -10,12 +10,15 @@ Work is split into shards of ``shard_sims`` simulations; shard j always holds th
 simulations (each class's stream is indexed by the shard), is written to a temporary
 file and renamed when complete, so a killed run never leaves a half-written shard and a
 restarted one skips the shards it finds. ``manifest.json`` records the config, the safin
-version and the row count of every shard.
+version and commit, and for every shard its row count, the SHA-256 of its bytes and the
+planner's counters; ``summary`` sums those counters over the shards and
+``fingerprint_sha256`` (:func:`data_fingerprint`) identifies the data by content.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -34,7 +37,10 @@ from safin.sim.scenario import ScenarioBatch, sample_class
 __all__ = [
     "PLANNER_COLUMNS",
     "SynthConfig",
+    "data_fingerprint",
+    "file_sha256",
     "read_planner_data",
+    "shards_summary",
     "synthesize_planner_data",
 ]
 
@@ -50,7 +56,9 @@ class SynthConfig:
     """Settings of ``safin synthesize planner-data``.
 
     Attributes:
-        n_sims: Closed-loop simulations (the paper: about 360,000, 36 M entries).
+        n_sims: Closed-loop simulations (the paper: about 360,000, 36 M entries, i.e.
+            360,000 × 100 steps; here a run is logged only up to its collision, so
+            the default gives 32.4 M rows).
         seed: Seed of the scenario streams (Table 1 uses its own seed, 0 by default;
             the default 1 keeps training scenarios apart from evaluation scenarios).
         shard_sims: Simulations per shard (a multiple of 4: the classes share a shard).
@@ -85,6 +93,42 @@ class SynthConfig:
     def n_shards(self) -> int:
         """Number of shards."""
         return -(-self.n_sims // self.shard_sims)
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex), read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def data_fingerprint(shards: list[dict[str, Any]]) -> str:
+    """SHA-256 identifying a dataset: of its shard list (file, rows, sha256 per shard).
+
+    With a ``sha256`` per shard the fingerprint changes exactly when some shard's
+    bytes, name or row count do; timings and planner counters do not enter it.
+    Entries without ``sha256`` (data written before the shard hashes) give the
+    older fingerprint of names and row counts only.
+    """
+    keep = [{k: e[k] for k in ("file", "rows", "sha256") if k in e} for e in shards]
+    return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()
+
+
+def shards_summary(shards: list[dict[str, Any]]) -> dict[str, int]:
+    """Totals over the shard entries: ``n`` shards, ``rows`` and every counter.
+
+    Only counters that every shard reports are summed (a counter some shard lacks
+    was not measured there, so no total of it is written).
+    """
+    out = {"n": len(shards), "rows": int(sum(int(e["rows"]) for e in shards))}
+    skip = {"index", "file", "rows", "sha256"}
+    keys = set.intersection(*(set(e) - skip for e in shards)) if shards else set()
+    for k in sorted(keys):
+        if all(isinstance(e[k], int) and not isinstance(e[k], bool) for e in shards):
+            out[k] = int(sum(e[k] for e in shards))
+    return out
 
 
 def shard_scenarios(cfg: SynthConfig, shard: int) -> tuple[ScenarioBatch, np.ndarray]:
@@ -193,13 +237,18 @@ def synthesize_planner_data(
     manifest["columns"] = list(PLANNER_COLUMNS)
 
     def save_manifest() -> None:
-        manifest["shards"] = [shards[k] for k in sorted(shards)]
-        manifest["rows"] = int(sum(s["rows"] for s in shards.values()))
+        listed = [shards[k] for k in sorted(shards)]
+        manifest["shards"] = listed
+        manifest["rows"] = int(sum(s["rows"] for s in listed))
         manifest["complete"] = len(shards) == cfg.n_shards
+        manifest["summary"] = shards_summary(listed)
+        manifest["fingerprint_sha256"] = data_fingerprint(listed)
         write_json(manifest_path, manifest)
 
     # A shard file without a manifest entry (killed between rename and manifest write)
-    # is re-read for its row count.
+    # is re-read for its row count and hash (its planner counters are lost, so the
+    # summary then totals only the counters every shard has); an entry without a
+    # hash (data of an older safin) gets one.
     for j in range(cfg.n_shards):
         p = _shard_path(out, j)
         if p.exists() and j not in shards:
@@ -210,22 +259,26 @@ def synthesize_planner_data(
                 shards[j] = {"index": j, "file": p.name, "rows": rows}
             except Exception:  # noqa: BLE001  (pyarrow raises several types; a corrupt shard is recomputed)
                 p.unlink()
+                continue
+        if p.exists() and "sha256" not in shards[j]:
+            shards[j]["sha256"] = file_sha256(p)
     todo = [
         j
         for j in range(cfg.n_shards)
         if j not in shards or not _shard_path(out, j).exists()
     ]
     save_manifest()
+    n_jobs = cfg.jobs or os.cpu_count() or 1
+    pool = make_executor(backend, cfg.jobs, address) if todo else None  # before the bar
     bar: Any = None
     if progress:
-        from tqdm import tqdm
+        from safin.progress import progress_bar
 
-        bar = tqdm(
+        bar = progress_bar(
             total=cfg.n_shards,
             initial=cfg.n_shards - len(todo),
             desc="planner data",
             unit="shard",
-            dynamic_ncols=True,
         )
     t0 = time.perf_counter()
 
@@ -235,6 +288,7 @@ def synthesize_planner_data(
             "index": j,
             "file": _shard_path(out, j).name,
             "rows": rows,
+            "sha256": hashlib.sha256(data).hexdigest(),
             **stats,
         }
         save_manifest()
@@ -244,8 +298,6 @@ def synthesize_planner_data(
         if on_shard is not None:
             on_shard(j)
 
-    n_jobs = cfg.jobs or os.cpu_count() or 1
-    pool = make_executor(backend, cfg.jobs, address) if todo else None
     try:
         if pool is None:
             for j in todo:

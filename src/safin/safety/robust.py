@@ -59,6 +59,11 @@ The base case is the initial state with its initial queue (τ/δt holds of a_x =
 0 in the simulator): it must have the property, as the initial state must for τ = 0;
 an ego that starts in its own lane at rest laterally does.
 
+The own-lane leader P, where present, is predicted braking at D over [t, t + τ] like
+L (the same monotonicity holds for its gap); its state is taken as measured exactly
+(no perception error is injected for it or assumed; extending the box to P is the
+same lower corner as for L).
+
 The assumptions are those of the analysis (L brakes at most at D, F accelerates at
 most at a_{x,f,a}, or the cautious bound when the assessment is relied on) plus the
 error bounds. The assessment is made robust too (:class:`RobustAssessment`). With
@@ -67,6 +72,7 @@ error bounds. The assessment is made robust too (:class:`RobustAssessment`). Wit
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -80,7 +86,7 @@ from safin.safety.evasion import SCALAR_BATCH_MAX, safe_evasion, step_min_gap
 from safin.safety.supervisor import Supervisor
 from safin.safety.verdict import EvasionResult, aggressive_mask
 from safin.sim.dynamics import hold_command, integrate_clipped, integrate_command
-from safin.sim.state import Observation, TrafficState
+from safin.sim.state import STATE_FIELDS, Observation, TrafficState
 from safin.types import BoolB, EgoCommand, FloatB, PlanStep
 
 __all__ = [
@@ -162,11 +168,17 @@ def predict_through(
     acc_f = np.where(aggr, phys.a_x_f_a, -phys.a_x_f_d)
     x, vx, y, vy = s.x, s.vx, s.y, s.vy
     xl, vxl, xf, vxf = s.xl, s.vxl, s.xf, s.vxf
+    xp, vxp = s.xp, s.vxp
     for cmd in committed:
         x, vx, y, vy = integrate_command(x, vx, y, vy, cmd)
         xl, vxl = integrate_clipped(xl, vxl, acc_l, dt)
         xf, vxf = integrate_clipped(xf, vxf, acc_f, dt)
-    return TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+        if xp is not None and vxp is not None:  # the own-lane leader P brakes at D
+            xp, vxp = integrate_clipped(xp, vxp, acc_l, dt)
+    out = TrafficState(x, y, vx, vy, xl, vxl, xf, vxf)
+    if xp is not None and vxp is not None:
+        out = dataclasses.replace(out, xp=xp, vxp=vxp, has_p=s.has_p)
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,8 +308,8 @@ def _robust_small(
             x, vx, y, vy, xl, vxl, xf, vxf = x1, vx1, y1, vy1, xl1, vxl1, xf1, vxf1
         ok[i] = good
         out.append((x, y, vx, vy, xl, vxl, xf, vxf))
-    cols = list(zip(*out, strict=True))
-    pred = TrafficState(*(np.array(c, dtype=np.float64) for c in cols))
+    arr = np.array(out, dtype=np.float64).reshape(len(out), 8)
+    pred = TrafficState.from_matrix(arr)
     res = safe_evasion(pred, aggr, phys)
     return RobustVerdict(res.safe & ok, ok, res, pred)
 
@@ -419,11 +431,8 @@ class RobustAssessment:
         )
         corners = box_corners(sub.state, self.phys)
         k, m = len(corners), rows.size
-        big = TrafficState(
-            *(
-                np.concatenate([getattr(c, f) for c in corners])
-                for f in TrafficState.__dataclass_fields__
-            )
+        big = TrafficState.from_arrays(
+            **{f: np.concatenate([getattr(c, f) for c in corners]) for f in STATE_FIELDS}
         )
         a1, a0 = inner.predict(
             Observation(

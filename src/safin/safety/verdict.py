@@ -41,6 +41,8 @@ class Violation(IntFlag):
     """No t_2 ∈ [0, t_yf] keeps the gap to L: even braking at once violates it."""
     FOLLOWER = 2
     """The gap to F is violated along the best evasion (the largest L-safe t_2)."""
+    OWN_LEADER = 4
+    """No t_2 keeps the gap to the own-lane leader P: even braking at once violates it."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,7 +55,7 @@ class EvasionResult:
             the lateral braking phase: v_y/a if v_y > 0, else 0 (then +a brakes a
             negative v_y to rest).
         t_yf: Time at which the evasion leaves the target lane, p_y = y_s [s]; 0
-            where the ego never (again) overlaps it (SPEC 5.1 special cases 1, 2).
+            where the ego never (again) overlaps it (docs/method.md §5.1 special cases 1, 2).
         t_in: Time at which the evasion enters the target lane [s]: 0 unless the
             ego is entering it (p_y < y_s, v_y > 0).
         t2: The largest safe t_2 (end of the +A phase) [s] where safe, nan where
@@ -62,7 +64,7 @@ class EvasionResult:
             gap (the best one for the F gap too) where one exists, else 0 (brake at
             once); 0 where ``t_yf == 0``.
         margin: Smallest gap minus p_m along the evasion with ``t2_best`` over
-            [t_in, t_yf] [m]: >= 0.999 tol where safe (the L gap of an L-limited
+            [t_in, t_yf], in m: >= 0.999 tol where safe (the L gap of an L-limited
             evasion is tol, as t_2 aims it at p_m + tol), smaller where unsafe
             (negative unless the state misses only by the tolerance); +inf where
             ``t_yf == 0``. It is min(margin_leader, margin_follower). For how far
@@ -71,6 +73,9 @@ class EvasionResult:
         margin_leader: The L part of ``margin`` [m] (tol where t_2 is limited by
             L, as t_2 aims the L gap at p_m + tol).
         margin_follower: The F part of ``margin`` [m].
+        margin_own_leader: The part of ``margin`` of the own-lane leader P [m]
+            (smallest P gap − p_m over [t_P, ∞), :mod:`safin.safety.own_leader`);
+            +inf where a row has no P, None where the state carries no P fields.
     """
 
     safe: BoolB
@@ -83,6 +88,7 @@ class EvasionResult:
     reason: np.ndarray
     margin_leader: FloatB
     margin_follower: FloatB
+    margin_own_leader: FloatB | None = None
 
     @property
     def batch(self) -> int:
@@ -102,6 +108,7 @@ class EvasionResult:
             self.reason[idx],
             self.margin_leader[idx],
             self.margin_follower[idx],
+            None if self.margin_own_leader is None else self.margin_own_leader[idx],
         )
 
 
