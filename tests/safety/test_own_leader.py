@@ -386,3 +386,30 @@ def test_step_min_gap_equals_a_fine_grid(rng: np.random.Generator) -> None:
         best = np.minimum(best, xp - x - PHYS.p_m)
     assert (g <= best + 1e-9).all()
     np.testing.assert_allclose(g, best, atol=1e-6)
+
+
+@pytest.mark.parametrize("aggressive", [True, False], ids=["aggressive", "cautious"])
+def test_small_batch_scalar_path_equals_the_vectorized_one(
+    rng: np.random.Generator, aggressive: bool
+) -> None:
+    s = _p_states(rng, 1200, p_frac=0.8)
+    full = safe_evasion_vectorized(s, aggressive, PHYS)
+    assert full.margin_own_leader is not None
+    for start in range(0, 1200, 3):
+        idx = np.arange(start, start + 3)
+        part = safe_evasion(s.take(idx), aggressive, PHYS)
+        assert part.margin_own_leader is not None
+        np.testing.assert_array_equal(part.safe, full.safe[idx])
+        np.testing.assert_array_equal(part.reason, full.reason[idx])
+        np.testing.assert_allclose(part.t2_best, full.t2_best[idx], atol=1e-12)
+        np.testing.assert_allclose(part.margin, full.margin[idx], atol=1e-9)
+        np.testing.assert_allclose(
+            part.margin_own_leader, full.margin_own_leader[idx], atol=1e-9
+        )
+    t = own_lane_entry_time(s.y, s.vy, PHYS)
+    from safin.safety.own_leader_scalar import own_lane_entry_time_scalar
+
+    ts = [
+        own_lane_entry_time_scalar(a, b, PHYS) for a, b in zip(s.y, s.vy, strict=True)
+    ]
+    np.testing.assert_allclose(t, ts, atol=1e-12)

@@ -56,6 +56,7 @@ from safin.safety.own_leader import (
     own_leader_min_gap,
     own_leader_t2,
 )
+from safin.safety.own_leader_scalar import safe_evasion_own_leader_small
 from safin.safety.t2_search import leader_min_gap, t2_star
 from safin.safety.verdict import (
     ROUNDING_SLACK,
@@ -275,7 +276,8 @@ def safe_evasion(
 
     Batches of at most :data:`SCALAR_BATCH_MAX` rows use
     :func:`safe_evasion_fast_scalar` (the same closed form on Python floats), which
-    is faster there.
+    is faster there (with an own-lane leader:
+    :func:`~safin.safety.own_leader_scalar.safe_evasion_own_leader_scalar`).
 
     Args:
         state: (B,) states.
@@ -287,6 +289,8 @@ def safe_evasion(
         The per-row :class:`EvasionResult`.
     """
     if state.xp is not None:
+        if state.batch <= SCALAR_BATCH_MAX and state.p_mask().any():
+            return safe_evasion_own_leader_small(state, aggressive, phys)
         return safe_evasion_own_leader(state, aggressive, phys, small_path=True)
     if state.batch <= SCALAR_BATCH_MAX:
         return _safe_evasion_small(state, aggressive, phys)

@@ -43,8 +43,12 @@ def safe_evasion_fast_scalar(
     vxf: float,
     aggressive: bool,
     phys: Physics,
+    t2_cap: float = math.inf,
 ) -> tuple[bool, float, float, float, float, float, float, int, float, float]:
     """:func:`safe_evasion_vectorized` for one state on Python floats (same algebra).
+
+    ``t2_cap`` caps t_2 further (the own-lane leader's limit,
+    :mod:`safin.safety.own_leader_scalar`); infinite: the L-only analysis.
 
     Returns:
         (safe, t1, t_yf, t_in, t2, t2_best, margin, reason, margin_leader,
@@ -132,7 +136,7 @@ def safe_evasion_fast_scalar(
                 feasible = False
         elif c0 + hi * (c1 + hi * c2) < 0.0:
             ex = min(ex, min(max(_exit_root_scalar(c0, c1, c2), lo), hi))
-    t2 = min(ex, t_yf) if feasible else 0.0
+    t2 = min(ex, t_yf, t2_cap) if feasible else 0.0
     # Gaps along the evasion with t2 (SPEC 5.3, 5.5, 5.6).
     v2 = v + aa * t2
 
