@@ -41,11 +41,11 @@ def test_columns_and_values(tmp_path: Path) -> None:
     fb = [r for r in rows if r["method"] == "feedback"]
     lk = [r for r in rows if r["method"] == "lane-keep"]
     assert all(r["n"] == 2500 for r in rows)
-    # MPC-free baselines: success + collision = 1 (SPEC 7), lane keeping never collides.
+    # MPC-free baselines: success + collision = 1 (docs/method.md §7), lane keeping never collides.
     for r in fb:
         assert r["success_rate"] + r["collision_rate"] == pytest.approx(1.0)
     assert all(r["collision_rate"] == 0 and r["success_rate"] == 0 for r in lk)
-    # The harder class collides more (SPEC 8.1 calibration).
+    # The harder class collides more (docs/method.md §8.1 calibration).
     assert fb[1]["collision_rate"] > fb[0]["collision_rate"]
     md = (tmp_path / "table1.md").read_text()
     assert "| 1 |" in md and "(1.90)" not in md  # no paper cell for these methods
@@ -218,6 +218,80 @@ def test_aggregate_pads_code_counts_across_chunks() -> None:
     r = aggregate([a, b])
     assert r["n"] == 2
     assert r["abort_frac"] == pytest.approx(1 / 11)
+
+
+def test_rows_of_a_committed_csv_are_kept_without_their_parts(tmp_path: Path) -> None:
+    import shutil
+
+    run_table1(
+        dataclasses.replace(CFG, methods=("lane-keep",)), tmp_path, progress=False
+    )
+    before_md = (tmp_path / "table1.md").read_text()
+    # A fresh clone: the table files are committed, the chunk files are not.
+    shutil.rmtree(tmp_path / "parts")
+    run_table1(
+        dataclasses.replace(CFG, methods=("feedback",)), tmp_path, progress=False
+    )
+    rows = _rows(tmp_path)
+    assert [(r["class"], r["method"]) for r in rows] == [
+        ("1", "feedback"),
+        ("1", "lane-keep"),
+        ("4", "feedback"),
+        ("4", "lane-keep"),
+    ]
+    keep = [ln for ln in before_md.splitlines() if "lane keeping" in ln]
+    after = (tmp_path / "table1.md").read_text().splitlines()
+    assert keep and all(ln in after for ln in keep)
+    # A re-run row replaces the kept one.
+    shutil.rmtree(tmp_path / "parts")
+    run_table1(
+        dataclasses.replace(CFG, n=1500, methods=("lane-keep",)),
+        tmp_path,
+        progress=False,
+    )
+    got = {(r["class"], r["method"]): r["n"] for r in _rows(tmp_path)}
+    assert got[("1", "lane-keep")] == "1500" and got[("1", "feedback")] == "2500"
+    # The intervals come back exactly from six-digit rates (round(rate * n)).
+    r = t1.read_table_csv(tmp_path / "table1.csv")[0]
+    k = round(r["success_rate"] * r["n"])
+    assert (r["success_ci_low"], r["success_ci_high"]) == wilson(k, r["n"])
+
+
+def test_paper_faithful_method_is_the_papers_rule_over_the_seven_input_nn() -> None:
+    from safin.config import Physics
+    from safin.planners.neural import NNPlanner
+    from safin.planners.registry import make_planner
+
+    spec = t1.METHODS["safin-paper-nn-paper"]
+    sup = make_planner(spec.planner, Physics(), assess="aggressive")
+    assert sup.ax_search == () and sup.assessment_use == "always"  # type: ignore[attr-defined]
+    inner = sup.planner  # type: ignore[attr-defined]
+    assert isinstance(inner, NNPlanner) and len(inner.inputs) == 7
+    w = t1.method_weights(spec)
+    assert set(w) == {
+        "planner_x.safetensors",
+        "planner_y.safetensors",
+        "assessor_wide.safetensors",
+        "supervisor",
+    }
+    assert '"always"' in w["supervisor"] and '"ax_search": []' in w["supervisor"]
+    assert t1.PAPER_TABLE1[(4, "safin-paper-nn-paper")] == t1.PAPER_TABLE1[(4, "safin")]
+
+
+def test_cli_chunk_size(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--chunk-size sets the batch; the scenarios do not depend on it (lane-keep here)."""
+    from safin.cli import main
+
+    base = ["reproduce", "table1", "--n", "600", "--classes", "1", "--jobs", "1"]
+    base += ["--methods", "feedback", "--quiet"]
+    for size in (200, 1000):
+        argv = [*base, "--chunk-size", str(size), "--out", str(tmp_path / str(size))]
+        assert main(argv) == 0
+    assert len(list((tmp_path / "200" / "parts").glob("*/class1/chunk*.npz"))) == 3
+    a, b = _rows(tmp_path / "200"), _rows(tmp_path / "1000")
+    assert [{k: r[k] for k in KEYS} for r in a] == [{k: r[k] for k in KEYS} for r in b]
+    assert main([*base, "--chunk-size", "3000", "--out", str(tmp_path / "x")]) == 2
+    assert "--chunk-size" in capsys.readouterr().err
 
 
 def test_class_5_rows_count_collisions_with_p(tmp_path: Path) -> None:

@@ -5,7 +5,7 @@ Class 5 (beyond the paper) is class 4's traffic plus an own-lane leader P that b
 and the smallest P gap of the runs without a collision.
 
 The scenarios of a class are drawn in blocks of :data:`~safin.sim.scenario.SAMPLE_BLOCK`
-from ``(seed, class, block)`` (SPEC 8.1), so every method sees the same scenarios and a
+from ``(seed, class, block)`` (docs/method.md §8.1), so every method sees the same scenarios and a
 chunk is the unit of work, of parallelism and of resumption: each finished chunk is
 written to ``OUT/parts/<method>/class<c>/chunk<j>.npz`` (atomically), a stopped run
 skips the chunks it finds, and the table is a pure function of the chunk files, so a
@@ -40,7 +40,10 @@ __all__ = [
     "MethodSpec",
     "Table1Config",
     "aggregate",
+    "format_bound",
+    "merge_tables",
     "method_weights",
+    "read_table_csv",
     "run_table1",
     "wilson",
 ]
@@ -76,6 +79,14 @@ METHODS: dict[str, MethodSpec] = {
     "safin-nn-paper": MethodSpec(
         "SafIn over only NN with the paper's 7 inputs", "safin:nn-paper", "learned"
     ),
+    "rss": MethodSpec("only NN under RSS (ad-rss formulas)", "rss"),
+    "mobil": MethodSpec("IDM + MOBIL (highway-env defaults)", "mobil"),
+    "cbf": MethodSpec("only NN under a CBF safety filter", "cbf"),
+    "safin-paper-nn-paper": MethodSpec(
+        "SafIn as in the paper (7-input NN, paper's rule)",
+        "safin-paper:nn-paper",
+        "learned",
+    ),
     "feedback": MethodSpec("feedback lane change (no supervisor)", "feedback"),
     "lane-keep": MethodSpec("lane keeping", "lane-keep"),
 }
@@ -99,24 +110,28 @@ PAPER_TABLE1: dict[tuple[int, str], tuple[float, float, float, float]] = {
     (1, "safin"): (1.90, 2.73, 80.31, 0.0),
     (1, "safin-paper"): (1.90, 2.73, 80.31, 0.0),
     (1, "safin-nn-paper"): (1.90, 2.73, 80.31, 0.0),
+    (1, "safin-paper-nn-paper"): (1.90, 2.73, 80.31, 0.0),
     (2, "mpc"): (1.90, 3.46, 87.46, 12.54),
     (2, "nn"): (1.68, 3.30, 82.37, 17.63),
     (2, "nn-paper"): (1.68, 3.30, 82.37, 17.63),
     (2, "safin"): (2.08, 2.44, 67.89, 0.0),
     (2, "safin-paper"): (2.08, 2.44, 67.89, 0.0),
     (2, "safin-nn-paper"): (2.08, 2.44, 67.89, 0.0),
+    (2, "safin-paper-nn-paper"): (2.08, 2.44, 67.89, 0.0),
     (3, "mpc"): (1.90, 3.44, 83.06, 16.94),
     (3, "nn"): (1.73, 3.24, 84.53, 15.47),
     (3, "nn-paper"): (1.73, 3.24, 84.53, 15.47),
     (3, "safin"): (1.97, 2.23, 61.51, 0.0),
     (3, "safin-paper"): (1.97, 2.23, 61.51, 0.0),
     (3, "safin-nn-paper"): (1.97, 2.23, 61.51, 0.0),
+    (3, "safin-paper-nn-paper"): (1.97, 2.23, 61.51, 0.0),
     (4, "mpc"): (1.90, 3.46, 71.82, 28.18),
     (4, "nn"): (1.71, 3.29, 74.32, 25.68),
     (4, "nn-paper"): (1.71, 3.29, 74.32, 25.68),
     (4, "safin"): (2.34, 1.66, 38.76, 0.0),
     (4, "safin-paper"): (2.34, 1.66, 38.76, 0.0),
     (4, "safin-nn-paper"): (2.34, 1.66, 38.76, 0.0),
+    (4, "safin-paper-nn-paper"): (2.34, 1.66, 38.76, 0.0),
 }
 """The paper's Table 1."""
 
@@ -141,7 +156,7 @@ class Table1Config:
         seed: Seed of the scenario streams.
         classes: Classes to run.
         methods: Method ids (:data:`METHODS`).
-        a_y_evasion: Lateral limits of the evasion to run SafIn under (SPEC 1 asks for
+        a_y_evasion: Lateral limits of the evasion to run SafIn under (docs/method.md §10.1 reports
             both readings, 1 and 2 m/s^2); methods without a supervisor run once.
         chunk: Scenarios per unit of work (a multiple of the sampling block or less).
         jobs: Worker processes (0: one per CPU core).
@@ -171,7 +186,7 @@ class Table1Config:
                 raise ValueError(f"--a-y-evasion: must be positive, got {a}")
         if self.chunk <= 0 or (SAMPLE_BLOCK % self.chunk and self.chunk % SAMPLE_BLOCK):
             raise ValueError(
-                f"--chunk: must divide or be a multiple of {SAMPLE_BLOCK}, got {self.chunk}"
+                f"--chunk-size: must divide or be a multiple of {SAMPLE_BLOCK}, got {self.chunk}"
             )
         if self.jobs < 0:
             raise ValueError(f"--jobs: must be >= 0, got {self.jobs}")
@@ -208,7 +223,28 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # k = 0 and k = n give exactly 0 and 1 (not 1e-17 or 1 - 1e-16)
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return (lo, hi)
+
+
+def format_bound(pct: float, decimals: int = 2) -> str:
+    """A confidence bound in %, printed so that only a bound of 0 reads as 0.
+
+    0 and 100 print as ``0`` and ``100``, bounds below 10^-decimals with two
+    significant digits (``0.0019``, not ``0.00``), the rest with ``decimals``
+    decimals.
+    """
+    if math.isnan(pct):
+        return "-"
+    if pct == 0.0:
+        return "0"
+    if pct == 100.0:
+        return "100"
+    if abs(pct) < 10.0**-decimals:
+        return f"{pct:.2g}"
+    return f"{pct:.{decimals}f}"
 
 
 # ------------------------------------------------------------------ one chunk (worker)
@@ -275,7 +311,7 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
 
 
 def aggregate(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Any]:
-    """Table 1 metrics (SPEC 7) from per-scenario chunk results."""
+    """Table 1 metrics (docs/method.md §7) from per-scenario chunk results."""
     cat: dict[str, np.ndarray] = {}
     for k in parts[0]:
         if k.startswith("stat_"):
@@ -401,7 +437,7 @@ def write_tables(rows: list[dict[str, Any]], out: Path) -> None:
         ) -> str:
             s = "-" if math.isnan(v) else format(v, fmt)
             if ci is not None and not math.isnan(v):
-                s += f" [{ci[0]:.2f}, {ci[1]:.2f}]"
+                s += f" [{format_bound(ci[0])}, {format_bound(ci[1])}]"
             if p is not None:
                 s += f" ({format(p, fmt)})"
             return s
@@ -468,7 +504,7 @@ def method_weights(spec: MethodSpec) -> dict[str, str]:
     )
 
     name = spec.planner
-    inner = name.split(":", 1)[1] if name.startswith("safin:") else name
+    inner = name.split(":", 1)[1] if name.startswith("safin") and ":" in name else name
     files: list[Path] = []
     if inner == "nn-paper":
         files += [shipped_path(PLANNER_X_FILE), shipped_path(PLANNER_Y_FILE)]
@@ -556,9 +592,13 @@ def run_table1(
 
     Writes ``out/table1.csv``, ``out/table1.md``, ``out/run.json`` (config, version,
     commit) and the chunk files under ``out/parts``; the tables are rewritten after every
-    finished (class, method) so partial results are never lost.
+    finished (class, method) so partial results are never lost. Rows of an existing
+    ``out/table1.csv`` that ``out/parts`` does not hold (a table built by earlier
+    invocations whose chunk files are gone, e.g. a fresh clone's committed table) are
+    kept as they are; ``run.json`` keeps those invocations under ``earlier_runs``.
     """
     out.mkdir(parents=True, exist_ok=True)
+    kept = read_table_csv(out / "table1.csv")
     key = _config_key(cfg)
     parts_dir = out / "parts"
     meta_path = parts_dir / "key.json"
@@ -621,7 +661,7 @@ def run_table1(
         )
         rows_by_id[(job.cls, job.row)] = row
         write_json(job.chunks[0][2].parent / "row.json", row)
-        write_tables(_all_rows(parts_dir), out)
+        write_tables(_all_rows(parts_dir, kept), out)
         if on_row is not None:
             on_row(row)
 
@@ -666,11 +706,56 @@ def run_table1(
     return [rows_by_id[(j.cls, j.row)] for j in jobs]
 
 
-def _all_rows(parts_dir: Path) -> list[dict[str, Any]]:
+def read_table_csv(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``table1.csv`` written by :func:`write_tables` ([] if none).
+
+    Empty cells are left out of a row, but for the means that are NaN when no run
+    changed lanes (``lane_change_time``, ``final_y``); numbers come back as int or
+    float (floats
+    with the six significant digits the CSV holds). The Wilson intervals are
+    recomputed from the counts round(rate · n), which six digits give exactly for
+    n up to 500,000, so a table rewritten from its CSV shows the same intervals.
+    """
+    if not path.is_file():
+        return []
+    import csv
+
+    def value(v: str) -> Any:
+        for conv in (int, float):
+            try:
+                return conv(v)
+            except ValueError:
+                pass
+        return v
+
+    with path.open(newline="") as f:
+        rows = [
+            {k: value(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)
+        ]
+    for r in rows:
+        for k in ("lane_change_time", "final_y"):
+            r.setdefault(k, math.nan)
+        n = r.get("n")
+        for what in ("success", "collision"):
+            rate = r.get(f"{what}_rate")
+            if (
+                isinstance(n, int)
+                and 0 < n <= 500_000
+                and isinstance(rate, (int, float))
+            ):
+                lo, hi = wilson(round(rate * n), n)
+                r[f"{what}_ci_low"], r[f"{what}_ci_high"] = lo, hi
+    return rows
+
+
+def _all_rows(
+    parts_dir: Path, kept: Sequence[dict[str, Any]] = ()
+) -> list[dict[str, Any]]:
     """Every finished (class, method) row of an output directory, in table order.
 
     Rows of earlier runs into the same directory (other methods, other evasion limits)
-    are kept, so a table can be built up by several invocations.
+    are kept, so a table can be built up by several invocations; rows of ``kept``
+    (an earlier ``table1.csv``) stay where ``parts_dir`` has no row of theirs.
     """
     order = {m: i for i, m in enumerate(METHODS)}
     rows = [
@@ -680,6 +765,8 @@ def _all_rows(parts_dir: Path) -> list[dict[str, Any]]:
         }
         for p in parts_dir.glob("*/class*/row.json")
     ]
+    have = {(int(r["class"]), str(r["method"])) for r in rows}
+    rows += [r for r in kept if (int(r["class"]), str(r["method"])) not in have]
 
     def key(r: dict[str, Any]) -> tuple[int, int, float, str]:
         base = str(r["method"]).split("[")[0]
@@ -697,11 +784,9 @@ def _bars(enabled: bool) -> Callable[[str, int, int], Callable[[int | None], Non
     def make(desc: str, total: int, initial: int) -> Callable[[int | None], None]:
         if not enabled:
             return lambda n: None
-        from tqdm import tqdm
+        from safin.progress import progress_bar
 
-        bar = tqdm(
-            total=total, initial=initial, desc=desc, unit="sim", dynamic_ncols=True
-        )
+        bar = progress_bar(total=total, initial=initial, desc=desc, unit="sim")
 
         def update(n: int | None) -> None:
             if n is None:
@@ -712,3 +797,62 @@ def _bars(enabled: bool) -> Callable[[str, int, int], Callable[[int | None], Non
         return update
 
     return make
+
+
+# ------------------------------------------------------------------ merging tables
+
+
+def merge_tables(out: Path, sources: Sequence[Path]) -> list[dict[str, Any]]:
+    """Merge the rows of several ``table1.csv`` files into ``out``'s tables.
+
+    Rows are keyed by (class, method); a later source replaces an earlier one's row.
+    This is how rows run in separate output directories (whose chunk files are not
+    at hand together) are shown side by side; each row keeps its own ``n``.
+    """
+    order = {m: i for i, m in enumerate(METHODS)}
+    merged: dict[tuple[int, str], dict[str, Any]] = {}
+    for src in sources:
+        for r in read_table_csv(src):
+            for c in CSV_COLUMNS[:12]:
+                r.setdefault(c, math.nan)
+            merged[(int(r["class"]), str(r["method"]))] = r
+
+    def key(r: dict[str, Any]) -> tuple[int, int, float, str]:
+        base = str(r["method"]).split("[")[0]
+        a = float(r.get("a_y_evasion", math.nan))
+        return (
+            int(r["class"]),
+            order.get(base, len(order)),
+            -(0.0 if math.isnan(a) else a),
+            str(r["method"]),
+        )
+
+    rows = sorted(merged.values(), key=key)
+    out.mkdir(parents=True, exist_ok=True)
+    write_tables(rows, out)
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m safin.experiments.table1 merge OUT SRC.csv [SRC.csv ...]``."""
+    import sys
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) < 3 or args[0] != "merge":
+        print(
+            "usage: python -m safin.experiments.table1 merge OUT SRC.csv [SRC.csv ...]"
+        )
+        return 2
+    out = Path(args[1])
+    srcs = [Path(a) for a in args[2:]]
+    for s in srcs:
+        if not s.is_file():
+            print(f"{s}: not a file")
+            return 2
+    rows = merge_tables(out, srcs)
+    print(f"wrote {out / 'table1.csv'} and {out / 'table1.md'} ({len(rows)} rows)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""Training of the planners NN_x, NN_y (SPEC 3.1) and the assessor (SPEC 3.2) in torch.
+"""Training of the planners NN_x, NN_y (docs/method.md §3.1) and the assessor (docs/method.md §3.2) in torch.
 
 The training loop reads top to bottom (CleanRL style): load columns as float32 numpy,
 standardise inputs and targets with training-split statistics, shuffle indices per
@@ -21,7 +21,6 @@ input/output normalisation, data fingerprint, validation metrics, safin version.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import itertools
 import json
 import math
@@ -62,17 +61,17 @@ __all__ = [
 ]
 
 PLANNER_COLUMNS = ("x", "y", "vx", "vy", "xl", "vxl", "xf", "vxf", "ax", "ay")
-"""Columns a planner-data shard must have (state of SPEC 11.1 order + MPC action)."""
+"""Columns a planner-data shard must have (state of docs/formats.md §1 order + MPC action)."""
 
 CHECKPOINT = "checkpoint.pt"
 
 
 @dataclass(frozen=True, slots=True)
 class TrainConfig:
-    """Hyper-parameters of one training run (SPEC 3.1 / 3.2)."""
+    """Hyper-parameters of one training run (docs/method.md §3.1 / 3.2)."""
 
     hidden: tuple[int, ...] = (64, 64, 64)
-    """Hidden layer widths (ReLU); SPEC 3.1: 64×64×64 planners, 64×64 assessor."""
+    """Hidden layer widths (ReLU); docs/method.md §3.1: 64×64×64 planners, 64×64 assessor."""
     lr: float = 1e-3
     """Adam learning rate."""
     batch_size: int = 1024
@@ -123,27 +122,32 @@ class TrainConfig:
 
 
 PLANNER_TRAIN = TrainConfig(hidden=(64, 64, 64))
-"""SPEC 3.1 planner settings: 7 → 64 → 64 → 64 → 1, Adam 1e-3, batch 1024, 20 epochs."""
+"""docs/method.md §3.1 planner settings: 7 → 64 → 64 → 64 → 1, Adam 1e-3, batch 1024, 20 epochs."""
 ASSESSOR_TRAIN = TrainConfig(hidden=(64, 64))
-"""SPEC 3.2 assessor settings: 5 → 64 → 64 → 2."""
+"""docs/method.md §3.2 assessor settings: 5 → 64 → 64 → 2."""
 
 
 # ------------------------------------------------------------------------------------
 # data
 
 
-def _shard_paths(data_dir: Path) -> tuple[list[Path], str]:
+def _shard_paths(data_dir: Path, verify: bool = True) -> tuple[list[Path], str]:
     """Parquet shards of a data directory and a fingerprint of the data.
 
     Shards are those listed under ``shards`` in ``manifest.json`` when present, else
-    every ``*.parquet`` file (sorted). The fingerprint is the SHA-256 of the shard
-    list (file names, row counts and, where the manifest has them, shard hashes), so
-    it does not change when a manifest is rewritten with new timings.
+    every ``*.parquet`` file (sorted). The fingerprint is
+    :func:`safin.learning.synthesize.data_fingerprint` of the shard list (file
+    names, row counts and, where the manifest has them, the shards' SHA-256), so it
+    does not change when a manifest is rewritten with new timings. With ``verify``
+    every listed hash is checked against the file's bytes.
 
     Raises:
-        ValueError: No shards, bad manifest, or a manifest marked incomplete.
+        ValueError: No shards, bad manifest, a manifest marked incomplete, or a
+            shard whose bytes do not match its listed SHA-256.
     """
     import pyarrow.parquet as pq
+
+    from safin.learning.synthesize import data_fingerprint, file_sha256
 
     mpath = data_dir / "manifest.json"
     entries: list[dict[str, Any]] = []
@@ -169,8 +173,15 @@ def _shard_paths(data_dir: Path) -> tuple[list[Path], str]:
             )
     if not entries:
         raise ValueError(f"{data_dir}: no Parquet shards found")
-    blob = json.dumps(entries, sort_keys=True).encode()
-    return [data_dir / e["file"] for e in entries], hashlib.sha256(blob).hexdigest()
+    if verify:
+        for e in entries:
+            p = data_dir / e["file"]
+            if "sha256" in e and p.is_file() and file_sha256(p) != e["sha256"]:
+                raise ValueError(
+                    f"{p}: its SHA-256 differs from the manifest's; the shard was "
+                    "changed after synthesis"
+                )
+    return [data_dir / e["file"] for e in entries], data_fingerprint(entries)
 
 
 def planner_features(
@@ -178,8 +189,7 @@ def planner_features(
 ) -> np.ndarray:
     """The planner inputs from state columns, as (B, len(inputs)) float64.
 
-    Columns (p_y, v_x, v_y, Δp_l = x_l − x, v_{x,l}, Δp_f = x − x_f, v_{x,f}) of SPEC
-    3.1, the same as :meth:`safin.sim.state.Observation.features`; with
+    Columns (p_y, v_x, v_y, Δp_l = x_l − x, v_{x,l}, Δp_f = x − x_f, v_{x,f}) of docs/method.md §3.1, the same as :meth:`safin.sim.state.Observation.features`; with
     ``inputs = PLANNER_FEATURES_AL`` also L's acceleration ``cols["al"]``.
     """
     if tuple(inputs) not in (PLANNER_FEATURES, PLANNER_FEATURES_AL):
@@ -208,7 +218,7 @@ def leader_accel_from_log(
     """L's acceleration over each logged step, from its logged speeds.
 
     a_{x,l}(k) = (v_{x,l}(k+1) − v_{x,l}(k)) / δt where row k+1 is the same simulation
-    one step later; this is the constant a_{x,l} of SPEC 2.2 (0 once L stands still,
+    one step later; this is the constant a_{x,l} of docs/method.md §2.2 (0 once L stands still,
     as the speed clip makes it). A row without a successor (the last logged step, or
     the step of a collision) repeats its predecessor's value (0 if it has none).
 
@@ -407,7 +417,7 @@ def _split(
 def _stats(a: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std (floored at 1e-6 → 1) per column of ``a[rows]``, in float64.
 
-    Two passes over chunks of ``rows`` (no full copy of the 36 M-row matrix).
+    Two passes over chunks of ``rows`` (no full copy of the 32.4 M-row matrix).
     """
     step = 1 << 20
     s = np.zeros(a.shape[1])
@@ -478,6 +488,7 @@ def _train_models(
     from tqdm import tqdm
 
     from safin import __version__
+    from safin.progress import progress_bar
 
     torch = _torch()
     torch.set_num_threads(cfg.threads)
@@ -541,7 +552,7 @@ def _train_models(
         ]
         for m, s in zip(models, stopped, strict=True):
             m.train(not s)
-        bar = tqdm(
+        bar = progress_bar(
             range(0, order.size, cfg.batch_size),
             desc=f"epoch {epoch + 1}/{cfg.epochs}",
             disable=not cfg.progress,
@@ -603,7 +614,10 @@ def _train_models(
         return {}
 
     # --- export ----------------------------------------------------------------------
+    from safin.io import git_commit
+
     elapsed = elapsed_before + time.perf_counter() - t_start
+    commit = git_commit()
     meta_all: dict[str, dict[str, Any]] = {}
     for k, (stem, cols) in enumerate(heads):
         state = best_states[k]
@@ -636,6 +650,7 @@ def _train_models(
         meta: dict[str, Any] = {
             "name": stem,
             "safin_version": __version__,
+            "commit": commit,
             "architecture": {"sizes": list(mlp.sizes), "activation": "relu"},
             "inputs": list(input_names),
             "outputs": [output_names[c] for c in cols_l],
@@ -685,10 +700,10 @@ def train_planners(
     heads: Sequence[str] = ("x", "y"),
     inputs: Sequence[str] = PLANNER_FEATURES_AL,
 ) -> dict[str, dict[str, Any]]:
-    """Train NN_x and NN_y (SPEC 3.1) on MPC data; write their safetensors and JSON.
+    """Train NN_x and NN_y (docs/method.md §3.1) on MPC data; write their safetensors and JSON.
 
     With ``inputs = PLANNER_FEATURES_AL`` (the default) the networks also see L's
-    acceleration, which the MPC's "perfect model" uses (SPEC 4): files
+    acceleration, which the MPC's "perfect model" uses (docs/method.md §4): files
     ``planner_al_{x,y}``; with the paper's seven inputs :data:`PLANNER_FEATURES`:
     ``planner_{x,y}``.
 
@@ -738,7 +753,7 @@ def train_assessor(
     stop_after: int | None = None,
     name: str = Path(ASSESSOR_FILE).stem,
 ) -> dict[str, Any]:
-    """Train the assessor 5 → 64 → 64 → 2 (SPEC 3.2); write assessor.safetensors/json.
+    """Train the assessor 5 → 64 → 64 → 2 (docs/method.md §3.2); write assessor.safetensors/json.
 
     Targets are ``a1_mean``, ``a0_mean`` (the mean over IDM parameters, see
     :mod:`safin.learning.assessor_data`). The JSON also reports the validation RMSE

@@ -1,7 +1,10 @@
 """The safe-evasion closed form for one state on Python floats (small batches).
 
-The same algebra as :func:`safin.safety.evasion.safe_evasion_vectorized`, row by row:
-much faster than numpy on batches of a few rows (the supervisor's latency path).
+The same algebra as :func:`safin.safety.evasion.safe_evasion_vectorized`, row by row,
+in the same operation order (the same formula for t_yf, the same acceptance level
+:func:`~safin.safety.verdict.accept_level`), so that both paths return the same bits
+for every field, boundary states included (tests/safety/test_scalar_path.py); much
+faster than numpy on batches of a few rows (the supervisor's latency path).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from safin.safety.verdict import (
     ROUNDING_SLACK,
     EvasionResult,
     Violation,
+    accept_level,
     aggressive_mask,
 )
 from safin.sim.state import TrafficState
@@ -47,6 +51,8 @@ def safe_evasion_fast_scalar(
 ) -> tuple[bool, float, float, float, float, float, float, int, float, float]:
     """:func:`safe_evasion_vectorized` for one state on Python floats (same algebra).
 
+    The positions are taken in E's frame first (p_x = 0, p_{x,l} − p_x,
+    p_{x,f} − p_x), as :func:`~safin.safety.frame.ego_frame` does for the batch.
     ``t2_cap`` caps t_2 further (the own-lane leader's limit,
     :mod:`safin.safety.own_leader_scalar`); infinite: the L-only analysis.
 
@@ -54,8 +60,9 @@ def safe_evasion_fast_scalar(
         (safe, t1, t_yf, t_in, t2, t2_best, margin, reason, margin_leader,
         margin_follower), as in :class:`EvasionResult`.
     """
+    xl, xf, x = xl - x, xf - x, 0.0
     a = phys.a_y_evasion
-    # Lateral times (SPEC 5.1).
+    # Lateral times (docs/method.md §5.1).
     d = y - phys.y_s
     r = 0.5 * vy * vy + a * d
     if (d <= 0.0 and vy <= 0.0) or r < 0.0:
@@ -73,14 +80,14 @@ def safe_evasion_fast_scalar(
         )
     sq = math.sqrt(r)
     t1 = (vy + sq) / a
-    t_yf = (vy + 2.0 * sq) / a
+    t_yf = t1 + sq / a
     t_lo = 0.0
     if t1 < 0.0:
         t_yf = 2.0 * d / (math.sqrt(max(vy * vy - 2.0 * a * d, 0.0)) - vy)
         t1 = 0.0
     elif d < 0.0:
         t_lo = -2.0 * d / (vy + math.sqrt(2.0 * r))
-    # The largest L-safe t_2 (SPEC 5.4): the five pieces of t2_star.
+    # The largest L-safe t_2 (docs/method.md §5.4): the five pieces of t2_star.
     aa, dd = phys.a_x_a, phys.a_x_d
     m = phys.p_m + phys.tol
     slack = phys.tol * ROUNDING_SLACK
@@ -137,7 +144,7 @@ def safe_evasion_fast_scalar(
         elif c0 + hi * (c1 + hi * c2) < 0.0:
             ex = min(ex, min(max(_exit_root_scalar(c0, c1, c2), lo), hi))
     t2 = min(ex, t_yf, t2_cap) if feasible else 0.0
-    # Gaps along the evasion with t2 (SPEC 5.3, 5.5, 5.6).
+    # Gaps along the evasion with t2 (docs/method.md §5.3, 5.5, 5.6).
     v2 = v + aa * t2
 
     def p_e(t: float) -> float:
@@ -179,7 +186,7 @@ def safe_evasion_fast_scalar(
                 (vf - v - (aa + dd) * t2) / (df - dd),
             ]
     g_f = min(p_e(tt) - p_f(tt) for tt in (min(max(c, t_lo), t_yf) for c in cands))
-    f_ok = g_f >= m - slack
+    f_ok = g_f >= accept_level(phys)
     safe = feasible and f_ok
     reason = (0 if feasible else int(Violation.LEADER)) | (
         0 if f_ok else int(Violation.FOLLOWER)

@@ -15,6 +15,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.safety.evasion_scalar import _exit_root_scalar, safe_evasion_fast_scalar
+from safin.safety.frame import ego_frame
 from safin.safety.own_leader import P_LATERAL_GUARD, own_lane_level
 from safin.safety.verdict import (
     ROUNDING_SLACK,
@@ -150,7 +151,7 @@ def safe_evasion_own_leader_scalar(
         t_yf = 0.0
     else:
         sq = math.sqrt(r)
-        t_yf = (vy + 2.0 * sq) / a
+        t_yf = (vy + sq) / a + sq / a  # as lateral_times: t_1 + √R/a
         if vy + sq < 0.0:
             t_yf = 2.0 * d / (math.sqrt(max(vy * vy - 2.0 * a * d, 0.0)) - vy)
     w = t_yf + (vx + phys.a_x_a * t_yf) / phys.a_x_d
@@ -180,7 +181,7 @@ def safe_evasion_own_leader_small(
 
     Rows without P take the P-free scalar path.
     """
-    s = state
+    s = ego_frame(state)  # the verdict depends on the gaps only
     assert s.xp is not None
     assert s.vxp is not None
     aggr = aggressive_mask(aggressive, s.batch).tolist()

@@ -1,6 +1,6 @@
-"""Soundness check of the safe-evasion analysis against brute force (SPEC 9).
+"""Soundness check of the safe-evasion analysis against brute force (docs/method.md §9).
 
-:func:`verify` draws random states (the distribution of SPEC 9, plus entering, slow
+:func:`verify` draws random states (the distribution of docs/method.md §9, plus entering, slow
 and near-boundary states), judges each for both F modes with the exact analysis
 (:func:`~safin.safety.evasion.safe_evasion`), the paper-faithful variant
 (:func:`~safin.safety.reference.paper_safe_evasion`) and the brute-force oracle
@@ -20,6 +20,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.safety.evasion import robust_margin, safe_evasion, safe_evasion_vectorized
+from safin.safety.frame import POSITION_FIELDS, check_positions
 from safin.safety.oracle import oracle_safe
 from safin.safety.reference import paper_safe_evasion
 from safin.sim.state import TrafficState
@@ -128,9 +129,9 @@ def sample_states(
     band: float = 0.05,
     with_p: bool = False,
 ) -> tuple[TrafficState, np.ndarray]:
-    """Random states for the soundness check (SPEC 9 and harder cases).
+    """Random states for the soundness check (docs/method.md §9 and harder cases).
 
-    Mixture: 45 % the SPEC 9 distribution (p_y ~ U[y_s, 3.5], v_y ~ U[−1, 1], the
+    Mixture: 45 % the docs/method.md §9 distribution (p_y ~ U[y_s, 3.5], v_y ~ U[−1, 1], the
     three speeds ~ U[15, 35] m/s, both gaps ~ U[p_m, 45] m); 15 % entering states
     (p_y ~ U[0, y_s], v_y ~ U[0, 2]); 10 % slow traffic (speeds ~ U[0, 15], gaps
     ~ U[p_m, 30]: stops inside the evasion). Then a fraction ``near_fraction`` of
@@ -247,9 +248,10 @@ def verify(
     n_t2: int = 25,
     near_fraction: float = 0.3,
     band: float = 0.05,
+    progress: bool = False,
     with_p: bool = False,
 ) -> VerifyTable:
-    """Soundness of the exact and paper-faithful analyses against brute force (SPEC 9).
+    """Soundness of the exact and paper-faithful analyses against brute force (docs/method.md §9).
 
     The same n states are judged for both F modes. The oracle searches a uniform
     grid of ``n_t2`` values of t_2 plus the t_2 of both analyses, on a time grid of
@@ -258,11 +260,12 @@ def verify(
     Args:
         n: States (per mode; the same states serve both).
         seed: Seed of the state sample.
-        phys: Constants; the SPEC defaults when None.
+        phys: Constants; the defaults (docs/method.md §1) when None.
         dt_max: Oracle time-grid spacing [s].
         n_t2: Oracle t_2 grid size.
         near_fraction: Fraction of near-boundary states (see :func:`sample_states`).
         band: Half-width of the near-boundary band [m].
+        progress: Show a progress bar over the oracle's states.
         with_p: Every state has an own-lane leader P (:func:`sample_states`); the
             oracle then models P too. The paper-faithful analysis ignores P (the
             paper has none), so its rows show what leaving P out costs.
@@ -293,7 +296,14 @@ def verify(
         results[("exact", "aggressive")].t2_best,
         results[("paper-faithful", "aggressive")].t2_best,
     ]
-    orc = oracle_safe(s, phys, dt_max=dt_max, n_t2=n_t2, extra_t2=extras)
+    from safin.progress import progress_bar
+
+    with progress_bar(
+        total=n, desc="brute-force oracle", unit="state", disable=not progress
+    ) as bar:
+        orc = oracle_safe(
+            s, phys, dt_max=dt_max, n_t2=n_t2, extra_t2=extras, progress=bar.update
+        )
     rows = []
     for analysis in ("exact", "paper-faithful"):
         for mode in MODES:
@@ -322,7 +332,7 @@ def verify(
 
 
 def format_table(table: VerifyTable) -> str:
-    """The table of :func:`verify` as aligned text (the layout of SPEC 9)."""
+    """The table of :func:`verify` as aligned text (the layout of docs/method.md §9)."""
     p = table.physics
     head = (
         f"Safe-evasion soundness: {table.n} random states per mode (seed {table.seed}; "
@@ -371,12 +381,12 @@ def check_states(
     *,
     own_leader: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Safe-evasion verdicts for logged states (``safin check``, SPEC 11.2).
+    """Safe-evasion verdicts for logged states (``safin check``, docs/formats.md §2).
 
     Args:
         matrix: (B, 8) states, columns x, y, vx, vy, xl, vxl, xf, vxf.
         mode: "aggressive" or "cautious".
-        phys: Constants; the SPEC defaults when None.
+        phys: Constants; the defaults (docs/method.md §1) when None.
         own_leader: (xp, vxp, has_p) of an own-lane leader P, each (B,), or None.
 
     Returns:
@@ -387,8 +397,9 @@ def check_states(
         :func:`~safin.safety.evasion.robust_margin`), each (B,).
 
     Raises:
-        ValueError: On a bad mode, shape, non-finite value or negative speed (the
-            message names the field).
+        ValueError: On a bad mode, shape, non-finite value, negative speed or a
+            position too far from the origin for float64 to hold to tol/4
+            (:func:`~safin.safety.frame.max_position`); the message names the field.
     """
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -400,6 +411,10 @@ def check_states(
         state = state.with_own_leader(*own_leader)
     state.validate()
     phys = phys or Physics()
+    for f in POSITION_FIELDS:
+        check_positions(getattr(state, f), phys, f"column {f}")
+    if state.xp is not None:
+        check_positions(state.xp[state.p_mask()], phys, "column xp")
     aggressive = mode == "aggressive"
     res = safe_evasion(state, aggressive, phys)
     return {

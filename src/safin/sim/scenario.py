@@ -1,4 +1,4 @@
-"""Scenario batches: the paper's sampler (SPEC 8.1) and scenario files (SPEC 11.1).
+"""Scenario batches: the paper's sampler (docs/method.md §8.1) and scenario files (docs/formats.md §1).
 
 A :class:`ScenarioBatch` is everything a rollout needs: initial states, the driver
 models of L and F (and of the optional own-lane leader P), and the simulation config
@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from safin.config import Physics, SimConfig, physics_from_overrides
+from safin.config import IDMConfig, Physics, SimConfig, physics_from_overrides
 from safin.sim.behavior import Behavior, Kind
-from safin.sim.idm import AGGRESSIVE, CAUTIOUS
+from safin.sim.idm import AGGRESSIVE, CAUTIOUS, min_standstill_gap
 from safin.sim.state import STATE_FIELDS, TrafficState
 from safin.types import IntB
 
@@ -32,8 +32,10 @@ __all__ = [
     "OwnLeaderSpec",
     "ScenarioBatch",
     "ScenarioError",
+    "follower_accel_bounds",
     "load_scenario_file",
     "load_scenario_lines",
+    "paper_class",
     "parse_scenario",
     "sample_class",
     "scenario_to_dict",
@@ -46,12 +48,12 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ClassSpec:
-    """One experimental class of Table 1 (SPEC 8.1).
+    """One experimental class of Table 1 (docs/method.md §8.1).
 
     Attributes:
         a_l: Range of L's constant acceleration [m/s^2].
         dp: Range of the initial L-E centre distance p_{x,l} − p_x [m].
-        dp_f: Range of the initial E-F centre distance p_x − p_{x,f} [m] (SPEC: same as dp).
+        dp_f: Range of the initial E-F centre distance p_x − p_{x,f} [m] (docs/method.md §8.1: same as dp).
         v: Range of the three initial speeds [m/s].
         h_s: Range of F's IDM standstill gap [m].
         t_g: Range of F's IDM time gap [s].
@@ -73,7 +75,19 @@ CLASSES: dict[int, ClassSpec] = {
     3: ClassSpec(a_l=(-6.0, 4.0), dp=(7.0, 17.0), dp_f=(7.0, 17.0)),
     4: ClassSpec(a_l=(-6.0, 0.0), dp=(7.0, 17.0), dp_f=(7.0, 17.0)),
 }
-"""The four experimental classes of the paper's Table 1 (SPEC 8.1)."""
+"""The four experimental classes of the paper's Table 1 (docs/method.md §8.1)."""
+
+
+def paper_class(cls: int, phys: Physics) -> ClassSpec:
+    """Class ``cls`` of Table 1 under the constants ``phys``.
+
+    The paper's L accelerations [−6, 4] and [−6, 0] m/s² are [−a_x_d, a_x_a] and
+    [−a_x_d, 0] (L is bound by the limits the supervisor assumes), so they follow
+    the constants; with the defaults this is :data:`CLASSES` exactly.
+    """
+    spec = CLASSES[cls]
+    hi = float(phys.a_x_a) if spec.a_l[1] > 0.0 else 0.0
+    return dataclasses.replace(spec, a_l=(-float(phys.a_x_d), hi))
 
 
 @dataclass(frozen=True, slots=True)
@@ -243,7 +257,7 @@ def sample_class(
     start: int = 0,
     spec: ClassSpec | None = None,
 ) -> ScenarioBatch:
-    """Scenarios ``start .. start+n-1`` of experimental class ``cls`` (SPEC 8.1).
+    """Scenarios ``start .. start+n-1`` of experimental class ``cls`` (docs/method.md §8.1).
 
     E starts at p_x = 0 in its lane centre with v_y = 0; L ahead at δp with a constant
     acceleration; F behind at δp_f, an IDM driver that is aggressive with probability
@@ -254,19 +268,19 @@ def sample_class(
         cls: Class 1-4 of Table 1 (or any id when ``spec`` is given).
         n: Number of scenarios.
         seed: Seed of the class's scenario stream.
-        cfg: Simulation config; the SPEC defaults when None.
+        cfg: Simulation config; the defaults (docs/method.md §1) when None.
         start: Index of the first scenario in the stream.
-        spec: Ranges to use instead of ``CLASSES[cls]``.
+        spec: Ranges to use instead of :func:`paper_class` ``(cls, cfg.physics)``.
     """
+    cfg = cfg or SimConfig()
     if spec is None and cls in OWN_LEADER_CLASSES:
         return _sample_own_leader_class(cls, n, seed, cfg, start)
     if spec is None:
         if cls not in CLASSES:
             raise ValueError(f"class: expected one of 1, 2, 3, 4, 5, got {cls}")
-        spec = CLASSES[cls]
+        spec = paper_class(cls, cfg.physics)
     if n < 0 or start < 0:
         raise ValueError(f"n and start must be >= 0, got n={n}, start={start}")
-    cfg = cfg or SimConfig()
     first, last = start // SAMPLE_BLOCK, (start + n - 1) // SAMPLE_BLOCK
     blocks = (
         [_sample_block(cls, spec, seed, b) for b in range(first, last + 1)] if n else []
@@ -341,7 +355,9 @@ def _sample_own_leader_class(
     g0 = phys.p_m + np.maximum(s.vx * s.vx - vxp * vxp, 0.0) / (2.0 * phys.a_x_d)
     xp = s.x + g0 + cols["extra"]
     times = np.stack([cols["onset"], cols["onset"] + cols["duration"]], axis=1)
-    accels = np.stack([cols["decel"], np.zeros(n)], axis=1)
+    # P brakes within the limit the supervisor assumes of it (the same as L's).
+    decel = np.maximum(cols["decel"], -phys.a_x_d)
+    accels = np.stack([decel, np.zeros(n)], axis=1)
     own = (
         Behavior.schedule(list(times), list(accels))
         if n
@@ -453,6 +469,15 @@ def _increasing(a: np.ndarray, name: str) -> None:
         raise ScenarioError(f"{name}[{i}]: times must be strictly increasing")
 
 
+def follower_accel_bounds(phys: Physics) -> tuple[float, float]:
+    """F's acceleration range [m/s^2]: [−a_x_d, min(a_x_a, a_x_f_a)].
+
+    a_x_f_a is what the analysis assumes an aggressive F accelerates at most (paper
+    Eq. 4), so no driver model of F may exceed it (nor a_x_a, every vehicle's limit).
+    """
+    return -float(phys.a_x_d), float(min(phys.a_x_a, phys.a_x_f_a))
+
+
 def _parse_behavior(
     obj: Any, where: str, x0: float, v0: float, phys: Physics
 ) -> Behavior:
@@ -468,7 +493,11 @@ def _parse_behavior(
         )
     req, opt = _BEHAVIOR_KEYS[kind]
     _keys(obj, where, req | {"type"}, opt)
-    a_lo, a_hi = -phys.a_x_d, phys.a_x_a
+    a_lo, a_hi = (
+        follower_accel_bounds(phys)
+        if where.startswith("follower")
+        else (-phys.a_x_d, phys.a_x_a)
+    )
     if kind == "constant":
         return Behavior.constant([_num(obj, "accel", where, lo=a_lo, hi=a_hi)])
     if kind == "idm":
@@ -478,6 +507,12 @@ def _parse_behavior(
                 f'{where}.mode: expected "cautious" or "aggressive", got {json.dumps(mode)}'
             )
         h_s = _num(obj, "h_s", where, lo=0.0, strict_lo=True)
+        h_min = min_standstill_gap(phys, IDMConfig())
+        if mode == "cautious" and where.startswith("follower") and h_s < h_min:
+            raise ScenarioError(
+                f"{where}.h_s: must be >= {h_min:.3g} m for a cautious F (below it F "
+                f"brakes more weakly than the cautious model assumes), got {h_s:g}"
+            )
         t_g = _num(obj, "t_g", where, lo=0.0, strict_lo=True)
         v_m = (
             _num(obj, "v_m", where, lo=0.0, strict_lo=True) if "v_m" in obj else np.nan
@@ -512,8 +547,24 @@ def _parse_behavior(
     return Behavior.trajectory([t], [x], [vx])
 
 
+def _check_magnitudes(
+    ex: float, vehicles: Sequence[tuple[str, float, Behavior]], phys: Physics
+) -> None:
+    """Positions float64 holds to tol/4 (:func:`safin.safety.frame.max_position`)."""
+    from safin.safety.frame import check_positions
+
+    try:
+        check_positions(np.array([ex]), phys, "ego.x")
+        for role, x0, b in vehicles:
+            check_positions(np.array([x0]), phys, f"{role}.x")
+            if b.kind[0] == Kind.TRAJECTORY:
+                check_positions(b.traj_x[0], phys, f"{role}.behavior.x")
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
+
+
 def parse_scenario(obj: Any) -> ScenarioBatch:
-    """Validate one scenario object (SPEC 11.1) and build a one-row batch.
+    """Validate one scenario object (docs/formats.md §1) and build a one-row batch.
 
     The optional ``"own_leader"`` (same fields and behaviours as ``"leader"``) adds
     the own-lane leader P, ahead of the ego (by at least l_v) in its original lane.
@@ -568,6 +619,7 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
             _parse_behavior(v["behavior"], f"{role}.behavior", x, vx, phys),
         )
     (xl, vxl, bl), (xf, vxf, bf) = vehicles["leader"], vehicles["follower"]
+    _check_magnitudes(ex, [("leader", xl, bl), ("follower", xf, bf)], phys)
     if xl - xf < phys.l_v:
         raise ScenarioError(
             f"leader.x: L must be at least l_v = {phys.l_v:g} m ahead of F in the same lane "
@@ -587,6 +639,7 @@ def parse_scenario(obj: Any) -> ScenarioBatch:
         xp = _num(v, "x", "own_leader")
         vxp = _num(v, "vx", "own_leader", lo=0.0)
         own = _parse_behavior(v["behavior"], "own_leader.behavior", xp, vxp, phys)
+        _check_magnitudes(ex, [("own_leader", xp, own)], phys)
         if xp - ex < phys.l_v:
             raise ScenarioError(
                 f"own_leader.x: P must be at least l_v = {phys.l_v:g} m ahead of the "
@@ -611,7 +664,7 @@ def _read_json(text: str, where: str) -> Any:
 
 
 def load_scenario_file(path: str | Path) -> ScenarioBatch:
-    """Read and validate one scenario file (SPEC 11.1); errors name the file and field."""
+    """Read and validate one scenario file (docs/formats.md §1); errors name the file and field."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -694,7 +747,7 @@ def _behavior_to_dict(b: Behavior, i: int) -> dict[str, Any]:
 def scenario_to_dict(
     batch: ScenarioBatch, i: int, name: str | None = None
 ) -> dict[str, Any]:
-    """Row ``i`` of a batch as a SPEC 11.1 scenario object (inverse of parse_scenario)."""
+    """Row ``i`` of a batch as a docs/formats.md §1 scenario object (inverse of parse_scenario)."""
     s = batch.state0
     defaults = Physics().to_dict()
     params = {k: v for k, v in batch.cfg.physics.to_dict().items() if v != defaults[k]}
