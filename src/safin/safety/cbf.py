@@ -183,9 +183,10 @@ class CBFFilter:
             reset(batch)
 
     def barriers(self, obs: Observation) -> list[Barrier]:
-        """The other vehicles as barriers: L and F, and the own-lane leader P where
-        the state has one (its lane centre is 0; rows without P get a P far ahead at
-        the ego's speed, whose constraint never binds).
+        """The other vehicles as barriers: L, F, and P where the state has one.
+
+        P's lane centre is 0; rows without P get a P far ahead at the ego's speed,
+        whose constraint never binds.
         """
         s, w = obs.state, self.phys.w_l
         out = [
