@@ -201,6 +201,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             classes=a.classes or (1, 2, 3, 4),
             methods=a.methods or DEFAULT_METHODS,
             a_y_evasion=a.a_y_evasion or (2.0,),
+            chunk=a.chunk_size,
             jobs=a.jobs,
         )
         run_table1(cfg, out, progress=not a.quiet, backend=a.backend, address=a.address)
@@ -320,14 +321,25 @@ def _add_reproduce(sub: Any) -> None:
         type=_str_list,
         default=None,
         help="e.g. mpc,nn,safin (default: mpc,nn,nn-paper,safin,safin-paper,"
-        "safin-aggressive,safin-oracle; also safin-nn-paper, rss, mobil, cbf, feedback, "
-        "lane-keep); ceiling: methods whose Table 1 successes count as solved",
+        "safin-aggressive,safin-oracle; also safin-nn-paper, safin-paper-nn-paper (the paper's "
+        "7-input NN under the paper's rule), rss, mobil, cbf, feedback, lane-keep); "
+        "ceiling: methods whose Table 1 successes count as solved",
     )
     p.add_argument(
         "--a-y-evasion",
         type=_float_list,
         default=None,
         help="evasion lateral limits to run SafIn under, e.g. 1,2 (default: 2)",
+    )
+    p.add_argument(
+        "--chunk-size",
+        type=_positive_int,
+        default=10_000,
+        help="table1: scenarios per unit of work and per simulated batch (divides "
+        "10,000 or is a multiple of it; default 10,000). The scenarios do not depend "
+        "on it; the batch size reaches the results only through the rounding of "
+        "batched matrix products and, for the MPC, its solver's step-size "
+        "adaptation, so rare MPC outcomes differ (README, 'MPC and chunk size')",
     )
     p.add_argument(
         "--jobs", type=int, default=0, help="worker processes (default: one per core)"
@@ -409,7 +421,9 @@ def _add_synthesize(sub: Any) -> None:
         "--n-sims",
         type=_positive_int,
         default=None,
-        help="planner-data: closed-loop simulations (default 360,000: ~36 M rows)",
+        help="planner-data: closed-loop simulations (default 360,000: 32.4 M rows; "
+        "the paper's 36 M is 360,000 x 100 steps, and a run that collides is logged "
+        "only up to its collision)",
     )
     p.add_argument(
         "--n",
