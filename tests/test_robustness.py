@@ -14,7 +14,7 @@ from safin.experiments.table1 import run_chunk
 BAD_COMMANDS = [
     (["reproduce", "table1", "--n", "0"], "expected a positive integer"),
     (["reproduce", "table1", "--n", "-5"], "expected a positive integer"),
-    (["reproduce", "table1", "--classes", "7"], "--classes: expected values in 1-4"),
+    (["reproduce", "table1", "--classes", "7"], "--classes: expected values in 1-5"),
     (["reproduce", "table1", "--methods", "teleport"], "--methods: unknown method"),
     (
         ["reproduce", "table1", "--a-y-evasion", "nan"],
