@@ -151,22 +151,49 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
         print(f"wrote {out / 'table1.csv'} and {out / 'table1.md'}")
         return 0
     if a.what == "realworld":
-        from safin.experiments.realworld_replay import (
+        from safin.experiments.realworld.evaluate import (
             REALWORLD_METHODS,
             reproduce_realworld,
         )
+        from safin.experiments.realworld.modes import MODES
 
         if a.data is None:
             raise UsageError(
                 "reproduce realworld: --data DIR is required (CommonRoad NGSIM files)"
             )
+        modes = a.modes or MODES
+        for mode in modes:
+            if mode not in MODES:
+                raise UsageError(
+                    f"--modes: unknown mode {mode!r} (known: {', '.join(MODES)})"
+                )
+        for m in a.methods or ():
+            if m not in REALWORLD_METHODS:
+                raise UsageError(
+                    f"--methods: unknown method {m!r} "
+                    f"(known: {', '.join(REALWORLD_METHODS)})"
+                )
+        if a.variants < 1:
+            raise UsageError(f"--variants: must be >= 1, got {a.variants}")
         meta = reproduce_realworld(
-            Path(a.data), out, methods=a.methods or tuple(REALWORLD_METHODS)
+            Path(a.data),
+            out,
+            methods=a.methods or tuple(REALWORLD_METHODS),
+            modes=modes,
+            variants=a.variants,
+            seed=a.seed,
+            checker=a.checker,
+            export=not a.no_export,
+            progress=not a.quiet,
+            slow_challenging=a.slow_challenging,
         )
         for s in meta["summary"]:
+            agree = (
+                f", checker agrees {s['agree']}/{s['checked']}" if s["checked"] else ""
+            )
             print(
-                f"{s['label']}: {s['collisions']} collisions, {s['successes']} successes "
-                f"in {s['events']} events"
+                f"{s['mode']} {s['label']}: {s['collisions']} collisions, "
+                f"{s['successes']} successes in {s['runs']} runs{agree}"
             )
         print(f"wrote {out / 'realworld.csv'}, {out / 'realworld.md'} and figures")
         return 0
@@ -248,6 +275,34 @@ def _add_reproduce(sub: Any) -> None:
     )
     p.add_argument(
         "--data", default=None, help="realworld: directory of NGSIM/CommonRoad files"
+    )
+    p.add_argument(
+        "--modes",
+        type=_str_list,
+        default=None,
+        help="realworld: replay,reactive,challenging (default: all three)",
+    )
+    p.add_argument(
+        "--variants",
+        type=int,
+        default=6,
+        help="realworld: challenging variants per event (default 6)",
+    )
+    p.add_argument(
+        "--checker",
+        default=None,
+        help="realworld: Python of the CommonRoad venv for the independent collision "
+        "check (default: $SAFIN_COMMONROAD_PYTHON or .venv-commonroad/bin/python)",
+    )
+    p.add_argument(
+        "--no-export",
+        action="store_true",
+        help="realworld: no CommonRoad files (and so no independent check)",
+    )
+    p.add_argument(
+        "--slow-challenging",
+        action="store_true",
+        help="realworld: run MPC in the challenging mode too",
     )
     _add_backend_args(p, "chunks")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -455,6 +510,8 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
     out = Path(a.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} exists and is not a directory")
+    if a.realworld is not None:
+        return _falsify_realworld(a, out)
     cfg = FalsifyConfig(
         planner=a.planner,
         assess=a.assess,
@@ -463,7 +520,7 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
         dp=a.dp,
         dp_f=a.dp_f,
         v=a.v,
-        segments=a.segments,
+        segments=a.segments or 10,
         population=a.population,
         objective=a.objective,
         top_k=a.top_k,
@@ -476,6 +533,35 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
         f"{s['occupancy_violations_found']} occupancy violations; closest approach "
         f"{s['closest_geometric_margin_m']:.3f} m (geometric), "
         f"{s['closest_occupancy_margin_m']:.3f} m (occupancy); worst scenarios in {out}"
+    )
+    return 0
+
+
+def _falsify_realworld(a: argparse.Namespace, out: Path) -> int:
+    from safin.experiments.realworld.falsify import (
+        RealworldFalsifyConfig,
+        falsify_realworld,
+    )
+
+    data = Path(a.realworld)
+    if not data.is_dir():
+        raise UsageError(f"--realworld: {data} is not a directory")
+    cfg = RealworldFalsifyConfig(
+        planner=a.planner,
+        assess=a.assess,
+        budget=a.budget,
+        segments=a.segments or 5,
+        perturbation=a.perturbation,
+        population=a.population,
+        seed=a.seed,
+    )
+    s = falsify_realworld(data, cfg, out, progress=not a.quiet)
+    print(
+        f"{s['simulations']} simulations around {len(s['events'])} recorded lane "
+        f"changes: {s['collisions_found']} collisions "
+        f"({s['at_fault_collisions']} at fault, {s['events_with_collisions']} events); "
+        f"closest approach "
+        f"{s['closest_margin_m']:.3f} m; worst runs in {out}"
     )
     return 0
 
@@ -511,8 +597,21 @@ def _add_falsify(sub: Any) -> None:
     p.add_argument(
         "--segments",
         type=_positive_int,
-        default=10,
-        help="acceleration segments of L and F",
+        default=None,
+        help="acceleration segments of L and F (default 10; 5 with --realworld)",
+    )
+    p.add_argument(
+        "--realworld",
+        default=None,
+        metavar="DIR",
+        help="search around the recorded lane changes of the CommonRoad files in DIR: "
+        "bounded perturbations of L's and F's recorded accelerations",
+    )
+    p.add_argument(
+        "--perturbation",
+        type=float,
+        default=2.0,
+        help="--realworld: bound of the acceleration perturbations [m/s^2] (default 2)",
     )
     p.add_argument(
         "--population",

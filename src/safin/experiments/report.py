@@ -57,7 +57,7 @@ def reproduce_all(
     timings["figures"] = time.perf_counter() - t0
     real: dict[str, Any] | None = None
     if data is not None:
-        from safin.experiments.realworld_replay import reproduce_realworld
+        from safin.experiments.realworld.evaluate import reproduce_realworld
 
         t0 = time.perf_counter()
         real = reproduce_realworld(data, out / "realworld")

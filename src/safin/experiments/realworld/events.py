@@ -30,6 +30,7 @@ from safin.experiments.realworld.recording import (
     project_onto_polyline,
     recording_from_commonroad,
 )
+from safin.experiments.realworld.traffic import EventTraffic, event_traffic
 from safin.integrations.commonroad import Track, read_commonroad
 
 # ----------------------------------------------------------------------- events
@@ -70,6 +71,9 @@ class LaneChangeEvent:
         leader_size: L's (length, width) [m].
         follower_size: F's (length, width) [m].
         ego_kind: E's vehicle type.
+        also_in: Other files that record the same lane change.
+        traffic: Every recorded vehicle near E over the window, L, F and P
+            included (:mod:`safin.experiments.realworld.traffic`).
     """
 
     source: str
@@ -97,6 +101,15 @@ class LaneChangeEvent:
     follower_size: tuple[float, float]
     ego_kind: str = "car"
     also_in: tuple[str, ...] = field(default=())
+    traffic: EventTraffic | None = field(default=None, repr=False)
+
+    @property
+    def own_leader_id(self) -> int | None:
+        """Recorded id of P, E's own-lane leader at the window start (None if none)."""
+        if self.traffic is None:
+            return None
+        i = self.traffic.index("own_leader")
+        return None if i is None else int(self.traffic.ids[i])
 
     @property
     def name(self) -> str:
@@ -203,6 +216,18 @@ def _event(rec: Recording, c: Crossing) -> LaneChangeEvent:
     sf, _, vxf, _ = _frame(ref, rec.tracks[c.follower], idx_of(c.follower), sign)
     x0 = se[0]
     lead, foll = rec.tracks[c.leader], rec.tracks[c.follower]
+    traffic = event_traffic(
+        rec,
+        ego=c.ego,
+        leader=c.leader,
+        follower=c.follower,
+        original=c.original,
+        target=c.target,
+        global_steps=np.asarray(g, dtype=np.int64),
+        sign=sign,
+        x0=float(x0),
+        ego_s=se,
+    )
     return LaneChangeEvent(
         source=rec.source.name,
         recording=rec.name,
@@ -228,6 +253,7 @@ def _event(rec: Recording, c: Crossing) -> LaneChangeEvent:
         leader_size=(lead.length, lead.width),
         follower_size=(foll.length, foll.width),
         ego_kind=ego.kind,
+        traffic=traffic,
     )
 
 

@@ -1,0 +1,142 @@
+"""Independent collision check of exported runs with the CommonRoad drivability checker.
+
+Runs in the CommonRoad venv (``commonroad-io`` pins protobuf 3.20, which clashes with
+the main environment), as
+
+    .venv-commonroad/bin/python -m safin.experiments.realworld.checker DIR
+
+where DIR holds the CommonRoad files and ``manifest.json`` written by
+:mod:`safin.experiments.realworld.export`. Each file is read by commonroad-io's
+``CommonRoadFileReader``; the ego obstacle and every other obstacle become
+time-variant collision objects of oriented boxes
+(``commonroad_dc.collision.collision_detection.pycrcc_collision_dispatch.create_collision_object``),
+and the ego is checked against each obstacle at every common time step. The result,
+``DIR/checker.json``, maps each file to ``collided``, the first ``collision_step``
+and the ``collided_with`` obstacle ids at that step. Nothing of safin's own
+collision code is used.
+
+With ``--crime`` the file also gets criticality measures from ``commonroad-crime``
+(time-to-collision and time headway of the ego at each step, their minima) for
+cross-checking safin's own measures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["check_dir", "check_file", "main"]
+
+
+def check_file(path: Path, ego_id: int) -> dict[str, Any]:
+    """Drivability-checker verdict for one exported run."""
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad_dc.collision.collision_detection.pycrcc_collision_dispatch import (
+        create_collision_object,
+    )
+
+    scenario, _ = CommonRoadFileReader(str(path)).open()
+    ego = scenario.obstacle_by_id(ego_id)
+    ego_co = create_collision_object(ego.prediction)
+    first: int | None = None
+    whom: list[int] = []
+    for obs in scenario.dynamic_obstacles:
+        if obs.obstacle_id == ego_id:
+            continue
+        co = create_collision_object(obs.prediction)
+        if not ego_co.collide(co):
+            continue
+        lo = max(ego_co.time_start_idx(), co.time_start_idx())
+        hi = min(ego_co.time_end_idx(), co.time_end_idx())
+        for k in range(lo, hi + 1):
+            a, b = ego_co.obstacle_at_time(k), co.obstacle_at_time(k)
+            if a is not None and b is not None and a.collide(b):
+                if first is None or k < first:
+                    first, whom = k, [obs.obstacle_id]
+                elif k == first:
+                    whom.append(obs.obstacle_id)
+                break
+    return {
+        "collided": first is not None,
+        "collision_step": -1 if first is None else first,
+        "collided_with": sorted(whom),
+    }
+
+
+def crime_measures(path: Path, ego_id: int) -> dict[str, float]:
+    """Minimum TTC and THW of the ego by commonroad-crime (inf when never defined).
+
+    CriMe's TTC is the constant-acceleration time to collision of the ego with a
+    vehicle ahead in the ego's lanelet; its THW the time the ego needs to reach the
+    position of that vehicle's rear. Both take the ego as the rear vehicle.
+    """
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad_crime.data_structure.configuration import CriMeConfiguration
+    from commonroad_crime.measure import THW, TTC
+
+    scenario, _ = CommonRoadFileReader(str(path)).open(lanelet_assignment=True)
+    cfg = CriMeConfiguration()
+    cfg.update(ego_id=ego_id, sce=scenario)
+    ego = scenario.obstacle_by_id(ego_id)
+    t_end = ego.prediction.final_time_step
+    out: dict[str, float] = {"crime_min_ttc": math.inf, "crime_min_thw": math.inf}
+    for name, cls in (("crime_min_ttc", TTC), ("crime_min_thw", THW)):
+        ev = cls(cfg)
+        for other in scenario.dynamic_obstacles:
+            if other.obstacle_id == ego_id:
+                continue
+            for k in range(t_end + 1):
+                try:
+                    v = float(ev.compute(other.obstacle_id, k, verbose=False))
+                except Exception:  # noqa: BLE001, S112 - CriMe raises where undefined
+                    continue
+                if math.isfinite(v) and v >= 0:
+                    out[name] = min(out[name], v)
+    return out
+
+
+def check_dir(d: Path, *, crime: bool = False) -> dict[str, Any]:
+    """Check every file of ``d/manifest.json``; writes and returns ``d/checker.json``."""
+    manifest = json.loads((d / "manifest.json").read_text())
+    results: dict[str, Any] = {}
+    for entry in manifest["runs"]:
+        r = check_file(d / entry["file"], int(entry["ego_id"]))
+        if crime:
+            r.update(crime_measures(d / entry["file"], int(entry["ego_id"])))
+        results[entry["file"]] = r
+    from importlib.metadata import version
+
+    out = {
+        "checker": "commonroad-drivability-checker",
+        "version": version("commonroad-drivability-checker"),
+        "commonroad_io": version("commonroad-io"),
+        "runs": results,
+    }
+    tmp = d / "checker.json.tmp"
+    tmp.write_text(json.dumps(out, indent=1))
+    tmp.replace(d / "checker.json")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``python -m safin.experiments.realworld.checker DIR [--crime]``."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("dir")
+    p.add_argument("--crime", action="store_true")
+    a = p.parse_args(argv)
+    d = Path(a.dir)
+    if not (d / "manifest.json").is_file():
+        print(f"dir: no manifest.json in {d}", file=sys.stderr)
+        return 2
+    out = check_dir(d, crime=a.crime)
+    n = sum(r["collided"] for r in out["runs"].values())
+    print(f"{len(out['runs'])} runs checked, {n} collided")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,223 @@
+"""Real-world-seeded falsification: CMA-ES over perturbations of the recorded L and F.
+
+``safin falsify --realworld DIR`` runs the search of :mod:`safin.experiments.falsify`
+around every recorded lane change instead of over a Table 1 class: the traffic is
+the recording (every other vehicle replays its log), and the search space is a
+bounded perturbation of L's and F's recorded accelerations, piecewise constant on
+``segments`` equal parts of the window, each in [−δ, δ] (``perturbation`` δ, default
+2 m/s²), the sum clipped to the paper's [−a_{x,d}, a_{x,a}] = [−6, 4] m/s²
+(:func:`safin.experiments.realworld.modes.perturbed_world`). The objective is the
+smallest oriented-box separation margin between E and any vehicle over the run
+(:func:`safin.experiments.realworld.sim.obb_margin`; negative: collision). The budget
+is split equally over the events; each event's search restarts CMA-ES with a
+doubled population (IPOP) when it stalls. The worst run of every event is exported
+as a CommonRoad file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safin.experiments.realworld.events import extract_events
+from safin.experiments.realworld.export import write_run
+from safin.experiments.realworld.modes import EventSetup, event_setup, perturbed_world
+from safin.experiments.realworld.sim import RunTrace, World, at_fault, simulate
+from safin.io import run_metadata, write_json
+from safin.planners.registry import make_planner
+
+__all__ = ["RealworldFalsifyConfig", "falsify_realworld"]
+
+
+@dataclass(frozen=True, slots=True)
+class RealworldFalsifyConfig:
+    """Settings of ``safin falsify --realworld``.
+
+    Attributes:
+        planner: Planner under test.
+        assess: F assessment for ``safin``.
+        budget: Total simulations, split over the events.
+        segments: Piecewise-constant segments of each perturbation.
+        perturbation: Bound δ of the perturbations [m/s²].
+        population: Initial CMA-ES population.
+        sigma: Initial CMA-ES step size in the unit box.
+        seed: Seed of the optimizer.
+    """
+
+    planner: str = "safin"
+    assess: str = "aggressive"
+    budget: int = 100_000
+    segments: int = 5
+    perturbation: float = 2.0
+    population: int = 128
+    sigma: float = 0.3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.budget <= 0:
+            raise ValueError(f"--budget: must be positive, got {self.budget}")
+        if not 1 <= self.segments <= 100:
+            raise ValueError(f"--segments: expected 1..100, got {self.segments}")
+        if not (math.isfinite(self.perturbation) and 0 < self.perturbation <= 10):
+            raise ValueError(
+                f"--perturbation: expected (0, 10] m/s^2, got {self.perturbation}"
+            )
+        if self.population < 4:
+            raise ValueError(f"--population: must be >= 4, got {self.population}")
+        if not 0 < self.sigma <= 1:
+            raise ValueError(f"--sigma: expected (0, 1], got {self.sigma}")
+
+
+def _run(
+    s: EventSetup, planner: Any, cfg: RealworldFalsifyConfig, zs: np.ndarray
+) -> tuple[np.ndarray, World, RunTrace]:
+    """Simulate the unit-box points ``zs`` (P, 2K); returns each run's margin [m]."""
+    d = (2.0 * np.clip(zs, 0.0, 1.0) - 1.0) * cfg.perturbation
+    w = perturbed_world(s, d.reshape(zs.shape[0], 2, cfg.segments))
+    tr = simulate(planner, w, record_info=False)
+    # Steps up to and including the collision (alive before the step).
+    was_alive = np.vstack([np.ones((1, w.batch), dtype=bool), tr.alive[:-1]])
+    m = np.where(was_alive, tr.margin.min(axis=2), np.inf).min(axis=0)
+    return m, w, tr
+
+
+def falsify_realworld(
+    data: Path, cfg: RealworldFalsifyConfig, out: Path | None, progress: bool = True
+) -> dict[str, Any]:
+    """Run the search on every event of ``data``; write ``summary.json`` and files."""
+    from cmaes import CMA
+
+    if not data.is_dir():
+        raise ValueError(f"--realworld: {data} is not a directory")
+    events = extract_events(data)
+    if not events:
+        raise ValueError(f"--realworld: no lane-change events found in {data}")
+    rng = np.random.default_rng(cfg.seed)
+    per_event = [cfg.budget // len(events)] * len(events)
+    per_event[-1] += cfg.budget - sum(per_event)
+    dim = 2 * cfg.segments
+    bar: Any = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=cfg.budget,
+            desc=f"falsify {cfg.planner} (real world)",
+            unit="sim",
+            dynamic_ncols=True,
+        )
+    t0 = time.perf_counter()
+    results = []
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    try:
+        for ev, budget in zip(events, per_event, strict=True):
+            s = event_setup(ev)
+            planner = make_planner(cfg.planner, s.phys, assess=cfg.assess, dt=s.dt)
+
+            run = functools.partial(_run, s, planner, cfg)
+            spent, n_coll, n_fault, gens = 0, 0, 0, 0
+            whom: dict[str, int] = {}
+            best_v, best_z = math.inf, np.full(dim, 0.5)
+            first: int | None = None
+            pop = cfg.population
+            # The unperturbed recording first (z = 0.5: no perturbation).
+            m0, w0, tr0 = run(np.full((1, dim), 0.5))
+            spent += 1
+            n_coll += int(tr0.collided[0])
+            n_fault += int(at_fault(w0, tr0)[0])
+            if tr0.collided[0]:
+                role0 = s.traffic.roles[int(tr0.collided_row[0])]
+                whom[role0] = whom.get(role0, 0) + 1
+            best_v = float(m0[0])
+            while spent < budget:
+                opt = CMA(
+                    mean=rng.uniform(0.3, 0.7, dim),
+                    sigma=cfg.sigma,
+                    bounds=np.tile([0.0, 1.0], (dim, 1)),
+                    seed=int(rng.integers(2**31)),
+                    population_size=pop,
+                )
+                while spent < budget and not opt.should_stop():
+                    zs = np.stack([opt.ask() for _ in range(opt.population_size)])
+                    n = min(zs.shape[0], budget - spent)
+                    m, w_, tr = run(zs[:n])
+                    if first is None and tr.collided.any():
+                        first = spent + int(np.argmax(tr.collided)) + 1
+                    spent += n
+                    gens += 1
+                    n_coll += int(tr.collided.sum())
+                    fault = at_fault(w_, tr)
+                    n_fault += int(fault.sum())
+                    for r in tr.collided_row[tr.collided]:
+                        role = s.traffic.roles[int(r)]
+                        whom[role] = whom.get(role, 0) + 1
+                    i = int(np.argmin(m))
+                    if m[i] < best_v:
+                        best_v, best_z = float(m[i]), zs[i].copy()
+                    if bar is not None:
+                        bar.update(n)
+                        bar.set_postfix(
+                            event=ev.name[-12:],
+                            closest=f"{best_v:.3f}",
+                            collisions=n_coll,
+                        )
+                    if n < zs.shape[0]:
+                        break
+                    opt.tell([(zs[j], float(m[j])) for j in range(n)])
+                pop = min(2 * pop, 4096)
+            entry: dict[str, Any] = {
+                "event": ev.name,
+                "simulations": spent,
+                "generations": gens,
+                "collisions_found": n_coll,
+                "at_fault_collisions": n_fault,
+                "collided_with": whom,
+                "recorded_collides": bool(tr0.collided[0]),
+                "simulations_to_first_collision": first,
+                "closest_margin_m": best_v,
+                "recorded_margin_m": float(m0[0]),
+                "worst_perturbation": ((2.0 * best_z - 1.0) * cfg.perturbation)
+                .reshape(2, cfg.segments)
+                .round(4)
+                .tolist(),
+            }
+            if out is not None:
+                _, w, tr = run(best_z[None, :])
+                write_run(out, w, tr, 0, f"worst-{ev.name}")
+                entry["worst_file"] = f"worst-{ev.name}.xml"
+                entry["worst_collided"] = bool(tr.collided[0])
+            results.append(entry)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    summary: dict[str, Any] = {
+        "planner": cfg.planner,
+        "assess": cfg.assess if cfg.planner.startswith("safin") else None,
+        "budget": cfg.budget,
+        "simulations": sum(r["simulations"] for r in results),
+        "collisions_found": sum(r["collisions_found"] for r in results),
+        "at_fault_collisions": sum(r["at_fault_collisions"] for r in results),
+        "collided_with": {
+            k: sum(r["collided_with"].get(k, 0) for r in results)
+            for k in sorted({k for r in results for k in r["collided_with"]})
+        },
+        "events_with_collisions": sum(r["collisions_found"] > 0 for r in results),
+        "closest_margin_m": min(r["closest_margin_m"] for r in results),
+        "wall_s": round(wall, 1),
+        "events": results,
+    }
+    if out is not None:
+        summary["run"] = run_metadata(
+            "falsify --realworld", {"data": str(data), **dataclasses.asdict(cfg)}
+        )
+        write_json(out / "summary.json", summary)
+    return summary

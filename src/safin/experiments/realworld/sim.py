@@ -1,0 +1,438 @@
+"""Closed-loop simulation of a planner in recorded traffic: every vehicle, any mode.
+
+The three-vehicle rollout of :mod:`safin.sim.rollout` knows E, L and F only. Here E
+drives among *every* vehicle of an event's traffic
+(:mod:`safin.experiments.realworld.traffic`); the planner still observes the
+paper's state (E, L and F, with L's and F's current accelerations), as the paper's
+planner and supervisor are defined on it.
+
+**Other vehicles.** Each vehicle of a run has a *kind* and a *switch step*: before the
+switch step it follows its recording (position and speed at every step); from it on
+its model drives its longitudinal motion from wherever it is:
+
+- :data:`REPLAY`: the recording throughout (non-reactive log replay);
+- :data:`IDM`: IDM (:func:`~safin.experiments.realworld.agents.idm_accel_params`)
+  behind the nearest vehicle ahead in its lane, E included once E is ahead and E's
+  body overlaps the lane (|y_E − j·w_l| < (w_l + w_E)/2 for lane j);
+- :data:`IDM_IGNORE_EGO`: the same but never behind E (the paper's aggressive F,
+  which follows L and ignores E);
+- :data:`SCHEDULE`: a given acceleration per step (L's braking manoeuvre, the
+  falsifier's perturbed accelerations).
+
+A vehicle's lane is the nearest lane centre j·w_l to its lateral position. Lateral
+motion, and when a vehicle enters or leaves the recording, always follow the log.
+Integration is exact under a zero-order hold with the speed clipped at 0
+(:func:`safin.sim.dynamics.integrate_clipped`), the same for E.
+
+**Collisions** are overlaps of oriented rectangles (each vehicle's recorded length
+and width, E's heading atan2(v_y, v_x), the others' recorded headings) at the
+sampled times t_k, decided by the separating-axis theorem: two convex polygons are
+disjoint iff their projections on some edge normal are disjoint (Gottschalk, Lin
+and Manocha 1996). :func:`obb_margin` returns the largest separation over the four
+axes; a negative margin is an overlap. A collision with any present vehicle counts;
+the run is frozen from then on, as in the three-vehicle rollout.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, cast
+
+import numpy as np
+
+from safin.config import Physics
+from safin.experiments.realworld.agents import idm_accel_params
+from safin.experiments.realworld.recording import FloatN
+from safin.experiments.realworld.traffic import EventTraffic
+from safin.sim.dynamics import integrate, integrate_clipped, integrate_command
+from safin.sim.state import Observation, TrafficState
+from safin.types import PlanStep
+
+__all__ = [
+    "IDM",
+    "IDM_IGNORE_EGO",
+    "REPLAY",
+    "SCHEDULE",
+    "RunTrace",
+    "World",
+    "at_fault",
+    "obb_margin",
+    "obb_margin_reference",
+    "simulate",
+]
+
+REPLAY = 0
+"""Kind: follows its recording."""
+IDM = 1
+"""Kind: IDM behind whatever is ahead in its lane, E included."""
+IDM_IGNORE_EGO = 2
+"""Kind: IDM behind the vehicles ahead in its lane, never E (aggressive)."""
+SCHEDULE = 3
+"""Kind: a given acceleration per step."""
+
+IDM_KEYS = ("s0", "t_gap", "a", "b", "v0")
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """B runs of one event that share its traffic and physics.
+
+    Arrays are ``(B,)``, ``(B, V)`` or ``(B, V, T)`` for B runs, V other vehicles and
+    T steps.
+
+    Attributes:
+        traffic: The recorded vehicles (V of them).
+        phys: Physical constants the planner is built for (w_l, E's size, ...).
+        dt: Step [s].
+        n_steps: Steps T to simulate (at most the window length).
+        ego_x0: (B,) E's initial position [m] (y = v_y = 0 at the start).
+        ego_vx0: (B,) E's initial speed [m/s].
+        ego_size: E's (length, width) [m].
+        kind: (B, V) kind of each vehicle (module docstring).
+        switch: (B, V) first step at which the vehicle's model drives it.
+        idm: IDM parameters, each (B, V): s0, t_gap, a, b, v0.
+        plan: (B, V, T) accelerations of :data:`SCHEDULE` vehicles [m/s²].
+        f_mode: (B,) F's mode as the oracle assessment would read it
+            (1 aggressive, 0 cautious, -1 not an IDM driver).
+        leader: Row of L in the traffic.
+        follower: Row of F in the traffic.
+        labels: (B,) a name per run (the variant).
+    """
+
+    traffic: EventTraffic
+    phys: Physics
+    dt: float
+    n_steps: int
+    ego_x0: FloatN
+    ego_vx0: FloatN
+    ego_size: tuple[float, float]
+    kind: np.ndarray
+    switch: np.ndarray
+    idm: dict[str, FloatN]
+    plan: FloatN
+    f_mode: np.ndarray
+    leader: int
+    follower: int
+    labels: tuple[str, ...] = field(default=())
+
+    @property
+    def batch(self) -> int:
+        """Number of runs B."""
+        return int(self.ego_x0.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class RunTrace:
+    """Recorded motion and outcome of the B runs of a :class:`World`.
+
+    Attributes:
+        t: (T+1,) times [s].
+        ego: E's ``x``, ``y``, ``vx``, ``vy`` and ``heading``, each (T+1, B).
+        x: (T+1, B, V) other vehicles' positions [m] (NaN where absent).
+        vx: (T+1, B, V) their speeds [m/s].
+        y: (T+1, V) their (recorded) lateral positions [m].
+        heading: (T+1, V) their (recorded) headings [rad].
+        present: (T+1, V) whether each is on the road.
+        accel: (T, B, V) their accelerations [m/s²].
+        margin: (T+1, B, V) oriented-box separation margin to E [m] (+inf absent).
+        collided: (B,) E overlapped some vehicle.
+        collision_step: (B,) first step of overlap (-1 if none).
+        collided_row: (B,) row of the vehicle hit first (-1 if none).
+        alive: (T+1, B) the run was not yet frozen.
+        info: Planner diagnostics, each (T, B).
+    """
+
+    t: FloatN
+    ego: dict[str, FloatN]
+    x: FloatN
+    vx: FloatN
+    y: FloatN
+    heading: FloatN
+    present: np.ndarray
+    accel: FloatN
+    margin: FloatN
+    collided: np.ndarray
+    collision_step: np.ndarray
+    collided_row: np.ndarray
+    alive: np.ndarray
+    info: dict[str, np.ndarray]
+
+
+def obb_margin(
+    xa: FloatN,
+    ya: FloatN,
+    ha: FloatN,
+    la: FloatN | float,
+    wa: FloatN | float,
+    xb: FloatN,
+    yb: FloatN,
+    hb: FloatN,
+    lb: FloatN | float,
+    wb: FloatN | float,
+) -> FloatN:
+    """Separating-axis margin of two oriented rectangles, broadcast over any shape [m].
+
+    For each of the four edge normals n of the two rectangles (centres (x, y),
+    headings h, lengths l, widths w) the separation along n is
+    |d·n| − Σ (l/2·|u·n| + w/2·|v·n|) over both rectangles (u, v their axes, d the
+    centre difference); the margin is the largest of the four. The rectangles
+    overlap iff the margin is negative (module docstring).
+    """
+    dx, dy = xb - xa, yb - ya
+    ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
+    out = None
+    for nx, ny in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
+        ra = 0.5 * la * np.abs(ca * nx + sa * ny) + 0.5 * wa * np.abs(
+            -sa * nx + ca * ny
+        )
+        rb = 0.5 * lb * np.abs(cb * nx + sb * ny) + 0.5 * wb * np.abs(
+            -sb * nx + cb * ny
+        )
+        sep = np.abs(dx * nx + dy * ny) - ra - rb
+        out = sep if out is None else np.maximum(out, sep)
+    assert out is not None
+    return np.asarray(out, dtype=np.float64)
+
+
+def obb_margin_reference(
+    a: tuple[float, float, float, float, float],
+    b: tuple[float, float, float, float, float],
+) -> float:
+    """Scalar reference of :func:`obb_margin` for two (x, y, heading, l, w) boxes."""
+    import math
+
+    def corners(
+        r: tuple[float, float, float, float, float],
+    ) -> list[tuple[float, float]]:
+        x, y, h, ln, w = r
+        c, s = math.cos(h), math.sin(h)
+        return [
+            (x + c * u * ln / 2 - s * v * w / 2, y + s * u * ln / 2 + c * v * w / 2)
+            for u, v in ((1, 1), (1, -1), (-1, -1), (-1, 1))
+        ]
+
+    ca, cb = corners(a), corners(b)
+    best = -math.inf
+    for h in (a[2], b[2]):
+        for nx, ny in ((math.cos(h), math.sin(h)), (-math.sin(h), math.cos(h))):
+            pa = [px * nx + py * ny for px, py in ca]
+            pb = [px * nx + py * ny for px, py in cb]
+            best = max(best, max(min(pb) - max(pa), min(pa) - max(pb)))
+    return best
+
+
+def _slope(v: FloatN, dt: float) -> FloatN:
+    """(V, N) recorded accelerations as the forward difference of the speeds."""
+    a = np.zeros_like(v)
+    a[:, :-1] = np.diff(v, axis=1) / dt
+    return np.asarray(np.where(np.isfinite(a), a, 0.0))
+
+
+def _lane_of(y: FloatN, w_l: float) -> FloatN:
+    return np.asarray(np.floor(y / w_l + 0.5))
+
+
+def _idm_accels(
+    w: World,
+    xs: FloatN,
+    vs: FloatN,
+    y: FloatN,
+    present: np.ndarray,
+    ego_x: FloatN,
+    ego_vx: FloatN,
+    ego_y: FloatN,
+) -> FloatN:
+    """(B, V) IDM accelerations behind the nearest vehicle ahead in each lane."""
+    w_l = w.phys.w_l
+    le, we = w.ego_size
+    lane = _lane_of(y, w_l)  # (V,)
+    length = w.traffic.length
+    same = (lane[:, None] == lane[None, :]) & present[:, None] & present[None, :]
+    np.fill_diagonal(same, False)
+    dx = xs[:, None, :] - xs[:, :, None]  # (B, V_self, V_other) other ahead of self
+    gap = dx - 0.5 * (length[:, None] + length[None, :])[None]
+    gap = np.where(same[None] & (dx > 0), gap, np.inf)
+    j = np.argmin(gap, axis=2)  # (B, V)
+    g = np.take_along_axis(gap, j[..., None], axis=2)[..., 0]
+    v_lead = np.take_along_axis(vs, j, axis=1)
+    # E as the vehicle ahead when its body overlaps the lane and it is ahead.
+    ego_in = np.abs(ego_y[:, None] - lane[None, :] * w_l) < 0.5 * (w_l + we)  # (B, V)
+    ego_gap = ego_x[:, None] - xs - 0.5 * (le + length[None, :])
+    ego_ahead = ego_in & (ego_x[:, None] > xs) & (w.kind == IDM)
+    use_e = ego_ahead & (ego_gap < g)
+    g = np.where(use_e, ego_gap, g)
+    v_lead = np.where(use_e, ego_vx[:, None], v_lead)
+    v_lead = np.where(np.isfinite(v_lead), v_lead, 0.0)
+    p = w.idm
+    return idm_accel_params(
+        g, np.nan_to_num(vs), v_lead, p["v0"], p["s0"], p["t_gap"], p["a"], p["b"]
+    )
+
+
+def _ego_step(
+    x: FloatN, y: FloatN, vx: FloatN, vy: FloatN, out: object, dt: float
+) -> tuple[FloatN, FloatN, FloatN, FloatN, dict[str, np.ndarray]]:
+    """E's state after one step of the planner's output (as the three-vehicle rollout)."""
+    b = x.shape[0]
+    if isinstance(out, PlanStep):
+        if out.command is not None:
+            x2, vx2, y2, vy2 = integrate_command(x, vx, y, vy, out.command)
+        else:
+            ax = np.asarray(out.ax, dtype=np.float64)
+            ay = np.asarray(out.ay, dtype=np.float64)
+            x2, vx2 = integrate_clipped(x, vx, ax, dt)
+            y2, vy2 = integrate(y, vy, ay, dt)
+        return x2, y2, vx2, vy2, dict(out.info)
+    ax_, ay_ = cast("tuple[Any, Any]", out)
+    ax = np.broadcast_to(np.asarray(ax_, dtype=np.float64), (b,))
+    ay = np.broadcast_to(np.asarray(ay_, dtype=np.float64), (b,))
+    if not (np.all(np.isfinite(ax)) and np.all(np.isfinite(ay))):
+        raise ValueError("planner returned a non-finite action")
+    x2, vx2 = integrate_clipped(x, vx, ax, dt)
+    y2, vy2 = integrate(y, vy, ay, dt)
+    return x2, y2, vx2, vy2, {}
+
+
+def _ego_heading(vx: FloatN, vy: FloatN) -> FloatN:
+    return np.asarray(np.arctan2(vy, np.maximum(vx, 1e-3)))
+
+
+def simulate(
+    planner: Callable[[Observation], object], w: World, *, record_info: bool = True
+) -> RunTrace:
+    """Run ``planner`` as E in every run of ``w`` (module docstring)."""
+    tr = w.traffic
+    dt, n = w.dt, w.n_steps
+    b, v = w.batch, tr.n
+    le, we = w.ego_size
+    slope = _slope(tr.vx, dt)  # (V, N)
+    xs = np.broadcast_to(tr.x[:, 0], (b, v)).copy()
+    vs = np.broadcast_to(tr.vx[:, 0], (b, v)).copy()
+    ex, ey = w.ego_x0.astype(np.float64).copy(), np.zeros(b)
+    evx, evy = np.maximum(w.ego_vx0.astype(np.float64), 0.0), np.zeros(b)
+    rec_x = np.full((n + 1, b, v), np.nan)
+    rec_vx = np.full((n + 1, b, v), np.nan)
+    rec_acc = np.zeros((n, b, v))
+    margin = np.full((n + 1, b, v), np.inf)
+    ego = {k: np.zeros((n + 1, b)) for k in ("x", "y", "vx", "vy", "heading")}
+    alive_rec = np.ones((n + 1, b), dtype=bool)
+    info_rec: dict[str, np.ndarray] = {}
+    collided = np.zeros(b, dtype=bool)
+    c_step = np.full(b, -1, dtype=np.int64)
+    c_row = np.full(b, -1, dtype=np.int64)
+    reset = getattr(planner, "reset", None)
+    if callable(reset):
+        reset(b)
+
+    def check(k: int, alive: np.ndarray) -> np.ndarray:
+        pres = tr.present[:, k]
+        m = obb_margin(
+            ex[:, None],
+            ey[:, None],
+            _ego_heading(evx, evy)[:, None],
+            le,
+            we,
+            xs,
+            np.broadcast_to(tr.y[:, k], (b, v)),
+            np.broadcast_to(np.nan_to_num(tr.heading[:, k]), (b, v)),
+            tr.length[None, :],
+            tr.width[None, :],
+        )
+        m = np.where(pres[None, :] & np.isfinite(xs), m, np.inf)
+        margin[k] = m
+        hit = alive & (m.min(axis=1) < 0.0)
+        if hit.any():
+            collided[hit] = True
+            c_step[hit] = k
+            c_row[hit] = np.argmin(m, axis=1)[hit]
+        return np.asarray(alive & ~hit)
+
+    def store(k: int) -> None:
+        rec_x[k], rec_vx[k] = xs, vs
+        ego["x"][k], ego["y"][k], ego["vx"][k], ego["vy"][k] = ex, ey, evx, evy
+        ego["heading"][k] = _ego_heading(evx, evy)
+
+    store(0)
+    alive = check(0, np.ones(b, dtype=bool))
+    alive_rec[0] = alive
+    l_row, f_row = w.leader, w.follower
+    for k in range(n):
+        pres = tr.present[:, k]
+        model = k >= w.switch  # (B, V)
+        acc = np.broadcast_to(slope[:, k], (b, v)).copy()
+        idm_rows = model & ((w.kind == IDM) | (w.kind == IDM_IGNORE_EGO))
+        if idm_rows.any():
+            a_idm = _idm_accels(w, xs, vs, tr.y[:, k], pres, ex, evx, ey)
+            acc = np.where(idm_rows, a_idm, acc)
+        sched = model & (w.kind == SCHEDULE)
+        if sched.any():
+            acc = np.where(sched, w.plan[:, :, k], acc)
+        state = TrafficState(
+            ex, ey, evx, evy, xs[:, l_row], vs[:, l_row], xs[:, f_row], vs[:, f_row]
+        )
+        obs = Observation(
+            state=state, t=k * dt, af=acc[:, f_row], al=acc[:, l_row], f_mode=w.f_mode
+        )
+        nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
+        ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
+        evx, evy = np.where(alive, nvx, evx), np.where(alive, nvy, evy)
+        mx, mv = integrate_clipped(xs, vs, acc, dt)
+        driven = model & np.isfinite(xs)
+        nxt = tr.present[:, k + 1][None, :]
+        xs = np.where(driven, mx, tr.x[:, k + 1][None, :])
+        vs = np.where(driven, mv, tr.vx[:, k + 1][None, :])
+        xs = np.where(nxt, xs, np.nan)
+        vs = np.where(nxt, vs, np.nan)
+        rec_acc[k] = np.where(pres[None, :], acc, np.nan)
+        if record_info:
+            for key, val in info.items():
+                arr = np.asarray(val)
+                if arr.shape == (b,):
+                    if key not in info_rec:
+                        info_rec[key] = np.zeros((n, b), dtype=arr.dtype)
+                    info_rec[key][k] = arr
+        store(k + 1)
+        alive = check(k + 1, alive)
+        alive_rec[k + 1] = alive
+    return RunTrace(
+        t=np.round(np.arange(n + 1) * dt, 10),
+        ego=ego,
+        x=rec_x,
+        vx=rec_vx,
+        y=tr.y[:, : n + 1].T.copy(),
+        heading=tr.heading[:, : n + 1].T.copy(),
+        present=tr.present[:, : n + 1].T.copy(),
+        accel=rec_acc,
+        margin=margin,
+        collided=collided,
+        collision_step=c_step,
+        collided_row=c_row,
+        alive=alive_rec,
+        info=info_rec,
+    )
+
+
+def at_fault(w: World, tr: RunTrace) -> np.ndarray:
+    """(B,) whether each run's first collision is E's fault (nuPlan's convention).
+
+    nuPlan does not count an "active rear collision" against the ego: a vehicle
+    that hits E from behind while E is inside one lane (not changing lanes). Here
+    a collision is *not* at fault when the vehicle hit has its centre behind E's
+    and E's body lies inside one lane (|y_E − j·w_l| ≤ (w_l − w_E)/2 for some
+    lane j). A non-reactive replayed vehicle cannot brake for E, so in the
+    ``replay`` mode and the falsifier such rear-end collisions are artefacts of the
+    log replay. Every other collision (E's front or side, or E straddling two
+    lanes) is at fault. Runs without a collision give False.
+    """
+    b = np.arange(w.batch)
+    k = np.maximum(tr.collision_step, 0)
+    row = np.maximum(tr.collided_row, 0)
+    ye = tr.ego["y"][k, b]
+    xe = tr.ego["x"][k, b]
+    xo = tr.x[k, b, row]
+    w_l = w.phys.w_l
+    j = np.floor(ye / w_l + 0.5)
+    in_lane = np.abs(ye - j * w_l) <= 0.5 * (w_l - w.ego_size[1])
+    rear = (xo < xe) & in_lane
+    return np.asarray(tr.collided & ~rear)
