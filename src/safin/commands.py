@@ -292,7 +292,8 @@ def _add_reproduce(sub: Any) -> None:
         "--checker",
         default=None,
         help="realworld: Python of the CommonRoad venv for the independent collision "
-        "check (default: $SAFIN_COMMONROAD_PYTHON or .venv-commonroad/bin/python)",
+        "check (default: $SAFIN_COMMONROAD_PYTHON or .venv-commonroad/bin/python; "
+        "'none' skips it)",
     )
     p.add_argument(
         "--no-export",

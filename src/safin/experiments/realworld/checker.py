@@ -8,7 +8,8 @@ the main environment), as
 where DIR holds the CommonRoad files and ``manifest.json`` written by
 :mod:`safin.experiments.realworld.export`. Each file is read by commonroad-io's
 ``CommonRoadFileReader``; the ego obstacle and every other obstacle become
-time-variant collision objects of oriented boxes
+time-variant collision objects of oriented boxes (the initial states, which
+commonroad-io keeps out of the predictions, as static boxes)
 (``commonroad_dc.collision.collision_detection.pycrcc_collision_dispatch.create_collision_object``),
 and the ego is checked against each obstacle at every common time step. The result,
 ``DIR/checker.json``, maps each file to ``collided``, the first ``collision_step``
@@ -26,40 +27,72 @@ import argparse
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
 __all__ = ["check_dir", "check_file", "main"]
 
 
+def _open(path: Path, *, lanelet_assignment: bool = False) -> Any:
+    """The scenario of a file, read by commonroad-io.
+
+    Its warnings are silenced: protobuf deprecations, and the exported runs' names
+    are not CommonRoad benchmark ids.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from commonroad.common.file_reader import CommonRoadFileReader
+
+        scenario, _ = CommonRoadFileReader(str(path)).open(
+            lanelet_assignment=lanelet_assignment
+        )
+    return scenario
+
+
 def check_file(path: Path, ego_id: int) -> dict[str, Any]:
     """Drivability-checker verdict for one exported run."""
-    from commonroad.common.file_reader import CommonRoadFileReader
-    from commonroad_dc.collision.collision_detection.pycrcc_collision_dispatch import (
-        create_collision_object,
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from commonroad_dc.collision.collision_detection.pycrcc_collision_dispatch import (
+            create_collision_object,
+        )
 
-    scenario, _ = CommonRoadFileReader(str(path)).open()
+    scenario = _open(path)
     ego = scenario.obstacle_by_id(ego_id)
+    # commonroad-io keeps the initial state (step 0) out of the prediction, so the
+    # time-variant objects start one step after it; that step is checked on the
+    # initial shapes.
     ego_co = create_collision_object(ego.prediction)
+    ego_0 = create_collision_object(ego.occupancy_at_time(0).shape)
     first: int | None = None
     whom: list[int] = []
     for obs in scenario.dynamic_obstacles:
         if obs.obstacle_id == ego_id:
             continue
-        co = create_collision_object(obs.prediction)
-        if not ego_co.collide(co):
+        k_hit: int | None = None
+        k0 = int(obs.initial_state.time_step)
+        ego_k0 = ego_0 if k0 == 0 else ego_co.obstacle_at_time(k0)
+        if ego_k0 is not None:
+            occ = obs.occupancy_at_time(k0)
+            if ego_k0.collide(create_collision_object(occ.shape)):
+                k_hit = k0
+        if k_hit is None and obs.prediction is not None:
+            co = create_collision_object(obs.prediction)
+            if ego_co.collide(co):
+                lo = max(ego_co.time_start_idx(), co.time_start_idx())
+                hi = min(ego_co.time_end_idx(), co.time_end_idx())
+                for k in range(lo, hi + 1):
+                    a, b = ego_co.obstacle_at_time(k), co.obstacle_at_time(k)
+                    if a is not None and b is not None and a.collide(b):
+                        k_hit = k
+                        break
+        if k_hit is None:
             continue
-        lo = max(ego_co.time_start_idx(), co.time_start_idx())
-        hi = min(ego_co.time_end_idx(), co.time_end_idx())
-        for k in range(lo, hi + 1):
-            a, b = ego_co.obstacle_at_time(k), co.obstacle_at_time(k)
-            if a is not None and b is not None and a.collide(b):
-                if first is None or k < first:
-                    first, whom = k, [obs.obstacle_id]
-                elif k == first:
-                    whom.append(obs.obstacle_id)
-                break
+        if first is None or k_hit < first:
+            first, whom = k_hit, [obs.obstacle_id]
+        elif k_hit == first:
+            whom.append(obs.obstacle_id)
     return {
         "collided": first is not None,
         "collision_step": -1 if first is None else first,
@@ -74,11 +107,10 @@ def crime_measures(path: Path, ego_id: int) -> dict[str, float]:
     vehicle ahead in the ego's lanelet; its THW the time the ego needs to reach the
     position of that vehicle's rear. Both take the ego as the rear vehicle.
     """
-    from commonroad.common.file_reader import CommonRoadFileReader
     from commonroad_crime.data_structure.configuration import CriMeConfiguration
     from commonroad_crime.measure import THW, TTC
 
-    scenario, _ = CommonRoadFileReader(str(path)).open(lanelet_assignment=True)
+    scenario = _open(path, lanelet_assignment=True)
     cfg = CriMeConfiguration()
     cfg.update(ego_id=ego_id, sce=scenario)
     ego = scenario.obstacle_by_id(ego_id)

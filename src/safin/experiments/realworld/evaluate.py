@@ -250,9 +250,11 @@ def evaluate_events(
 def find_checker_python(explicit: str | None = None) -> str | None:
     """The Python of the CommonRoad venv, or None when there is none.
 
-    Tried in order: ``explicit``, ``$SAFIN_COMMONROAD_PYTHON``, and
-    ``.venv-commonroad/bin/python`` in the working directory or the source tree.
+    Tried in order: ``explicit`` (``"none"``: no check), ``$SAFIN_COMMONROAD_PYTHON``,
+    and ``.venv-commonroad/bin/python`` in the working directory or the source tree.
     """
+    if explicit == "none":
+        return None
     cands = [explicit, os.environ.get("SAFIN_COMMONROAD_PYTHON")]
     rel = Path(".venv-commonroad") / "bin" / "python"
     cands += [str(Path.cwd() / rel), str(Path(__file__).resolve().parents[4] / rel)]

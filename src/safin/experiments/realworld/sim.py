@@ -176,8 +176,8 @@ def obb_margin(
     For each of the four edge normals n of the two rectangles (centres (x, y),
     headings h, lengths l, widths w) the separation along n is
     |d·n| − Σ (l/2·|u·n| + w/2·|v·n|) over both rectangles (u, v their axes, d the
-    centre difference); the margin is the largest of the four. The rectangles
-    overlap iff the margin is negative (module docstring).
+    centre difference); the margin is the largest of the four. The (closed)
+    rectangles intersect iff the margin is at most 0 (module docstring).
     """
     dx, dy = xb - xa, yb - ya
     ca, sa, cb, sb = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
@@ -341,7 +341,7 @@ def simulate(
         )
         m = np.where(pres[None, :] & np.isfinite(xs), m, np.inf)
         margin[k] = m
-        hit = alive & (m.min(axis=1) < 0.0)
+        hit = alive & (m.min(axis=1) <= 0.0)
         if hit.any():
             collided[hit] = True
             c_step[hit] = k
@@ -378,7 +378,7 @@ def simulate(
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
         evx, evy = np.where(alive, nvx, evx), np.where(alive, nvy, evy)
         mx, mv = integrate_clipped(xs, vs, acc, dt)
-        driven = model & np.isfinite(xs)
+        driven = model & (w.kind != REPLAY) & np.isfinite(xs)
         nxt = tr.present[:, k + 1][None, :]
         xs = np.where(driven, mx, tr.x[:, k + 1][None, :])
         vs = np.where(driven, mv, tr.vx[:, k + 1][None, :])

@@ -1,0 +1,160 @@
+"""The all-vehicle closed loop: oriented-box collisions, whom E hit, the three kinds."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from safin.experiments.realworld.criticality import criticality, criticality_reference
+from safin.experiments.realworld.modes import (
+    event_setup,
+    reactive_world,
+    replay_world,
+)
+from safin.experiments.realworld.sim import (
+    at_fault,
+    obb_margin,
+    obb_margin_reference,
+    simulate,
+)
+from tests.experiments.realworld.conftest import road_with, synthetic_event
+
+
+def keep_lane(obs):
+    """Stay in the lane at constant speed."""
+    b = obs.state.batch
+    return np.zeros(b), -2.0 * obs.state.y - 2.0 * obs.state.vy
+
+
+def change_now(obs):
+    """Steer into the target lane at once, whatever is there."""
+    s = obs.state
+    return np.zeros(s.batch), np.clip(3.0 * (3.5 - s.y) - 2.5 * s.vy, -3.0, 3.0)
+
+
+box = st.tuples(
+    st.floats(-6, 6),
+    st.floats(-4, 4),
+    st.floats(-math.pi, math.pi),
+    st.floats(1.0, 6.0),
+    st.floats(0.5, 2.5),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(box, box)
+def test_obb_margin_matches_the_projection_reference(a, b):
+    m = float(
+        obb_margin(*(np.asarray([v]) for v in a), *(np.asarray([v]) for v in b))[0]
+    )
+    assert m == pytest.approx(obb_margin_reference(a, b), abs=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(box, box)
+def test_obb_overlap_agrees_with_point_sampling(a, b):
+    """Brute force: a negative margin iff some sampled point of A lies inside B."""
+    m = obb_margin_reference(a, b)
+    if abs(m) < 0.05:
+        return  # too close to decide with a finite sample
+    xa, ya, ha, la, wa = a
+    xb, yb, hb, lb, wb = b
+    u, v = np.meshgrid(np.linspace(-0.5, 0.5, 61), np.linspace(-0.5, 0.5, 61))
+    px = xa + np.cos(ha) * u * la - np.sin(ha) * v * wa
+    py = ya + np.sin(ha) * u * la + np.cos(ha) * v * wa
+    dx, dy = px - xb, py - yb
+    ub = dx * np.cos(hb) + dy * np.sin(hb)
+    vb = -dx * np.sin(hb) + dy * np.cos(hb)
+    inside = (np.abs(ub) <= lb / 2) & (np.abs(vb) <= wb / 2)
+    assert bool(inside.any()) == (m < 0)
+
+
+def test_rotation_matters():
+    """A 5 m box yawed by 10 deg reaches 0.43 m further sideways than an upright one."""
+    z = np.zeros(1)
+    up = obb_margin(z, z, z, 5.0, 2.0, z, z + 2.2, z, 5.0, 2.0)
+    yawed = obb_margin(z, z, z + math.radians(10), 5.0, 2.0, z, z + 2.2, z, 5.0, 2.0)
+    assert up[0] == pytest.approx(0.2)
+    assert yawed[0] < 0
+
+
+def test_replay_follows_the_log_and_counts_every_vehicle():
+    # A stopped vehicle (id 6) 30 m ahead of E in its own lane becomes P.
+    ev = synthetic_event(road_with([(6, 80.0, 0.0, 0.0)]))
+    s = event_setup(ev)
+    assert ev.own_leader_id == 6
+    tr = simulate(keep_lane, replay_world(s))
+    p = s.traffic.index("own_leader")
+    np.testing.assert_allclose(tr.x[:, 0, :], s.traffic.x[:, : tr.t.shape[0]].T)
+    assert tr.collided[0]
+    assert s.traffic.roles[int(tr.collided_row[0])] == "own_leader"
+    assert tr.collided_row[0] == p
+    assert at_fault(replay_world(s), tr)[0]  # E drove into it
+
+
+def test_collision_with_a_vehicle_that_is_neither_l_nor_f():
+    # E starts beside vehicle 5 (target lane, 30 m ahead of L) and changes at once.
+    ev = synthetic_event()
+    s = event_setup(ev)
+    five = int(np.flatnonzero(s.traffic.ids == 5)[0])
+    assert s.traffic.roles[five] == "other"
+    w = replay_world(s)
+    w = dataclasses.replace(w, ego_x0=np.asarray([s.traffic.x[five, 0] - 1.0]))
+    tr = simulate(change_now, w)
+    assert tr.collided[0]
+    assert int(tr.collided_row[0]) == five
+    assert at_fault(w, tr)[0]  # a side collision while changing lanes
+
+
+def test_reactive_follower_brakes_for_e_but_replay_rear_ends_it():
+    # An own-lane follower (id 6) 12 m behind E at 20 m/s while E keeps 15 m/s.
+    ev = synthetic_event(road_with([(6, 38.0, 20.0, 0.0)]))
+    s = event_setup(ev)
+    rep = simulate(keep_lane, replay_world(s))
+    w = replay_world(s)
+    assert rep.collided[0]
+    assert s.traffic.roles[int(rep.collided_row[0])] == "own_follower"
+    assert not at_fault(w, rep)[0]  # hit from behind inside its lane
+    rea = simulate(keep_lane, reactive_world(s))
+    assert not rea.collided[0]
+    q = s.traffic.index("own_follower")
+    assert np.nanmin(rea.accel[:, 0, q]) < -1.0  # it braked for E
+    assert rea.x[-1, 0, q] < rea.ego["x"][-1, 0]
+
+
+def test_collided_runs_freeze():
+    ev = synthetic_event(road_with([(6, 80.0, 0.0, 0.0)]))
+    s = event_setup(ev)
+    tr = simulate(keep_lane, replay_world(s))
+    k = int(tr.collision_step[0])
+    assert np.all(tr.ego["x"][k:, 0] == tr.ego["x"][k, 0])
+    assert not tr.alive[k:, 0].any()
+
+
+def test_criticality_matches_its_scalar_reference():
+    ev = synthetic_event(road_with([(6, 30.0, 16.0, 0.0), (7, 95.0, 14.0, 0.0)]))
+    s = event_setup(ev)
+    for w in (replay_world(s), reactive_world(s)):
+        for planner in (keep_lane, change_now):
+            tr = simulate(planner, w)
+            got = criticality(w, tr)
+            ref = criticality_reference(w, tr, 0)
+            for k, v in ref.items():
+                assert float(got[k][0]) == pytest.approx(v, rel=1e-9), k
+
+
+def test_ttc_and_drac_by_hand():
+    """E at 15 m/s, a vehicle 10 m (then 9.5 m) behind at 20 m/s: TTC 1.9 s, DRAC 1.32."""
+    # The window starts at t = 1 s (E at s = 65 m): the bumper gap is 10 m then.
+    ev = synthetic_event(road_with([(6, 30.5, 20.0, 0.0)]))
+    s = event_setup(ev)
+    w = dataclasses.replace(replay_world(s), n_steps=1)
+    tr = simulate(keep_lane, w)
+    c = criticality(w, tr)
+    assert c["min_ttc"][0] == pytest.approx(9.5 / 5.0, rel=1e-6)
+    assert c["max_drac"][0] == pytest.approx(25.0 / 19.0, rel=1e-6)
