@@ -90,6 +90,18 @@ def test_falsify_realworld_finds_collisions_of_only_nn(
     assert s["simulations"] == 48
     assert (out / s["events"][0]["worst_file"]).is_file()
     assert s["closest_margin_m"] <= s["events"][0]["recorded_margin_m"]
+    # A second run with the same settings resumes every event from its file.
+    part = out / "events" / f"{s['events'][0]['event']}.json"
+    stamp = part.stat().st_mtime_ns
+    assert main([
+        "falsify", "--realworld", str(data_dir), "--planner", "nn", "--budget", "48",
+        "--population", "16", "--out", str(out), "--quiet",
+    ]) == 0  # fmt: skip
+    assert part.stat().st_mtime_ns == stamp
+    assert (
+        json.loads((out / "summary.json").read_text())["collisions_found"]
+        == (s["collisions_found"])
+    )
 
 
 def test_falsify_realworld_bad_dir(tmp_path: Path, capsys) -> None:

@@ -11,13 +11,15 @@ smallest oriented-box separation margin between E and any vehicle over the run
 (:func:`safin.experiments.realworld.sim.obb_margin`; negative: collision). The budget
 is split equally over the events; each event's search restarts CMA-ES with a
 doubled population (IPOP) when it stalls. The worst run of every event is exported
-as a CommonRoad file.
+as a CommonRoad file. Each event's result is written as it finishes
+(``out/events/NAME.json``), so an interrupted search resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -117,8 +119,20 @@ def falsify_realworld(
     results = []
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+    done_dir = out / "events" if out is not None else None
+    if done_dir is not None:
+        done_dir.mkdir(parents=True, exist_ok=True)
+    key = dataclasses.asdict(cfg)
     try:
         for ev, budget in zip(events, per_event, strict=True):
+            part = done_dir / f"{ev.name}.json" if done_dir is not None else None
+            if part is not None and part.is_file():
+                prev = json.loads(part.read_text())
+                if prev.get("config") == key and prev.get("simulations") == budget:
+                    results.append(prev)  # resumed: this event was searched already
+                    if bar is not None:
+                        bar.update(budget)
+                    continue
             s = event_setup(ev)
             planner = make_planner(cfg.planner, s.phys, assess=cfg.assess, dt=s.dt)
 
@@ -194,6 +208,9 @@ def falsify_realworld(
                 write_run(out, w, tr, 0, f"worst-{ev.name}")
                 entry["worst_file"] = f"worst-{ev.name}.xml"
                 entry["worst_collided"] = bool(tr.collided[0])
+            entry["config"] = key
+            if part is not None:
+                write_json(part, entry)
             results.append(entry)
     finally:
         if bar is not None:
