@@ -16,6 +16,8 @@ if [ "${SAFIN_SKIP_COMMONROAD:-0}" != 1 ]; then
     "commonroad-io>=2024.1,<2026" "commonroad-drivability-checker==2025.3.1" \
     "commonroad-crime==0.4.5" pytest hypothesis
   .venv-commonroad/bin/python -m pip --disable-pip-version-check -q install --no-deps -e .
-  .venv-commonroad/bin/python -m pytest -q -p no:cacheprovider tests/integrations/test_commonroad.py \
-    tests/integrations/test_realworld_checker.py
+  # commonroad-io 2024.3's generated protobuf code warns on import (3.20 descriptors).
+  .venv-commonroad/bin/python -m pytest -q -p no:cacheprovider \
+    -W "ignore:Call to deprecated create function:DeprecationWarning" \
+    tests/integrations/test_commonroad.py tests/integrations/test_realworld_checker.py
 fi

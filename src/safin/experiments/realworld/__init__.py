@@ -6,6 +6,18 @@ available logged L/F trajectories instead). It reads recordings, finds vehicles 
 change lanes into a gap between a leader and a follower, and expresses each event in
 the paper's frame (SPEC 1) so that the logged L and F can be replayed against a planner.
 
+Modules: :mod:`~safin.experiments.realworld.recording` (lanes, map registration),
+:mod:`~safin.experiments.realworld.crossings` (rules), :mod:`~safin.experiments.realworld.events`
+(the paper frame, de-duplication, scenario files), :mod:`~safin.experiments.realworld.traffic`
+(every vehicle around E, with P), :mod:`~safin.experiments.realworld.agents` (IDM agents
+fitted to the log), :mod:`~safin.experiments.realworld.sim` (the all-vehicle closed
+loop), :mod:`~safin.experiments.realworld.modes` (replay, reactive, challenging),
+:mod:`~safin.experiments.realworld.criticality`, :mod:`~safin.experiments.realworld.export`
+(CommonRoad files), :mod:`~safin.experiments.realworld.checker` (the drivability
+checker, in the CommonRoad venv), :mod:`~safin.experiments.realworld.evaluate`
+(``safin reproduce realworld``), :mod:`~safin.experiments.realworld.falsify`
+(``safin falsify --realworld``) and :mod:`~safin.experiments.realworld.figures`.
+
 Pipeline::
 
     RoadScenario (commonroad.py) / NGSIM tracks (ngsim.py)
