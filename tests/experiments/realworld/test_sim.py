@@ -158,3 +158,34 @@ def test_ttc_and_drac_by_hand():
     c = criticality(w, tr)
     assert c["min_ttc"][0] == pytest.approx(9.5 / 5.0, rel=1e-6)
     assert c["max_drac"][0] == pytest.approx(25.0 / 19.0, rel=1e-6)
+
+
+def test_the_supervisor_sees_the_own_lane_leader():
+    """P is the nearest vehicle ahead in E's lane at every step, passed in the state."""
+    ev = synthetic_event(road_with([(6, 80.0, 0.0, 0.0)]))
+    s = event_setup(ev)
+    seen = []
+
+    def spy(obs):
+        seen.append((obs.state.xp.copy(), obs.state.has_p.copy(), obs.ap.copy()))
+        return keep_lane(obs)
+
+    w = replay_world(s)
+    tr = simulate(spy, w)
+    p = s.traffic.index("own_leader")
+    xp, has_p, ap = seen[0]
+    assert has_p[0] and xp[0] == pytest.approx(s.traffic.x[p, 0])
+    assert ap[0] == pytest.approx(0.0)
+    assert int(tr.collided_row[0]) == p
+
+
+def test_safin_keeps_off_a_stopped_own_lane_leader():
+    """With P in its state SafIn does not drive into a stopped P."""
+    from safin.planners.registry import make_planner
+
+    ev = synthetic_event(road_with([(6, 110.0, 0.0, 0.0)], gap_l=8.0, gap_f=8.0))
+    s = event_setup(ev)
+    w = replay_world(s)
+    pl = make_planner("safin", s.phys, assess="aggressive", dt=s.dt)
+    tr = simulate(pl, w)
+    assert not tr.collided[0]

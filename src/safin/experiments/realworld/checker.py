@@ -16,14 +16,15 @@ and the ego is checked against each obstacle at every common time step. The resu
 and the ``collided_with`` obstacle ids at that step. Nothing of safin's own
 collision code is used.
 
-With ``--crime`` the file also gets criticality measures from ``commonroad-crime``
-(time-to-collision and time headway of the ego at each step, their minima) for
-cross-checking safin's own measures.
+With ``--crime GLOB`` the runs whose file names match GLOB also get criticality
+measures from ``commonroad-crime`` (the ego's minimum time-to-collision and time
+headway) for cross-checking safin's own (about 20 s a file).
 """
 
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import math
 import sys
@@ -131,13 +132,19 @@ def crime_measures(path: Path, ego_id: int) -> dict[str, float]:
     return out
 
 
-def check_dir(d: Path, *, crime: bool = False) -> dict[str, Any]:
-    """Check every file of ``d/manifest.json``; writes and returns ``d/checker.json``."""
+def check_dir(d: Path, *, crime: str | None = None) -> dict[str, Any]:
+    """Check every file of ``d/manifest.json``; writes and returns ``d/checker.json``.
+
+    Args:
+        d: Folder of exported runs.
+        crime: Also compute commonroad-crime's measures for the files whose names
+            match this glob pattern (about 20 s a file); None: for none.
+    """
     manifest = json.loads((d / "manifest.json").read_text())
     results: dict[str, Any] = {}
     for entry in manifest["runs"]:
         r = check_file(d / entry["file"], int(entry["ego_id"]))
-        if crime:
+        if crime is not None and fnmatch.fnmatch(entry["file"], crime):
             r.update(crime_measures(d / entry["file"], int(entry["ego_id"])))
         results[entry["file"]] = r
     from importlib.metadata import version
@@ -158,7 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     """Command line: ``python -m safin.experiments.realworld.checker DIR [--crime]``."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dir")
-    p.add_argument("--crime", action="store_true")
+    p.add_argument(
+        "--crime",
+        default=None,
+        metavar="GLOB",
+        help="also compute commonroad-crime's TTC and THW for the files matching GLOB",
+    )
     a = p.parse_args(argv)
     d = Path(a.dir)
     if not (d / "manifest.json").is_file():

@@ -28,6 +28,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -72,7 +73,8 @@ class EventSetup:
     Attributes:
         event: The lane change.
         traffic: Its traffic (V vehicles).
-        phys: Physics of its scenario (measured lane width, recorded sizes).
+        phys: Physics of its scenario (measured lane width, recorded sizes; p_m
+            and l_v cover L, F and every vehicle recorded in E's own lane).
         dt: Step [s].
         n_steps: Steps simulated (the window).
         fits: IDM fit of every vehicle of the traffic.
@@ -136,6 +138,14 @@ def event_setup(ev: LaneChangeEvent) -> EventSetup:
     sc = parse_scenario(event_to_scenario_dict(ev))
     tr = ev.traffic
     phys = sc.cfg.physics
+    # The supervisor's p_m and l_v must also cover every vehicle that can be P (any
+    # vehicle recorded in E's original lane), not only L and F.
+    own = (tr.lane == 0).any(axis=1)
+    if own.any():
+        reach = 0.5 * (ev.ego_size[0] + float(tr.length[own].max()))
+        reach = math.ceil(reach * 100.0 - 1e-9) / 100.0
+        if reach > phys.p_m:
+            phys = dataclasses.replace(phys, p_m=reach, l_v=max(phys.l_v, reach))
     leaders = _recorded_leaders(ev, tr, phys.w_l)
     fits = []
     for i in range(tr.n):

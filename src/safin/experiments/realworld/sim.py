@@ -59,6 +59,7 @@ __all__ = [
     "at_fault",
     "obb_margin",
     "obb_margin_reference",
+    "own_leader_rows",
     "simulate",
 ]
 
@@ -270,6 +271,21 @@ def _idm_accels(
     )
 
 
+def own_leader_rows(
+    w: World, xs: FloatN, y: FloatN, present: np.ndarray, ego_x: FloatN
+) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) row of P, the nearest vehicle ahead of E in E's original lane, and a mask.
+
+    P is looked up at every step (the vehicle ahead in lane 0, by the nearest lane
+    centre to its lateral position), so a vehicle that cuts in becomes P.
+    """
+    lane0 = present & (_lane_of(np.nan_to_num(y, nan=1e9), w.phys.w_l) == 0)  # (V,)
+    ahead = lane0[None, :] & np.isfinite(xs) & (xs > ego_x[:, None])
+    d = np.where(ahead, xs - ego_x[:, None], np.inf)
+    row = np.argmin(d, axis=1)
+    return row, np.asarray(ahead.any(axis=1))
+
+
 def _ego_step(
     x: FloatN, y: FloatN, vx: FloatN, vy: FloatN, out: object, dt: float
 ) -> tuple[FloatN, FloatN, FloatN, FloatN, dict[str, np.ndarray]]:
@@ -371,8 +387,18 @@ def simulate(
         state = TrafficState(
             ex, ey, evx, evy, xs[:, l_row], vs[:, l_row], xs[:, f_row], vs[:, f_row]
         )
+        p_row, has_p = own_leader_rows(w, xs, tr.y[:, k], pres, ex)
+        cols = np.arange(b)
+        xp = np.where(has_p, xs[cols, p_row], ex + 1e3)
+        vxp = np.where(has_p, vs[cols, p_row], 0.0)
+        state = state.with_own_leader(xp, np.maximum(vxp, 0.0), has_p)
         obs = Observation(
-            state=state, t=k * dt, af=acc[:, f_row], al=acc[:, l_row], f_mode=w.f_mode
+            state=state,
+            t=k * dt,
+            af=acc[:, f_row],
+            al=acc[:, l_row],
+            f_mode=w.f_mode,
+            ap=np.where(has_p, acc[cols, p_row], 0.0),
         )
         nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
