@@ -27,6 +27,7 @@ import argparse
 import fnmatch
 import json
 import math
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -132,21 +133,38 @@ def crime_measures(path: Path, ego_id: int) -> dict[str, float]:
     return out
 
 
-def check_dir(d: Path, *, crime: str | None = None) -> dict[str, Any]:
+def _check_entry(d: Path, entry: dict[str, Any], crime: str | None) -> dict[str, Any]:
+    r = check_file(d / entry["file"], int(entry["ego_id"]))
+    if crime is not None and fnmatch.fnmatch(entry["file"], crime):
+        r.update(crime_measures(d / entry["file"], int(entry["ego_id"])))
+    return r
+
+
+def check_dir(
+    d: Path, *, crime: str | None = None, jobs: int | None = None
+) -> dict[str, Any]:
     """Check every file of ``d/manifest.json``; writes and returns ``d/checker.json``.
 
     Args:
         d: Folder of exported runs.
         crime: Also compute commonroad-crime's measures for the files whose names
             match this glob pattern (about 20 s a file); None: for none.
+        jobs: Worker processes (default: one per core).
     """
     manifest = json.loads((d / "manifest.json").read_text())
+    entries = manifest["runs"]
+    jobs = max(1, min(jobs or (os.cpu_count() or 1), len(entries)))
     results: dict[str, Any] = {}
-    for entry in manifest["runs"]:
-        r = check_file(d / entry["file"], int(entry["ego_id"]))
-        if crime is not None and fnmatch.fnmatch(entry["file"], crime):
-            r.update(crime_measures(d / entry["file"], int(entry["ego_id"])))
-        results[entry["file"]] = r
+    if jobs == 1:
+        for entry in entries:
+            results[entry["file"]] = _check_entry(d, entry, crime)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futs = [pool.submit(_check_entry, d, e, crime) for e in entries]
+            for entry, fut in zip(entries, futs, strict=True):
+                results[entry["file"]] = fut.result()
     from importlib.metadata import version
 
     out = {
@@ -165,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     """Command line: ``python -m safin.experiments.realworld.checker DIR [--crime]``."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dir")
+    p.add_argument("--jobs", type=int, default=None, help="processes (default: cores)")
     p.add_argument(
         "--crime",
         default=None,
@@ -176,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (d / "manifest.json").is_file():
         print(f"dir: no manifest.json in {d}", file=sys.stderr)
         return 2
-    out = check_dir(d, crime=a.crime)
+    out = check_dir(d, crime=a.crime, jobs=a.jobs)
     n = sum(r["collided"] for r in out["runs"].values())
     print(f"{len(out['runs'])} runs checked, {n} collided")
     return 0
