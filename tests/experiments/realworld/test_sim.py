@@ -109,6 +109,10 @@ def test_collision_with_a_vehicle_that_is_neither_l_nor_f():
     assert tr.collided[0]
     assert int(tr.collided_row[0]) == five
     assert at_fault(w, tr)[0]  # a side collision while changing lanes
+    # Side-swiped from a lane beside, with E inside its own lane: still at fault.
+    w2 = dataclasses.replace(w, ego_x0=np.asarray([s.traffic.x[five, 0] + 1.0]))
+    tr2 = simulate(change_now, w2)
+    assert tr2.collided[0] and at_fault(w2, tr2)[0]
 
 
 def test_reactive_follower_brakes_for_e_but_replay_rear_ends_it():

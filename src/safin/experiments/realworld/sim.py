@@ -444,9 +444,9 @@ def at_fault(w: World, tr: RunTrace) -> np.ndarray:
 
     nuPlan does not count an "active rear collision" against the ego: a vehicle
     that hits E from behind while E is inside one lane (not changing lanes). Here
-    a collision is *not* at fault when the vehicle hit has its centre behind E's
-    and E's body lies inside one lane (|y_E − j·w_l| ≤ (w_l − w_E)/2 for some
-    lane j). A non-reactive replayed vehicle cannot brake for E, so in the
+    a collision is *not* at fault when the vehicle hit is in E's lane with its
+    centre behind E's and E's body lies inside that lane (|y_E − j·w_l| ≤
+    (w_l − w_E)/2 for lane j). A non-reactive replayed vehicle cannot brake for E, so in the
     ``replay`` mode and the falsifier such rear-end collisions are artefacts of the
     log replay. Every other collision (E's front or side, or E straddling two
     lanes) is at fault. Runs without a collision give False.
@@ -460,5 +460,6 @@ def at_fault(w: World, tr: RunTrace) -> np.ndarray:
     w_l = w.phys.w_l
     j = np.floor(ye / w_l + 0.5)
     in_lane = np.abs(ye - j * w_l) <= 0.5 * (w_l - w.ego_size[1])
-    rear = (xo < xe) & in_lane
+    same_lane = _lane_of(tr.y[k, row], w_l) == j
+    rear = (xo < xe) & in_lane & same_lane
     return np.asarray(tr.collided & ~rear)
