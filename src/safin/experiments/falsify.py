@@ -13,7 +13,7 @@ minimizing a continuous *safety margin*: over all steps, the smaller of
 
     geometric:  max(|p_o − p_x| − l_v, |p_y − w_l| − w_v),  o ∈ {L, F}     (< 0: collision)
     occupancy:  max(|p_o − p_x| − p_m, y_s − p_y)                           (< 0: the
-                stricter violation that the safe-evasion analysis rules out, SPEC 7)
+                stricter violation that the safe-evasion analysis rules out, docs/method.md §7)
 
 With ``with_p`` an own-lane leader P joins the search: its initial speed (in the speed
 range), its initial gap above the smallest P-safe one, p_m + max(0, v² − v_P²)/(2 a_x_d)
@@ -26,7 +26,7 @@ margins add P (in the original lane, y = 0):
 
 Each generation is one vectorized rollout of the whole population. When a run of
 CMA-ES stalls it restarts (IPOP: population doubled) until the simulation budget is
-spent. The worst scenarios found are written as SPEC 11.1 scenario files that
+spent. The worst scenarios found are written as docs/formats.md §1 scenario files that
 ``safin simulate`` replays to the same outcome.
 """
 
@@ -46,7 +46,12 @@ from safin.io import run_metadata, write_json
 from safin.planners.registry import make_planner
 from safin.sim.behavior import Behavior
 from safin.sim.rollout import rollout
-from safin.sim.scenario import CLASSES, ScenarioBatch, scenario_to_dict
+from safin.sim.scenario import (
+    CLASSES,
+    ScenarioBatch,
+    follower_accel_bounds,
+    scenario_to_dict,
+)
 from safin.sim.state import TrafficState
 
 __all__ = ["FalsifyConfig", "decode", "falsify", "margins"]
@@ -70,7 +75,7 @@ class FalsifyConfig:
         objective: ``geometric`` (collisions) or ``occupancy`` (the guarantee).
         top_k: Worst scenarios written as files.
         seed: Seed of the optimizer.
-        a_y_evasion: Lateral limit of the evasion (SPEC 1) [m/s^2].
+        a_y_evasion: Lateral limit of the evasion (docs/method.md §1) [m/s^2].
         with_p: Add an own-lane leader P to the search (module docstring).
         p_gap: Largest initial P gap above the smallest P-safe one [m].
     """
@@ -158,8 +163,9 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
     k = cfg.segments
     times = np.arange(k) * (sim.horizon / k)
     acc = lin(z[:, 5:], -phys.a_x_d, phys.a_x_a)  # P's 2 state columns unused here
+    acc_f = lin(z[:, 5 + k : 5 + 2 * k], *follower_accel_bounds(phys))
     leader = Behavior.schedule([times] * p, list(acc[:, :k]))
-    follower = Behavior.schedule([times] * p, list(acc[:, k : 2 * k]))
+    follower = Behavior.schedule([times] * p, list(acc_f))
     own = None
     if cfg.with_p:
         j = 5 + 2 * k
@@ -217,14 +223,9 @@ def falsify(
     t0 = time.perf_counter()
     bar: Any = None
     if progress:
-        from tqdm import tqdm
+        from safin.progress import progress_bar
 
-        bar = tqdm(
-            total=cfg.budget,
-            desc=f"falsify {cfg.planner}",
-            unit="sim",
-            dynamic_ncols=True,
-        )
+        bar = progress_bar(total=cfg.budget, desc=f"falsify {cfg.planner}", unit="sim")
     try:
         while spent < cfg.budget:
             opt = CMA(

@@ -1,6 +1,6 @@
 """Plain-Python, one-scenario-at-a-time reference of the simulator (for tests and benchmarks).
 
-It re-implements SPEC 2.1-2.3 and 7 with the ``math`` module and scalar loops, written
+It re-implements docs/method.md §2.1-2.3 and 7 with the ``math`` module and scalar loops, written
 independently of the vectorized code, so that the batched simulator can be checked
 against it on random inputs (STYLE 2.7 'equivalence' tests).
 """
@@ -25,7 +25,7 @@ def idm_scalar(
     t_g: float,
     c: IDMConfig,
 ) -> float:
-    """IDM acceleration for one vehicle (SPEC 2.3), scalar."""
+    """IDM acceleration for one vehicle (docs/method.md §2.3), scalar."""
     s = max(gap, c.min_gap)
     vm = max(v_m, c.min_v_m)
     dyn = v * t_g + v * (v - v_lead) / (2.0 * math.sqrt(c.a * c.b))
@@ -91,7 +91,9 @@ def simulate_scalar(
             p_lead, v_lead = x, vx
         else:
             p_lead, v_lead = xl, vxl
-        af = idm_scalar(p_lead - xf - ph.l_v, vxf, v_lead, v_lead, h_s, t_g, cfg.idm)
+        af = idm_scalar(
+            p_lead - xf - ph.l_v, vxf, v_lead, v_lead, h_s, t_g, cfg.idm_follower
+        )
         ax, ay = policy((x, y, vx, vy, xl, vxl, xf, vxf))
         y_prev = y
         x, vx = _step_clipped(x, vx, ax, dt)

@@ -1,10 +1,10 @@
 """Real-world lane changes: NGSIM US-101 recordings turned into safin scenarios.
 
 This module is the *extraction* half of the real-world experiment (the paper's
-section 4.2 replays 48 non-public Pony.ai scenarios; SPEC 8.4 says to replay any
-available logged L/F trajectories instead). It reads recordings, finds vehicles that
+section 4.2 replays 48 non-public Pony.ai scenarios; safin replays
+available logged L/F trajectories instead, docs/method.md §8.4). It reads recordings, finds vehicles that
 change lanes into a gap between a leader and a follower, and expresses each event in
-the paper's frame (SPEC 1) so that the logged L and F can be replayed against a planner.
+the paper's frame (docs/method.md §1) so that the logged L and F can be replayed against a planner.
 
 Modules: :mod:`~safin.experiments.realworld.recording` (lanes, map registration),
 :mod:`~safin.experiments.realworld.crossings` (rules), :mod:`~safin.experiments.realworld.events`
@@ -24,7 +24,7 @@ Pipeline::
         -> Recording: tracks with a lane per sample + a LaneMap (centre lines, adjacency)
         -> scan_crossings(): every lane-to-adjacent-lane crossing, with diagnostics
         -> apply the ExtractionRules -> LaneChangeEvent (paper frame)
-        -> deduplicate() across files -> event_to_scenario_dict() (SPEC 11.1 JSON)
+        -> deduplicate() across files -> event_to_scenario_dict() (docs/formats.md §1 JSON)
 
 **Lanes.** CommonRoad: each sample's lanelet is found by point-in-polygon (the polygon
 is the left bound followed by the reversed right bound); a point outside every polygon

@@ -39,7 +39,11 @@ from typing import Any
 import numpy as np
 
 from safin.experiments.realworld.criticality import MEASURES, criticality
-from safin.experiments.realworld.events import LaneChangeEvent, extract_events
+from safin.experiments.realworld.events import (
+    LaneChangeEvent,
+    event_to_scenario_dict,
+    extract_events,
+)
 from safin.experiments.realworld.export import obstacle_id, write_run
 from safin.experiments.realworld.modes import (
     MODES,
@@ -52,6 +56,8 @@ from safin.experiments.realworld.modes import (
 from safin.experiments.realworld.sim import RunTrace, World, at_fault, simulate
 from safin.io import atomic_write_text, run_metadata, write_json
 from safin.planners.registry import make_planner
+from safin.sim.model_check import model_excess_fields
+from safin.sim.scenario import parse_scenario
 
 __all__ = [
     "CSV_COLUMNS",
@@ -78,6 +84,7 @@ CSV_COLUMNS = (
     "min_gap_leader", "min_gap_follower", *MEASURES, "checker_collided",
     "checker_collided_with", "agree", "brake_time", "brake_decel", "brake_duration",
     "ego_shift", "horizon", "v_ego0", "lane_width", "own_leader",
+    "model_excess_leader_m", "model_excess_follower_m",
 )  # fmt: skip
 
 SLOW_METHODS = ("mpc",)
@@ -196,6 +203,8 @@ def evaluate_events(
         for i, ev in enumerate(events):
             s = event_setup(ev)
             keep[ev.name] = {"setup": s, "runs": {}}
+            # How far the recorded L and F leave the worst-case model of the analysis.
+            excess = model_excess_fields(parse_scenario(event_to_scenario_dict(ev)))
             for mode in modes:
                 w, params = _worlds(s, mode, variants, seed, i)
                 for m in runs_of(mode):
@@ -225,6 +234,7 @@ def evaluate_events(
                             "v_ego0": float(w.ego_vx0[b]),
                             "lane_width": s.phys.w_l,
                             "own_leader": ev.own_leader_id or "",
+                            **excess,
                             "_file": f"{name}.xml",
                         }
                         rows.append(row)

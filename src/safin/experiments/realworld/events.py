@@ -38,7 +38,7 @@ from safin.integrations.commonroad import Track, read_commonroad
 
 @dataclass(frozen=True, eq=False)
 class LaneChangeEvent:
-    """One recorded lane change in the paper's frame (SPEC 1); arrays are ``(N,)``.
+    """One recorded lane change in the paper's frame (docs/method.md §1); arrays are ``(N,)``.
 
     x is along the original lane's centre line with E at x = 0 at the window start;
     y is the distance from that centre line, positive toward the target lane, whose
@@ -134,7 +134,7 @@ class LaneChangeEvent:
     def state0(
         self, ego_lateral: Literal["centre", "recorded"] = "centre"
     ) -> dict[str, float]:
-        """The SPEC 1 state at the window start, keyed like ``TrafficState`` fields.
+        """The docs/method.md §1 state at the window start, keyed like ``TrafficState`` fields.
 
         ``TrafficState.from_arrays(**event.state0())`` builds a one-row state.
 
@@ -385,7 +385,7 @@ def event_to_scenario_dict(
     ego_lateral: Literal["centre", "recorded"] = "centre",
     horizon: float | None = None,
 ) -> dict[str, Any]:
-    """A SPEC 11.1 scenario object that replays L and F of ``event``.
+    """A docs/formats.md §1 scenario object that replays L and F of ``event``.
 
     E starts at x = 0 with its recorded longitudinal speed; L and F start at their
     recorded positions and follow their logs (``"trajectory"`` behaviours, which the
@@ -399,7 +399,7 @@ def event_to_scenario_dict(
         sizes: ``"recorded"`` sets ``params.w_v`` to E's width and ``params.l_v`` and
             ``params.p_m`` to the larger of the two centre distances at which E
             touches L or F, (l_E + l_L)/2 and (l_E + l_F)/2 (rounded up to 1 cm), so
-            that a long truck is not treated as a 5 m car; ``"spec"`` keeps the SPEC
+            that a long truck is not treated as a 5 m car; ``"spec"`` keeps the default
             constants (l_v = p_m = 5 m, w_v = 2 m).
         ego_lateral: ``"centre"`` starts E in its lane centre with v_y = 0, as the
             paper's scenarios do; ``"recorded"`` uses E's recorded y and v_y at the
