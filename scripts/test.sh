@@ -7,7 +7,7 @@
 # (.venv-commonroad) afterwards.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SAFIN_EXTRAS=${SAFIN_EXTRAS:-train,test,docs,ray,envs,highway,onnx,sumo} bash scripts/setup.sh
+SAFIN_EXTRAS=${SAFIN_EXTRAS:-train,test,docs,ray,envs,highway,onnx,sumo,rss} bash scripts/setup.sh
 .venv/bin/python -m pytest -q "$@"
 if [ "${SAFIN_SKIP_DOCS:-0}" != 1 ]; then
   SITE=$(mktemp -d)

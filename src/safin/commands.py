@@ -20,7 +20,8 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--planner",
         default="safin",
-        help="mpc, mpc-wait, nn, safin, safin-paper, lane-keep, feedback, onnx:PATH, or "
+        help="mpc, mpc-wait, nn, safin, safin-paper, lane-keep, feedback, rss, mobil, cbf, "
+        "onnx:PATH, or "
         "safin:NAME (the supervisor over planner NAME); default: safin",
     )
     p.add_argument(
@@ -200,6 +201,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             classes=a.classes or (1, 2, 3, 4),
             methods=a.methods or DEFAULT_METHODS,
             a_y_evasion=a.a_y_evasion or (2.0,),
+            chunk=a.chunk_size,
             jobs=a.jobs,
         )
         run_table1(cfg, out, progress=not a.quiet, backend=a.backend, address=a.address)
@@ -252,6 +254,23 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             )
         print(f"wrote {out / 'realworld.csv'}, {out / 'realworld.md'} and figures")
         return 0
+    if a.what == "ceiling":
+        from safin.experiments.ceiling import CeilingConfig, run_ceiling
+
+        ccfg = CeilingConfig(
+            n=a.n if a.n is not None else 2000,
+            seed=a.seed,
+            classes=a.classes or (1, 2, 3, 4),
+        )
+        dirs = [Path(d) for d in a.table1.split(",")] if a.table1 else []
+        for d in dirs:
+            if not d.is_dir():
+                raise UsageError(f"--table1: {d} is not a directory")
+        run_ceiling(
+            ccfg, out, table1_dirs=dirs, methods=a.methods or (), progress=not a.quiet
+        )
+        print(f"wrote {out / 'ceiling.json'} and {out / 'ceiling.md'}")
+        return 0
     if a.what == "table2":
         from safin.experiments.table2 import run_table2
 
@@ -299,7 +318,9 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
 
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
-    p.add_argument("what", choices=("table1", "table2", "figures", "realworld", "all"))
+    p.add_argument(
+        "what", choices=("table1", "table2", "figures", "realworld", "ceiling", "all")
+    )
     p.add_argument(
         "--n",
         type=_positive_int,
@@ -324,13 +345,25 @@ def _add_reproduce(sub: Any) -> None:
         type=_str_list,
         default=None,
         help="e.g. mpc,nn,safin (default: mpc,nn,nn-paper,safin,safin-paper,"
-        "safin-aggressive,safin-oracle; also safin-nn-paper, feedback, lane-keep)",
+        "safin-aggressive,safin-oracle; also safin-nn-paper, safin-paper-nn-paper (the paper's "
+        "7-input NN under the paper's rule), rss, mobil, cbf, feedback, lane-keep); "
+        "ceiling: methods whose Table 1 successes count as solved",
     )
     p.add_argument(
         "--a-y-evasion",
         type=_float_list,
         default=None,
         help="evasion lateral limits to run SafIn under, e.g. 1,2 (default: 2)",
+    )
+    p.add_argument(
+        "--chunk-size",
+        type=_positive_int,
+        default=10_000,
+        help="table1: scenarios per unit of work and per simulated batch (divides "
+        "10,000 or is a multiple of it; default 10,000). The scenarios do not depend "
+        "on it; the batch size reaches the results only through the rounding of "
+        "batched matrix products and, for the MPC, its solver's step-size "
+        "adaptation, so rare MPC outcomes differ (README, 'MPC and chunk size')",
     )
     p.add_argument(
         "--jobs", type=int, default=0, help="worker processes (default: one per core)"
@@ -366,6 +399,11 @@ def _add_reproduce(sub: Any) -> None:
         "--slow-challenging",
         action="store_true",
         help="realworld: run MPC in the challenging mode too",
+    )
+    p.add_argument(
+        "--table1",
+        default=None,
+        help="ceiling: comma-separated Table 1 output directories (their chunk files)",
     )
     _add_backend_args(p, "chunks")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -436,7 +474,9 @@ def _add_synthesize(sub: Any) -> None:
         "--n-sims",
         type=_positive_int,
         default=None,
-        help="planner-data: closed-loop simulations (default 360,000: ~36 M rows)",
+        help="planner-data: closed-loop simulations (default 360,000: 32.4 M rows; "
+        "the paper's 36 M is 360,000 x 100 steps, and a run that collides is logged "
+        "only up to its collision)",
     )
     p.add_argument(
         "--n",
