@@ -167,3 +167,28 @@ def test_follower_too_close_behind_is_its_responsibility() -> None:
     assert out.info["rss_dangerous"][0] == 1
     assert out.info["rss_response"][0] == 0  # the ego leads: no ego response
     assert out.ax[0] == 0.5
+
+
+def test_own_lane_leader_is_a_third_pair() -> None:
+    # E in its own lane 8 m behind a slower P: dangerous from the first step with
+    # lateral overlap, so longitudinally safe before (as ad-rss assumes): brake
+    phys = Physics()
+    pl = RSSPlanner(_nominal(1.0, 0.0), phys)
+    s = TrafficState.from_arrays(
+        x=0.0,
+        y=0.0,
+        vx=30.0,
+        vy=0.0,
+        xl=60.0,
+        vxl=30.0,
+        xf=-60.0,
+        vxf=30.0,
+        xp=8.0,
+        vxp=25.0,
+    )
+    obs = Observation(
+        s, 0.0, np.zeros(1), np.zeros(1), np.zeros(1, np.int8), np.zeros(1)
+    )
+    out = pl(obs)
+    assert out.info["rss_response"][0] == RESPONSE_LON
+    assert out.ax[0] == -phys.a_x_d

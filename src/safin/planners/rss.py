@@ -16,6 +16,9 @@ At every step, for each other vehicle O of the target lane (L, F):
    behind F has none: F is responsible). Both apply when both were safe before; a
    pair that is dangerous from its first step while laterally overlapping is treated
    as longitudinally safe before (ad-rss does the same).
+   The own-lane leader P, where the state has one, is a third pair (its lane
+   centre 0; the lateral response then points away from P's lane; responses away
+   from both sides at once hold a_y = 0).
 3. Otherwise the nominal action, clipped to RSS's absolute ranges
    a_x ∈ [−α_lon,brake,max, α_lon,accel,max], |a_y| ≤ α_lat,accel,max.
 
@@ -117,9 +120,9 @@ class RSSPlanner:
         self._batch = batch
         # per pair (L, F): was it longitudinally / laterally safe at the last
         # non-dangerous step; `seen` false until the pair's first step
-        self._seen = np.zeros((2, batch), bool)
-        self._lon = np.zeros((2, batch), bool)
-        self._lat = np.zeros((2, batch), bool)
+        self._seen = np.zeros((3, batch), bool)
+        self._lon = np.zeros((3, batch), bool)
+        self._lat = np.zeros((3, batch), bool)
         reset = getattr(self.inner, "reset", None)
         if callable(reset):
             reset(batch)
@@ -145,15 +148,26 @@ class RSSPlanner:
             ax0 = np.broadcast_to(np.asarray(out[0], float), (s.batch,))
             ay0 = np.broadcast_to(np.asarray(out[1], float), (s.batch,))
         lon_resp = np.zeros(s.batch, bool)
-        lat_resp = np.zeros(s.batch, bool)
+        lat_up = np.zeros(s.batch, bool)  # a lateral response away from a pair above
+        lat_down = np.zeros(s.batch, bool)  # ... and from a pair below (P's lane)
         danger_any = np.zeros(s.batch, bool)
-        for i, (xo, vxo) in enumerate(((s.xl, s.vxl), (s.xf, s.vxf))):
+        pairs: list[tuple[FloatB, FloatB, float, BoolB | None]] = [
+            (s.xl, s.vxl, phys.w_l, None),
+            (s.xf, s.vxf, phys.w_l, None),
+        ]
+        if s.xp is not None and s.vxp is not None:
+            # the own-lane leader P (lane centre 0) is a third pair where present
+            has = s.has_p if s.has_p is not None else np.ones(s.batch, bool)
+            pairs.append((s.xp, s.vxp, 0.0, has))
+        for i, (xo, vxo, yo, present) in enumerate(pairs):
             lon_ok, lat_ok, front = rss_pair_state(
-                s.x, s.y, s.vx, s.vy, xo, vxo, phys.w_l, phys, p
+                s.x, s.y, s.vx, s.vy, xo, vxo, yo, phys, p
             )
             danger = ~lon_ok & ~lat_ok
+            if present is not None:
+                danger &= present
             first = ~self._seen[i]
-            overlap = np.abs(phys.w_l - s.y) < phys.w_v
+            overlap = np.abs(yo - s.y) < phys.w_v
             # memory of the last non-dangerous step (Def. 10 of the RSS paper)
             mem_lon = np.where(danger, np.where(first, overlap, self._lon[i]), lon_ok)
             mem_lat = np.where(danger, np.where(first, False, self._lat[i]), lat_ok)
@@ -161,18 +175,29 @@ class RSSPlanner:
             self._seen[i] = True
             only_lat = mem_lat & ~mem_lon  # lateral was the last safe: lateral resp.
             only_lon = mem_lon & ~mem_lat
-            lat_resp |= danger & ~only_lon
+            lat = danger & ~only_lon
+            # away from the pair's lane, towards the other one (L and F: the target
+            # lane above; P: the own lane below), as before P existed
+            if yo > 0:
+                lat_up |= lat
+            else:
+                lat_down |= lat
             lon_resp |= danger & ~only_lat & front
             danger_any |= danger
         ax = np.clip(ax0, -p.lon_brake_max, p.lon_accel_max)
         ax = np.where(lon_resp, np.minimum(ax, -p.lon_brake_min), ax)
         ay = np.clip(ay0, -p.lat_accel_max, p.lat_accel_max)
-        towards = s.vy > 0  # moving towards the target lane (L and F)
-        ay = np.where(
-            lat_resp,
-            np.where(towards, -p.lat_brake_min, np.clip(ay0, -p.lat_accel_max, 0.0)),
-            ay,
+        # away from a pair above: brake with brake_min while moving towards it, then
+        # do not accelerate towards it; the mirror image for a pair below
+        up_ay = np.where(
+            s.vy > 0, -p.lat_brake_min, np.clip(ay0, -p.lat_accel_max, 0.0)
         )
+        down_ay = np.where(
+            s.vy < 0, p.lat_brake_min, np.clip(ay0, 0.0, p.lat_accel_max)
+        )
+        ay = np.where(lat_up & lat_down, 0.0, np.where(lat_up, up_ay, ay))
+        ay = np.where(lat_down & ~lat_up, down_ay, ay)
+        lat_resp = lat_up | lat_down
         code = lat_resp * RESPONSE_LAT + lon_resp * RESPONSE_LON
         info = {
             "rss_response": code.astype(np.int8),
