@@ -5,7 +5,7 @@
 # small venv (.venv-commonroad) afterwards.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SAFIN_EXTRAS=${SAFIN_EXTRAS:-train,test,ray,envs,highway,onnx,sumo} bash scripts/setup.sh
+SAFIN_EXTRAS=${SAFIN_EXTRAS:-train,test,ray,envs,sb3,highway,onnx,sumo} bash scripts/setup.sh
 .venv/bin/python -m pytest -q "$@"
 if [ "${SAFIN_SKIP_COMMONROAD:-0}" != 1 ]; then
   [ -x .venv-commonroad/bin/python ] || python3 -m venv .venv-commonroad

@@ -29,6 +29,13 @@ from safin.envs.core import (
     ScenarioSource,
     info_row,
 )
+from safin.envs.render import (
+    RENDER_MODES,
+    HumanWindow,
+    RenderConfig,
+    display_available,
+    render_frame,
+)
 from safin.sim.scenario import ScenarioBatch
 
 __all__ = ["LaneChangeEnv", "make_core"]
@@ -85,7 +92,11 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
         shield: Pass every action through the SafIn supervisor.
         assess: F's assessment for the shield: ``learned``, ``aggressive``, ``oracle``.
         normalize_actions: Act in [−1, 1]^2 instead of physical units.
-        render_mode: Not supported (must be None).
+        render_mode: ``"rgb_array"`` (``render()`` returns the current frame, an
+            (H, W, 3) uint8 image of the road, E, L, F and the supervisor's
+            decision: :func:`safin.envs.render.render_frame`), ``"human"`` (a pygame
+            window at 1 / dt frames per second, needs a display) or None.
+        render_config: Frame size and view (:class:`safin.envs.render.RenderConfig`).
 
     ``info`` after a step: ``collided``, ``collided_with`` (0/1 L/2 F), ``success``,
     ``offroad``, ``t`` [s], applied ``ax``, ``ay`` [m/s^2], ``scenario_class``, and with
@@ -93,7 +104,12 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
     aggressive, 0 cautious).
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+    metadata: dict[str, Any] = {  # noqa: RUF012
+        # "human" is listed only where a window can open (gymnasium's check_env
+        # makes an environment in every listed mode).
+        "render_modes": ["rgb_array", "human"] if display_available() else ["rgb_array"],
+        "render_fps": 10,
+    }
 
     def __init__(
         self,
@@ -105,9 +121,15 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
         assess: str = "learned",
         normalize_actions: bool = False,
         render_mode: str | None = None,
+        render_config: RenderConfig | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode: not supported, got {render_mode!r}")
+        if render_mode not in (None, *RENDER_MODES):
+            raise ValueError(
+                f"render_mode: expected one of {', '.join(RENDER_MODES)} or None, "
+                f"got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.render_config = render_config or RenderConfig()
         self.core = make_core(
             1,
             cfg=cfg,
@@ -122,6 +144,11 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
             self.core, normalize_actions
         )
         self.shielded = shield
+        self.metadata = {**self.metadata, "render_fps": 1.0 / self.core.cfg.dt}
+        self._shown: tuple[int, int] = (-1, -1)  # decision, mode of the last step
+        self._window: HumanWindow | None = None
+        if render_mode == "human":
+            self._window = HumanWindow(self.metadata["render_fps"], "safin/LaneChange-v0")
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -137,6 +164,9 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"options: unknown key(s) {sorted(unknown)}")
             index = int(options["scenario_index"])
         self.core.reset_rows(np.arange(1), self.np_random, index)
+        self._shown = (-1, -1)
+        if self.render_mode == "human":
+            self.render()
         return self.core.observe()[0], {
             "scenario_class": int(self.core.scenarios.cls[0]),
             "t": 0.0,
@@ -148,6 +178,10 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
         """Advance the episode by one step of dt with the agent's action."""
         a = np.asarray(action, dtype=np.float64).reshape(1, -1)
         r = self.core.step(_to_physical(self.core, a, self.normalize_actions))
+        if "decision" in r.info:
+            self._shown = (int(r.info["decision"][0]), int(r.info["mode"][0]))
+        if self.render_mode == "human":
+            self.render()
         return (
             r.obs[0],
             float(r.reward[0]),
@@ -155,3 +189,32 @@ class LaneChangeEnv(gym.Env[np.ndarray, np.ndarray]):
             bool(r.truncated[0]),
             info_row(r.info, 0),
         )
+
+    def render(self) -> np.ndarray | None:
+        """The current frame (``rgb_array``), or show it (``human``); None otherwise.
+
+        The frame shows the state after the last step and that step's decision.
+        """
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; returning None")
+            return None
+        s = self.core._state()
+        frame = render_frame(
+            s.to_matrix()[0],
+            self.core.phys,
+            t=float(self.core.k[0] * self.core.cfg.dt),
+            decision=self._shown[0],
+            mode=self._shown[1],
+            config=self.render_config,
+        )
+        if self._window is not None:
+            self._window.show(frame)
+            return None
+        return frame
+
+    def close(self) -> None:
+        """Close the window of ``human`` mode, if any."""
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+        super().close()
