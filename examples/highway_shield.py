@@ -9,9 +9,15 @@ each episode ends at a crash, when the ego is entirely in the target lane, or af
   towards the target lane centre) while matching the target-lane leader's speed;
 * ``random``: a_x ~ U[−3, 3], a_y ~ U[−1, 2] m/s², independently every step.
 
+With ``--action discrete`` highway-env's own ``DiscreteMetaAction`` is used instead
+(the shield vets each meta-action over the control period): ``aggressive`` asks for
+the lane change towards the target lane at every step, ``random`` draws LANE_LEFT,
+IDLE, LANE_RIGHT, FASTER, SLOWER uniformly.
+
 Usage::
 
     python examples/highway_shield.py --episodes 300 --agent aggressive random
+    python examples/highway_shield.py --episodes 300 --action discrete
 
 Both arms use the same seeds (same traffic at reset) and the same own-lane guard.
 """
@@ -42,12 +48,32 @@ def agent_action(
     return np.array([np.clip(0.5 * (vxl - vx), -3.0, 3.0), ay])
 
 
+def discrete_action(
+    kind: str, env: SafinHighwayShield, rng: np.random.Generator
+) -> int:
+    """The agent's meta-action index (LANE_LEFT 0, IDLE 1, LANE_RIGHT 2, ...)."""
+    if kind == "random":
+        return int(rng.integers(0, 5))
+    pair = env.lane_pair
+    assert pair is not None
+    return 0 if pair.target[2] < pair.origin[2] else 2
+
+
 def run_arm(
-    agent: str, shield: bool, episodes: int, seed: int, density: float, duration: float
+    agent: str,
+    shield: bool,
+    episodes: int,
+    seed: int,
+    density: float,
+    duration: float,
+    action: str = "continuous",
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes; return the counts."""
     env = SafinHighwayShield(
-        make_highway_env(density=density, duration=duration), shield=shield
+        make_highway_env(density=density, duration=duration, action=action),
+        shield=shield,
+        task="lane-change",
+        action_mode="safin" if action == "continuous" else "highway",
     )
     rng = np.random.default_rng(seed)
     c = {
@@ -64,7 +90,10 @@ def run_arm(
     for ep in range(episodes):
         _, info = env.reset(seed=seed + ep)
         while True:
-            a = agent_action(agent, info, env.phys.w_l, rng)
+            if action == "continuous":
+                a: Any = agent_action(agent, info, env.phys.w_l, rng)
+            else:
+                a = discrete_action(agent, env, rng)
             _, _, term, trunc, info = env.step(a)
             c["steps"] += 1
             c["hesitate"] += info.get("decision", 0) == 1
@@ -94,18 +123,32 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--density", type=float, default=2.0)
     ap.add_argument("--duration", type=float, default=8.0)
+    ap.add_argument(
+        "--action",
+        default="continuous",
+        choices=["continuous", "discrete"],
+        help="highway-env's ContinuousAction or its DiscreteMetaAction",
+    )
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
     rows = []
     for agent in args.agent:
         for shield in (False, True):
             c = run_arm(
-                agent, shield, args.episodes, args.seed, args.density, args.duration
+                agent,
+                shield,
+                args.episodes,
+                args.seed,
+                args.density,
+                args.duration,
+                args.action,
             )
-            c.update(agent=agent, shield=shield)
+            c.update(agent=agent, shield=shield, action=args.action)
             rows.append(c)
             print(json.dumps(c), flush=True)
     print()
+    total = sum(c["wall_s"] for c in rows)
+    print(f"total wall time: {total:.0f} s")
     print(
         "| agent | shield | episodes | collisions | with target-lane L/F | other | success | hesitate / abort steps | wall [s] |"
     )

@@ -49,15 +49,27 @@ def test_physics_margins():
         highway_physics(lateral_margin=1.0)
 
 
-def test_rejects_discrete_actions():
-    env = gym.make("highway-v0", config={"lanes_count": 2, "vehicles_count": 3})
-    with pytest.raises(ValueError, match="ContinuousAction"):
+def test_rejects_other_action_types():
+    env = gym.make(
+        "highway-v0",
+        config={
+            "lanes_count": 2,
+            "vehicles_count": 3,
+            "action": {"type": "DiscreteAction"},
+        },
+    )
+    with pytest.raises(ValueError, match="DiscreteMetaAction or ContinuousAction"):
         SafinHighwayShield(env)
+    with pytest.raises(ValueError, match="task"):
+        SafinHighwayShield(make_highway_env(), task="race")
 
 
 def _run(shield, seeds):
     env = SafinHighwayShield(
-        make_highway_env(vehicles_count=10, density=2.0, duration=4.0), shield=shield
+        make_highway_env(vehicles_count=10, density=2.0, duration=4.0),
+        shield=shield,
+        task="lane-change",
+        action_mode="safin",
     )
     crashes, target, decisions = 0, 0, []
     for seed in seeds:
@@ -84,3 +96,118 @@ def test_shield_on_highway_env_traffic():
     _, target_s, decisions = _run(True, seeds)
     assert target_s == 0
     assert set(decisions) >= {0, 1}
+
+
+# ---------------------------------------------------- highway-env as users configure it
+
+
+def _checked(env):
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env)
+    return [str(w.message) for w in caught]
+
+
+@pytest.mark.parametrize("action", ["DiscreteMetaAction", "ContinuousAction"])
+def test_wrapper_passes_check_env(action, monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # check_env also renders "human"
+    cfg = {"vehicles_count": 8, "lanes_count": 3, "action": {"type": action},
+           "policy_frequency": 5 if action == "DiscreteMetaAction" else 10}  # fmt: skip
+    env = SafinHighwayShield(gym.make("highway-v0", config=cfg))
+    msgs = _checked(env)
+    # only gymnasium's remarks that a wrapped environment is being checked and
+    # that highway-env's own observation space is unbounded
+    advice = ("different from the unwrapped", "infinity")
+    assert all(any(a in m for a in advice) for m in msgs), msgs
+
+
+def test_default_keeps_highway_envs_task():
+    """Unshielded, the wrapper changes nothing: same observations, rewards, ends."""
+    raw = gym.make("highway-v0", config={"vehicles_count": 8})
+    wrapped = SafinHighwayShield(gym.make("highway-v0", config={"vehicles_count": 8}),
+                                 shield=False)  # fmt: skip
+    assert wrapped.action_space == raw.action_space
+    assert wrapped.observation_space == raw.observation_space
+    o1, _ = raw.reset(seed=3)
+    o2, _ = wrapped.reset(seed=3)
+    np.testing.assert_array_equal(o1, o2)
+    for a in (3, 2, 1, 0, 4):
+        s1, s2 = raw.step(a), wrapped.step(a)
+        np.testing.assert_array_equal(s1[0], s2[0])
+        assert s1[1:4] == s2[1:4]
+
+
+def _two_lane_scene(others, ego_speed=25.0, policy_frequency=1):
+    """highway-v0 (DiscreteMetaAction) with the ego at x = 100 m in lane 0 and
+    ``others`` = [(x, lane, speed), ...] as highway-env IDM vehicles."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    env = SafinHighwayShield(gym.make("highway-v0", config={
+        "lanes_count": 2, "vehicles_count": 1, "policy_frequency": policy_frequency}))  # fmt: skip
+    env.reset(seed=0)
+    u = env.unwrapped
+    road, ego = u.road, u.vehicle
+    lane0 = road.network.get_lane(("0", "1", 0))
+    ego.position = lane0.position(100.0, 0.0)
+    ego.heading = lane0.heading_at(100.0)
+    ego.speed = ego.target_speed = ego_speed
+    ego.target_lane_index = ("0", "1", 0)
+    ego.speed_index = ego.speed_to_index(ego_speed)
+    ego.on_state_update()
+    road.vehicles = [ego]
+    for x, lane, v in others:
+        ln = road.network.get_lane(("0", "1", lane))
+        road.vehicles.append(IDMVehicle(road, ln.position(x, 0.0), ln.heading_at(x), v,
+                                        target_lane_index=("0", "1", lane)))  # fmt: skip
+    env._home = ("0", "1", 0)
+    return env
+
+
+LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER = range(5)
+
+
+def test_discrete_lane_change_into_a_car_alongside_is_replaced():
+    env = _two_lane_scene([(102.0, 1, 25.0)])  # a car right beside, in lane 1
+    _, _, _, _, info = env.step(LANE_RIGHT)
+    assert info["agent_action"] == LANE_RIGHT
+    assert info["decision"] == 1 and info["applied_action"] != LANE_RIGHT
+    assert LANE_RIGHT not in info["safe_actions"]
+    assert info["applied_action"] in (IDLE, FASTER, SLOWER)
+    assert not info["crashed"]
+
+
+def test_discrete_lane_change_into_a_wide_gap_proceeds():
+    env = _two_lane_scene([(190.0, 1, 25.0), (10.0, 1, 25.0)])
+    _, _, _, _, info = env.step(LANE_RIGHT)
+    assert info["decision"] == 0 and info["applied_action"] == LANE_RIGHT
+    assert info["mode"] == 1  # checked with F aggressive
+    # LANE_LEFT is not available on the left edge: highway-env keeps the lane, as IDLE
+    assert LANE_LEFT in info["safe_actions"]
+
+
+def test_discrete_faster_towards_a_slow_leader_is_replaced_by_the_nearest():
+    # the own-lane leader 40 m ahead at 20 m/s: after the 1 s period under FASTER
+    # (to 30 m/s) or IDLE (25) the ego could not stop behind it if it braked at
+    # 6 m/s^2; SLOWER (to 20) can: the safe action nearest to FASTER
+    env = _two_lane_scene([(140.0, 0, 20.0)])
+    _, _, _, _, info = env.step(FASTER)
+    assert info["decision"] == 1
+    assert FASTER not in info["safe_actions"]
+    assert info["applied_action"] == SLOWER
+
+
+def test_discrete_period_is_the_policy_period():
+    """The same scene, judged over 1 s (policy_frequency 1) and 0.2 s (5 Hz)."""
+    slow = _two_lane_scene([(135.0, 1, 25.0)], policy_frequency=1)
+    fast = _two_lane_scene([(135.0, 1, 25.0)], policy_frequency=5)
+    assert (slow.substeps, fast.substeps) == (15, 3)
+    assert slow.dt == pytest.approx(1.0) and fast.dt == pytest.approx(0.2)
+
+
+def test_continuous_long_period_warns():
+    with pytest.warns(UserWarning, match="policy_frequency"):
+        SafinHighwayShield(make_highway_env(policy_frequency=2))

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,15 +70,27 @@ import numpy as np
 from gymnasium import spaces
 
 from safin.config import IDMConfig, Physics
+from safin.integrations.highway_meta import (
+    nearest_safe,
+    own_lane_safe,
+    period_safe,
+    predict_meta,
+)
 from safin.sim.idm import NOT_IDM, idm_accel
 from safin.sim.state import Observation, TrafficState
 
 __all__ = [
+    "TASKS",
     "HighwayBridge",
+    "LanePair",
     "SafinHighwayShield",
     "highway_physics",
+    "lane_pair",
     "make_highway_env",
 ]
+
+SAFIN_DT = 0.1
+"""[s] The step safin's analysis and networks are built for (the paper's δt)."""
 
 _FAR = 1000.0  # [m] position of a phantom L / F when the target lane is empty there
 
@@ -128,13 +141,18 @@ def make_highway_env(
     policy_frequency: int = 10,
     simulation_frequency: int = 10,
     render_mode: str | None = None,
+    action: str = "continuous",
     **config: Any,
 ) -> gym.Env[Any, Any]:
-    """A two-lane ``highway-v0`` with continuous (acceleration, steering) actions.
+    """A two-lane ``highway-v0`` for the ``lane-change`` task of the shield.
 
-    Acceleration range (−6, 4) m/s² (safin's −a_x_d, a_x_a); policy step 1 /
-    ``policy_frequency`` s (0.1 s: safin's δt).
+    ``action="continuous"``: (acceleration, steering) with the acceleration range
+    (−6, 4) m/s² (safin's −a_x_d, a_x_a); ``"discrete"``: highway-env's
+    ``DiscreteMetaAction``. Policy step 1 / ``policy_frequency`` s (0.1 s: safin's
+    δt). ``config`` overrides any highway-env setting.
     """
+    if action not in ("continuous", "discrete"):
+        raise ValueError(f"action: expected 'continuous' or 'discrete', got {action!r}")
     import highway_env  # noqa: F401  (registers highway-v0)
 
     cfg = {
@@ -148,7 +166,9 @@ def make_highway_env(
             "type": "ContinuousAction",
             "acceleration_range": (-6.0, 4.0),
             "steering_range": (-math.pi / 4, math.pi / 4),
-        },
+        }
+        if action == "continuous"
+        else {"type": "DiscreteMetaAction"},
     }
     cfg.update(config)
     return gym.make("highway-v0", config=cfg, render_mode=render_mode)
@@ -215,39 +235,112 @@ class HighwayBridge:
         )
 
 
-class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
-    """Filter a highway-env agent's lane change through the SafIn supervisor.
+TASKS = ("highway", "lane-change")
+"""Values of ``SafinHighwayShield(task=...)``."""
 
-    The wrapped environment must use ``ContinuousAction`` with both acceleration and
-    steering (``make_highway_env`` builds one). At reset the target lane is the
-    adjacent lane (towards ``side``, or the only one); the episode terminates on a
-    crash (highway-env's) or, with ``terminate_on_success``, when the ego is entirely
-    in the target lane.
+
+@dataclass(frozen=True, slots=True)
+class LanePair:
+    """The frame of one lane change: safin's x, y measured on the original lane.
+
+    Attributes:
+        origin: highway-env lane index of the original lane.
+        target: Lane index of the target lane (adjacent to ``origin``).
+        lane: The original lane object (its ``local_coordinates``).
+        sign: +1 / −1: safin's y is ``sign`` times the lane's lateral coordinate.
+        w_l: Distance between the two lane centres [m].
+    """
+
+    origin: tuple[Any, Any, int]
+    target: tuple[Any, Any, int]
+    lane: Any
+    sign: float
+    w_l: float
+
+    def coords(
+        self, position: np.ndarray, heading: float, speed: float
+    ) -> tuple[float, float, float, float]:
+        """(x, y, v_x, v_y) in safin's frame of a vehicle centre (module docstring)."""
+        s, r = self.lane.local_coordinates(position)
+        psi = heading - self.lane.heading_at(s)
+        return (
+            float(s),
+            self.sign * float(r),
+            speed * math.cos(psi),
+            self.sign * speed * math.sin(psi),
+        )
+
+
+def lane_pair(
+    net: Any, origin: tuple[Any, Any, int], target: tuple[Any, Any, int]
+) -> LanePair:
+    """The :class:`LanePair` of a change from ``origin`` to ``target`` on ``net``."""
+    lo, lt = net.get_lane(origin), net.get_lane(target)
+    r = float(lo.local_coordinates(lt.position(0.0, 0.0))[1])
+    return LanePair(tuple(origin), tuple(target), lo, 1.0 if r > 0 else -1.0, abs(r))
+
+
+class SafinHighwayShield(
+    gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
+):
+    """Filter a highway-env agent's lane changes through the SafIn supervisor.
+
+    It accepts highway-env as its users configure it:
+
+    * ``DiscreteMetaAction`` (highway-env's default): LANE_LEFT / LANE_RIGHT and the
+      speed meta-actions are vetted over the whole control period and an unsafe one
+      is replaced by the safe action nearest to it
+      (:mod:`safin.integrations.highway_meta`);
+    * ``ContinuousAction`` with acceleration and steering: the agent's action is
+      mapped to safin's (a_x, a_y) through the kinematic bicycle (module
+      docstring), filtered by the supervisor (proceed / hesitate / abort), and
+      mapped back.
+
+    ``policy_frequency`` sets the control period T: the discrete vetting predicts
+    the whole period; the continuous shield runs the supervisor with step T (the
+    action is held for T), and warns when T exceeds safin's analysis step of 0.1 s,
+    because highway-env then holds the *steering* for T, which turns the heading
+    further than a held a_y would.
+
+    With ``task="highway"`` (the default) highway-env's task is kept as it is: its
+    observation, action space, reward, termination and vehicle placement; the
+    lane change SafIn checks is whichever the ego is making (the lane it moves
+    towards from the lane it last drove inside). ``task="lane-change"`` is safin's
+    experiment instead: at reset the ego is moved into the middle of the traffic
+    (``insert_ego``), the target lane is the adjacent lane towards ``side``, the
+    episode ends once the ego is entirely in it (``terminate_on_success``), and an
+    own-lane guard caps a_x towards the ego's leader in its original lane.
 
     Args:
         env: The highway-env environment.
-        shield: Filter actions through the supervisor (False: only convert).
+        shield: Filter actions through the supervisor (False: only convert/observe).
         assess: F's assessment (``aggressive``: the default here, see module doc).
-        action_mode: ``"safin"``: the agent acts with (a_x, a_y) [m/s^2] in the
-            road frame, y towards the target lane; ``"highway"``: highway-env's own
-            normalised (acceleration, steering), mapped through the bicycle model.
+        task: ``"highway"`` or ``"lane-change"`` (above).
+        action_mode: Continuous actions only. ``"highway"`` (default): highway-env's
+            own normalised (acceleration, steering). ``"safin"``: the agent acts with
+            (a_x, a_y) [m/s^2] in the road frame, y towards the target lane (the
+            action space becomes that box; ``lane-change`` task only).
         phys: Constants for the supervisor; :func:`highway_physics` of the env when
             None.
         own_lane_guard: Cap a_x, before and after the supervisor, by an IDM (h_s = 5
             m, t_g = 1.5 s, as highway-env's) towards the ego's leader in the
             original lane while the ego's centre is there (not SafIn, which assumes
-            that lane empty; keeps the comparison about the lane change).
+            that lane empty). Continuous actions; default: on for ``lane-change``.
         insert_ego: At reset, move the ego into the middle of the traffic (highway-env
             spawns it behind every other vehicle, where a target-lane follower never
-            exists).
-        side: +1 / −1: which adjacent lane is the target when both exist.
+            exists). Default: on for ``lane-change``.
+        side: +1 / −1: which adjacent lane is the target when both exist
+            (``lane-change``).
         terminate_on_success: End the episode once the ego is entirely in the target
-            lane.
+            lane. Default: on for ``lane-change``.
 
-    ``info`` adds: ``decision``, ``mode`` (shielded), ``agent_action`` and
-    ``applied_action`` ((a_x, a_y) [m/s^2]), ``safin_state`` (8,) and
-    ``safin_features`` (7,), ``success``, ``crash_kind`` (``""``, ``"target"``:
-    with the tracked L or F, ``"other"``: anything else).
+    ``info`` adds ``decision`` (0 the agent's action is applied, 1 hesitate or
+    replaced by a safe action, 2 abort or no safe action: the largest margin),
+    ``mode`` (F treated as aggressive 1 / cautious 0, −1 when no lane change was
+    checked), ``agent_action`` and ``applied_action`` (the action indices, or (a_x,
+    a_y) [m/s^2] for continuous actions), ``safe_actions`` (discrete), and with
+    ``lane-change`` ``safin_state`` (8,), ``safin_features`` (7,), ``success``,
+    ``crash_kind`` (``""``, ``"target"``: with the tracked L or F, ``"other"``).
     """
 
     def __init__(
@@ -256,35 +349,78 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
         *,
         shield: bool = True,
         assess: str = "aggressive",
-        action_mode: str = "safin",
+        task: str = "highway",
+        action_mode: str = "highway",
         phys: Physics | None = None,
-        own_lane_guard: bool = True,
-        insert_ego: bool = True,
+        own_lane_guard: bool | None = None,
+        insert_ego: bool | None = None,
         side: int = 1,
-        terminate_on_success: bool = True,
+        terminate_on_success: bool | None = None,
     ) -> None:
-        super().__init__(env)
-        from highway_env.envs.common.action import ContinuousAction
+        gym.utils.RecordConstructorArgs.__init__(
+            self, shield=shield, assess=assess, task=task, action_mode=action_mode,
+            phys=phys, own_lane_guard=own_lane_guard, insert_ego=insert_ego,
+            side=side, terminate_on_success=terminate_on_success,
+        )  # fmt: skip
+        gym.Wrapper.__init__(self, env)
+        from highway_env.envs.common.action import (
+            ContinuousAction,
+            DiscreteAction,
+            DiscreteMetaAction,
+        )
         from highway_env.vehicle.kinematics import Vehicle
 
         u: Any = env.unwrapped
         at = getattr(u, "action_type", None)
-        if not isinstance(at, ContinuousAction) or not (at.lateral and at.longitudinal):
+        if isinstance(at, DiscreteMetaAction):
+            self.discrete = True
+        elif (
+            isinstance(at, ContinuousAction)
+            and not isinstance(at, DiscreteAction)  # a quantised ContinuousAction
+            and at.lateral
+            and at.longitudinal
+        ):
+            self.discrete = False
+        else:
             raise ValueError(
-                "env: the highway-env action must be ContinuousAction with acceleration and steering"
+                "env: the highway-env action must be DiscreteMetaAction or "
+                "ContinuousAction with acceleration and steering, got "
+                f"{type(at).__name__}"
             )
+        if task not in TASKS:
+            raise ValueError(f"task: expected one of {', '.join(TASKS)}, got {task!r}")
         if action_mode not in ("safin", "highway"):
             raise ValueError(
                 f"action_mode: expected 'safin' or 'highway', got {action_mode!r}"
             )
+        if action_mode == "safin" and (self.discrete or task != "lane-change"):
+            raise ValueError(
+                "action_mode: 'safin' needs ContinuousAction and task='lane-change'"
+            )
         if side not in (1, -1):
             raise ValueError(f"side: expected 1 or -1, got {side!r}")
-        self.dt = 1.0 / float(u.config["policy_frequency"])
-        self.bridge = HighwayBridge(
-            length=float(Vehicle.LENGTH),
-            accel_range=tuple(at.acceleration_range),
-            steer_range=tuple(at.steering_range),
-        )
+        lc = task == "lane-change"
+        self.task = task
+        self.sim_frequency = int(u.config["simulation_frequency"])
+        self.policy_frequency = int(u.config["policy_frequency"])
+        self.dt = 1.0 / float(self.policy_frequency)
+        self.substeps = max(1, self.sim_frequency // self.policy_frequency)
+        if not self.discrete and self.dt > SAFIN_DT + 1e-9:
+            warnings.warn(
+                f"policy_frequency = {self.policy_frequency} Hz: highway-env holds "
+                f"each (acceleration, steering) for {self.dt:g} s, longer than the "
+                f"0.1 s step of safin's analysis; the supervisor checks a held "
+                "(a_x, a_y) over that period, but a held steering angle keeps turning "
+                "the heading: use policy_frequency >= 10 for the shield's model",
+                UserWarning,
+                stacklevel=2,
+            )
+        if not self.discrete:
+            self.bridge = HighwayBridge(
+                length=float(Vehicle.LENGTH),
+                accel_range=tuple(at.acceleration_range),
+                steer_range=tuple(at.steering_range),
+            )
         self._veh_w = float(Vehicle.WIDTH)
         self._phys_given = phys
         self.phys = phys or highway_physics(
@@ -293,15 +429,14 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
         self.shield_on = shield
         self.assess = assess
         self.action_mode = action_mode
-        self.own_lane_guard = own_lane_guard
-        self.insert_ego = insert_ego
+        self.own_lane_guard = lc if own_lane_guard is None else own_lane_guard
+        self.insert_ego = lc if insert_ego is None else insert_ego
+        self.terminate_on_success = (
+            lc if terminate_on_success is None else terminate_on_success
+        )
         self.side = side
-        self.terminate_on_success = terminate_on_success
-        self._shield: Any = None
-        if shield:
-            from safin.envs.shield import Shield
-
-            self._shield = Shield(self.phys, assess, dt=self.dt)
+        self._shields: dict[float, Any] = {}
+        self._assessors: dict[float, Any] = {}
         if action_mode == "safin":
             p = self.phys
             self.action_space = spaces.Box(
@@ -317,12 +452,135 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
             1.5  # [s] time gap of the own-lane cap (highway-env's TIME_WANTED)
         )
         self._t = 0.0
-        self._lanes: tuple[Any, Any] | None = None
+        self._home: tuple[Any, Any, int] | None = None
+        self._pair: LanePair | None = None
+
+    @property
+    def lane_pair(self) -> LanePair | None:
+        """The lane change of the ``lane-change`` task (None for ``highway``)."""
+        return self._pair
+
+    # ------------------------------------------------------------------ helpers
+
+    def _phys_for(self, w_l: float) -> Physics:
+        if abs(w_l - self.phys.w_l) > 1e-6 and self._phys_given is None:
+            return dataclasses.replace(self.phys, w_l=w_l)
+        return self.phys
+
+    def _shield_for(self, phys: Physics) -> Any:
+        sh = self._shields.get(phys.w_l)
+        if sh is None:
+            from safin.envs.shield import Shield
+
+            sh = self._shields[phys.w_l] = Shield(phys, self.assess, dt=self.dt)
+        return sh
+
+    def _aggressive(self, obs: Observation, phys: Physics) -> bool:
+        a = self._assessors.get(phys.w_l)
+        if a is None:
+            from safin.envs.shield import make_assessment
+
+            a = self._assessors[phys.w_l] = make_assessment(self.assess, phys)
+        return bool(np.asarray(a(obs)).reshape(-1)[0] != 0)
+
+    def _neighbours(
+        self, pair: LanePair, x: float, vx: float
+    ) -> tuple[float, float, float, float, float, float, Any, Any]:
+        """L's and F's (x, v_x, a) in the pair's target lane, phantoms when absent."""
+        u: Any = self.env.unwrapped
+        front, rear = u.road.neighbour_vehicles(u.vehicle, pair.target)
+        if front is not None:
+            xl, _, vxl, _ = pair.coords(front.position, front.heading, front.speed)
+            al = float(front.action.get("acceleration", 0.0))
+        else:
+            xl, vxl, al = x + _FAR, vx, 0.0
+        if rear is not None:
+            xf, _, vxf, _ = pair.coords(rear.position, rear.heading, rear.speed)
+            af = float(rear.action.get("acceleration", 0.0))
+        else:
+            xf, vxf, af = x - _FAR, vx, 0.0
+        return xl, max(vxl, 0.0), al, xf, max(vxf, 0.0), af, front, rear
+
+    def _measure(self, pair: LanePair) -> tuple[TrafficState, float, float, Any, Any]:
+        """Safin state (B = 1) in ``pair``'s frame, a_l, a_f, and the L and F vehicles."""
+        ego: Any = self.env.unwrapped.vehicle  # type: ignore[attr-defined]
+        x, y, vx, vy = pair.coords(ego.position, ego.heading, ego.speed)
+        xl, vxl, al, xf, vxf, af, front, rear = self._neighbours(pair, x, vx)
+        state = TrafficState.from_arrays(
+            x=x, y=y, vx=max(vx, 0.0), vy=vy, xl=xl, vxl=vxl, xf=xf, vxf=vxf
+        )
+        return state, al, af, front, rear
+
+    def _own_lane_leader(self, lane: Any) -> tuple[tuple[float, float] | None]:
+        """The ego's leader in its home lane as (p_x, v_x) on that lane, or None."""
+        u: Any = self.env.unwrapped
+        assert self._home is not None
+        front, _ = u.road.neighbour_vehicles(u.vehicle, self._home)
+        if front is None:
+            return (None,)
+        fr = LanePair(self._home, self._home, lane, 1.0, 0.0)
+        x, _, vx, _ = fr.coords(front.position, front.heading, front.speed)
+        return ((x, max(vx, 0.0)),)
+
+    def _observation(self, state: TrafficState, al: float, af: float) -> Observation:
+        return Observation(
+            state=state, t=self._t, af=np.array([af]), al=np.array([al]),
+            f_mode=np.array([NOT_IDM], dtype=np.int8),
+        )  # fmt: skip
+
+    def _side_lane(
+        self, origin: tuple[Any, Any, int], direction: float
+    ) -> tuple[Any, Any, int] | None:
+        """The lane next to ``origin`` on the side of the lateral ``direction``."""
+        u: Any = self.env.unwrapped
+        net = u.road.network
+        lo = net.get_lane(origin)
+        for cand in net.side_lanes(origin):
+            r = float(lo.local_coordinates(net.get_lane(cand).position(0.0, 0.0))[1])
+            if r * direction > 0:
+                return tuple(cand)
+        return None
+
+    def _update_home(self) -> None:
+        """The original lane: the lane the ego last drove entirely inside."""
+        if self.task == "lane-change":
+            return
+        ego: Any = self.env.unwrapped.vehicle  # type: ignore[attr-defined]
+        lane = ego.road.network.get_lane(ego.lane_index)
+        r = float(lane.local_coordinates(ego.position)[1])
+        if abs(r) <= (lane.width_at(0.0) - self._veh_w) / 2:
+            self._home = tuple(ego.lane_index)
+
+    def _pair_towards(
+        self, target: tuple[Any, Any, int] | None, direction: float
+    ) -> LanePair | None:
+        """The lane change the ego makes: towards ``target`` or laterally ``direction``."""
+        if self.task == "lane-change":
+            return self._pair
+        assert self._home is not None
+        u: Any = self.env.unwrapped
+        net = u.road.network
+        home = self._home
+        if target is not None and tuple(target) != home and target[:2] == home[:2]:
+            if abs(target[2] - home[2]) > 1:  # two lanes over: from the lane before it
+                step = 1 if target[2] > home[2] else -1
+                home = (home[0], home[1], target[2] - step)
+            return lane_pair(net, home, tuple(target))
+        ego = u.vehicle
+        r = float(net.get_lane(home).local_coordinates(ego.position)[1])
+        if abs(r) > (net.get_lane(home).width_at(0.0) - self._veh_w) / 2:
+            direction = r  # still (partly) over the neighbour lane: returning
+        elif target is not None and tuple(target) == home:
+            return None
+        if direction == 0:
+            return None
+        side = self._side_lane(home, direction)
+        return None if side is None else lane_pair(net, home, side)
 
     # ------------------------------------------------------------------ reset
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        """Reset highway-env, place the ego, and pick the target lane."""
+        """Reset highway-env, place the ego (``insert_ego``), and pick the lanes."""
         obs, info = self.env.reset(**kwargs)
         u: Any = self.env.unwrapped
         if self.insert_ego:
@@ -330,30 +588,21 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
             obs = u.observation_type.observe()
         ego = u.vehicle
         net = u.road.network
-        orig = ego.lane_index
-        lanes = net.all_side_lanes(orig)
-        i = orig[2]
-        j = i + self.side if 0 <= i + self.side < len(lanes) else i - self.side
-        if not 0 <= j < len(lanes):
-            raise ValueError("env: the road needs at least two lanes")
-        self._orig_index, self._target_index = orig, (orig[0], orig[1], j)
-        lo, lt = net.get_lane(self._orig_index), net.get_lane(self._target_index)
-        self._lanes = (lo, lt)
-        r_target = lo.local_coordinates(lt.position(0.0, 0.0))[1]
-        self._sign = 1.0 if r_target > 0 else -1.0
-        self._w_l = abs(r_target)
-        if abs(self._w_l - self.phys.w_l) > 1e-6 and self._phys_given is None:
-            self.phys = dataclasses.replace(self.phys, w_l=self._w_l)
-            if self.shield_on:
-                from safin.envs.shield import Shield
-
-                self._shield = Shield(self.phys, self.assess, dt=self.dt)
+        self._home = tuple(ego.lane_index)
         self._t = 0.0
-        if self._shield is not None:
-            self._shield.reset_rows(np.arange(1), 1)
-        state, *_ = self._measure()
         info = dict(info)
-        info["safin_state"] = state.to_matrix()[0]
+        if self.task == "lane-change":
+            orig = tuple(ego.lane_index)
+            lanes = net.all_side_lanes(orig)
+            i = orig[2]
+            j = i + self.side if 0 <= i + self.side < len(lanes) else i - self.side
+            if not 0 <= j < len(lanes):
+                raise ValueError("env: the road needs at least two lanes")
+            self._pair = lane_pair(net, orig, (orig[0], orig[1], j))
+            state, *_ = self._measure(self._pair)
+            info["safin_state"] = state.to_matrix()[0]
+        for sh in self._shields.values():
+            sh.reset_rows(np.arange(1), 1)
         return obs, info
 
     def _insert_ego(self, u: Any) -> None:
@@ -369,144 +618,189 @@ class SafinHighwayShield(gym.Wrapper[Any, np.ndarray, Any, np.ndarray]):
         ego.position = victim.position.copy()
         ego.heading = victim.heading
         ego.speed = float(victim.speed)
+        if hasattr(ego, "target_lane_index"):
+            ego.target_lane_index = victim.lane_index
+            ego.target_speed = float(victim.speed)
         u.road.vehicles.remove(victim)
         ego.on_state_update()
 
-    # ----------------------------------------------------------------- frames
-
-    def _coords(self, v: Any) -> tuple[float, float, float, float]:
-        """(x, y, v_x, v_y) of a highway-env vehicle in safin's frame."""
-        assert self._lanes is not None
-        lo = self._lanes[0]
-        s, r = lo.local_coordinates(v.position)
-        psi = v.heading - lo.heading_at(s)
-        return (
-            s,
-            self._sign * r,
-            v.speed * math.cos(psi),
-            self._sign * v.speed * math.sin(psi),
-        )
-
-    def _measure(self) -> tuple[TrafficState, float, float, Any, Any]:
-        """Safin state (B = 1), a_l, a_f, and the L and F vehicles (or None)."""
-        u: Any = self.env.unwrapped
-        ego = u.vehicle
-        x, y, vx, vy = self._coords(ego)
-        front, rear = u.road.neighbour_vehicles(ego, self._target_index)
-        if front is not None:
-            xl, _, vxl, _ = self._coords(front)
-            al = float(front.action.get("acceleration", 0.0))
-        else:
-            xl, vxl, al = x + _FAR, vx, 0.0
-        if rear is not None:
-            xf, _, vxf, _ = self._coords(rear)
-            af = float(rear.action.get("acceleration", 0.0))
-        else:
-            xf, vxf, af = x - _FAR, vx, 0.0
-        state = TrafficState.from_arrays(
-            x=x,
-            y=y,
-            vx=max(vx, 0.0),
-            vy=vy,
-            xl=xl,
-            vxl=max(vxl, 0.0),
-            xf=xf,
-            vxf=max(vxf, 0.0),
-        )
-        return state, al, af, front, rear
-
-    def _own_lane_cap(self, state: TrafficState) -> float:
+    def _own_lane_cap(self, pair: LanePair, vx: float, x: float) -> float:
         """IDM acceleration towards the ego's leader in the original lane [m/s^2]."""
         u: Any = self.env.unwrapped
-        front, _ = u.road.neighbour_vehicles(u.vehicle, self._orig_index)
+        front, _ = u.road.neighbour_vehicles(u.vehicle, pair.origin)
         if front is None:
             return math.inf
-        xo, _, vo, _ = self._coords(front)
-        v = float(state.vx[0])
-        gap = np.array([xo - float(state.x[0]) - self.phys.l_v])
+        xo, _, vo, _ = pair.coords(front.position, front.heading, front.speed)
+        gap = np.array([xo - x - self.phys.l_v])
         a = idm_accel(
-            gap,
-            np.array([v]),
-            np.array([vo]),
-            np.array([max(v, vo) + 5.0]),
-            np.array([self.guard_h_s]),
-            np.array([self.guard_t_g]),
-            self._idm,
-        )
+            gap, np.array([vx]), np.array([vo]), np.array([max(vx, vo) + 5.0]),
+            np.array([self.guard_h_s]), np.array([self.guard_t_g]), self._idm,
+        )  # fmt: skip
         return float(a[0])
 
     # ------------------------------------------------------------------- step
 
-    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        """Filter the action through the supervisor and step highway-env."""
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Vet the action (module docstring) and step highway-env with the result."""
+        if self._home is None:
+            raise RuntimeError("reset() must be called before step()")
+        native: Any
+        if self.discrete:
+            native, extra = self._vet_discrete(action)
+        else:
+            native, extra = self._filter_continuous(action)
+        pair = self._pair
+        before = self._measure(pair) if pair is not None else None
+        obs, reward, terminated, truncated, info = self.env.step(native)
+        self._t += self.dt
+        self._update_home()
+        info = dict(info)
+        info.update(extra)
+        if pair is not None and before is not None:
+            ego: Any = self.env.unwrapped.vehicle  # type: ignore[attr-defined]
+            new, *_ = self._measure(pair)
+            crashed = bool(ego.crashed)
+            kind = ""
+            if crashed:
+                hit = [w for w in before[3:] if w is not None and w.crashed]
+                kind = "target" if hit else "other"
+            y = float(new.y[0])
+            success = not crashed and y >= pair.w_l - (pair.w_l - self._veh_w) / 2
+            if success and self.terminate_on_success:
+                terminated = True
+            info.update(
+                safin_state=new.to_matrix()[0],
+                safin_features=np.array([y, new.vx[0], new.vy[0], new.xl[0] - new.x[0],
+                                         new.vxl[0], new.x[0] - new.xf[0], new.vxf[0]]),
+                success=success,
+                crash_kind=kind,
+            )  # fmt: skip
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+    def _vet_discrete(self, action: Any) -> tuple[int, dict[str, Any]]:
+        """Vet a meta-action over the control period (:mod:`highway_meta`)."""
+        u: Any = self.env.unwrapped
+        a = np.asarray(action).reshape(-1)
+        n_act = int(getattr(self.action_space, "n", 0))
+        if a.size != 1 or not self.action_space.contains(int(a[0])):
+            raise ValueError(f"action: expected one of 0..{n_act - 1}, got {action!r}")
+        proposed = int(a[0])
+        extra: dict[str, Any] = {"agent_action": proposed, "applied_action": proposed}
+        if not self.shield_on:
+            return proposed, extra
+        ego = u.vehicle
+        h = 1.0 / self.sim_frequency
+        labels: dict[int, str] = dict(u.action_type.actions)
+        home_lane = u.road.network.get_lane(self._home)
+        safe: dict[int, bool] = {}
+        margin: dict[int, float] = {}
+        end: dict[int, tuple[float, float]] = {}
+        modes: dict[int, int] = {}
+        own: tuple[tuple[float, float] | None] | None = None
+        assert self._home is not None
+        own_frame = LanePair(self._home, self._home, home_lane, 1.0, 0.0)
+        r_now = float(home_lane.local_coordinates(ego.position)[1])
+        in_home = abs(r_now) < home_lane.width_at(0.0) / 2
+        for idx, label in labels.items():
+            pred = predict_meta(ego, label, self.substeps, h)
+            s_end, r_end = home_lane.local_coordinates(pred.position[-1])
+            psi = pred.heading[-1] - home_lane.heading_at(s_end)
+            end[idx] = (float(r_end), float(pred.speed[-1] * math.cos(psi)))
+            ok, m, modes[idx] = True, math.inf, -1
+            if in_home:  # centre in its own lane: its leader there (highway_meta)
+                if own is None:
+                    own = self._own_lane_leader(home_lane)
+                ex = np.array([own_frame.coords(p, hd, sp)[::2] for p, hd, sp in
+                               zip(pred.position, pred.heading, pred.speed, strict=True)])  # fmt: skip
+                ok, m = own_lane_safe(ex, own[0], h, self.phys)
+            pair = self._pair_towards(pred.target_lane, float(r_end) - r_now)
+            if pair is not None:  # the lane change: SafIn over the period
+                phys = self._phys_for(pair.w_l)
+                e = np.array([pair.coords(p, hd, sp) for p, hd, sp in
+                              zip(pred.position, pred.heading, pred.speed, strict=True)])  # fmt: skip
+                state, al, af, *_ = self._measure(pair)
+                aggr = self._aggressive(self._observation(state, al, af), phys)
+                ok2, m2 = period_safe(
+                    e, (float(state.xl[0]), float(state.vxl[0])),
+                    (float(state.xf[0]), float(state.vxf[0])), aggr, h, phys,
+                )  # fmt: skip
+                ok, m, modes[idx] = ok and ok2, min(m, m2), int(aggr)
+            safe[idx], margin[idx] = ok, m
+        # ties (e.g. LANE_LEFT on the left edge, which highway-env runs as IDLE) go
+        # to the action that changes least
+        pref = ("IDLE", "SLOWER", "FASTER", "LANE_LEFT", "LANE_RIGHT")
+        order = sorted(labels, key=lambda i: pref.index(labels[i]))
+        chosen = nearest_safe(
+            proposed, safe, end, margin, home_lane.width_at(0.0), order
+        )
+        decision = 0 if chosen == proposed else (1 if safe[chosen] else 2)
+        extra.update(
+            applied_action=chosen,
+            decision=decision,
+            mode=modes[chosen],
+            safe_actions=sorted(i for i in order if safe[i]),
+        )
+        return chosen, extra
+
+    def _filter_continuous(self, action: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        """The supervisor over a continuous action (module docstring)."""
         u: Any = self.env.unwrapped
         ego = u.vehicle
-        state, al, af, front, rear = self._measure()
-        psi = float(math.atan2(state.vy[0], max(state.vx[0], 1e-9)))  # safin frame
-        v = float(ego.speed)
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (2,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action: expected 2 finite values, got {action!r}")
+        v = float(ego.speed)
+        # The lateral direction the agent asks for, in the home lane's frame.
+        assert self._home is not None
+        net = u.road.network
+        home = self._pair
+        if home is None:  # highway task: the home lane's own frame
+            home = LanePair(self._home, self._home, net.get_lane(self._home), 1.0, 0.0)
+        _, _, hvx, hvy = home.coords(ego.position, ego.heading, v)
+        psi_h = math.atan2(hvy, max(hvx, 1e-9))
         if self.action_mode == "highway":
             acc, delta = self.bridge.denormalize(a)
-            ax, ay = self.bridge.from_highway(acc, self._sign * delta, v, psi)
+            ax_h, ay_h = self.bridge.from_highway(acc, home.sign * delta, v, psi_h)
         else:
-            ax = float(np.clip(a[0], -self.phys.a_x_d, self.phys.a_x_a))
-            ay = float(np.clip(a[1], -self.phys.a_y_evasion, self.phys.a_y_evasion))
+            ax_h, ay_h = float(a[0]), float(a[1])
+        pair = self._pair_towards(None, ay_h if self.task == "highway" else 1.0)
+        if pair is None:  # no lane change under way: nothing for SafIn to check
+            return a.astype(np.float32), {
+                "decision": 0, "mode": -1, "agent_action": np.array([ax_h, ay_h]),
+                "applied_action": np.array([ax_h, ay_h]),
+            }  # fmt: skip
+        phys = self._phys_for(pair.w_l)
+        state, al, af, *_ = self._measure(pair)
+        psi = float(math.atan2(state.vy[0], max(state.vx[0], 1e-9)))
+        if self.action_mode == "highway":
+            acc, delta = self.bridge.denormalize(a)
+            ax, ay = self.bridge.from_highway(acc, pair.sign * delta, v, psi)
+        else:
+            ax = float(np.clip(a[0], -phys.a_x_d, phys.a_x_a))
+            ay = float(np.clip(a[1], -phys.a_y_evasion, phys.a_y_evasion))
         agent = (ax, ay)
-        in_own_lane = self.own_lane_guard and float(state.y[0]) < self._w_l / 2
-        cap = self._own_lane_cap(state) if in_own_lane else math.inf
+        cap = math.inf
+        if self.own_lane_guard and float(state.y[0]) < pair.w_l / 2:
+            cap = self._own_lane_cap(pair, float(state.vx[0]), float(state.x[0]))
         ax = min(ax, cap)
-        extra: dict[str, Any] = {}
-        if self._shield is not None:
-            obs = Observation(
-                state=state,
-                t=self._t,
-                af=np.array([af]),
-                al=np.array([al]),
-                f_mode=np.array([NOT_IDM], dtype=np.int8),
+        extra: dict[str, Any] = {"decision": 0, "mode": -1}
+        if self.shield_on:
+            plan = self._shield_for(phys)(
+                self._observation(state, al, af), np.array([ax]), np.array([ay])
             )
-            plan = self._shield(obs, np.array([ax]), np.array([ay]))
             ax, ay = float(plan.ax[0]), float(plan.ay[0])
             extra["decision"] = int(plan.info["decision"][0])
             extra["mode"] = int(plan.info["mode"][0])
             # The abort's "+A until t_2" assumes an empty original lane (SPEC 1):
-            # the own-lane cap keeps priority there (it only brakes harder, which
-            # keeps the gap to L and may cost gap to F: a documented trade-off).
+            # the own-lane cap keeps priority there.
             ax = min(ax, cap)
+        extra.update(agent_action=np.array(agent), applied_action=np.array([ax, ay]))
+        if self.action_mode == "highway" and (ax, ay) == agent:
+            return a.astype(np.float32), extra  # unchanged: the agent's own action
+        return self._native(ax, ay, v, psi, pair.sign), extra
+
+    def _native(
+        self, ax: float, ay: float, v: float, psi: float, sign: float
+    ) -> np.ndarray:
         acc, delta = self.bridge.to_highway(ax, ay, v, psi)
-        native = self.bridge.normalize(acc, self._sign * delta)
-        obs_, reward, terminated, truncated, info = self.env.step(native)
-        self._t += self.dt
-        new, *_ = self._measure()
-        crashed = bool(ego.crashed)
-        kind = ""
-        if crashed:
-            hit = [w for w in (front, rear) if w is not None and w.crashed]
-            kind = "target" if hit else "other"
-        success = (
-            not crashed and float(new.y[0]) >= self._w_l - (self._w_l - self._veh_w) / 2
-        )
-        if success and self.terminate_on_success:
-            terminated = True
-        info = dict(info)
-        info.update(
-            extra,
-            agent_action=np.array(agent),
-            applied_action=np.array([ax, ay]),
-            safin_state=new.to_matrix()[0],
-            safin_features=np.array(
-                [
-                    new.y[0],
-                    new.vx[0],
-                    new.vy[0],
-                    new.xl[0] - new.x[0],
-                    new.vxl[0],
-                    new.x[0] - new.xf[0],
-                    new.vxf[0],
-                ]
-            ),
-            success=success,
-            crash_kind=kind,
-        )
-        return obs_, float(reward), bool(terminated), bool(truncated), info
+        return self.bridge.normalize(acc, sign * delta)
