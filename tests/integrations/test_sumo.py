@@ -361,6 +361,10 @@ def test_libsumo_backend_matches_traci() -> None:
 
 
 @needs_sumo
+# traci.start drops the Popen of a SUMO that exits at once (here: bad options); it is
+# collected while the process is still ending, which Python reports as a warning.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
 def test_bad_sumo_options_raise(tmp_path: Path) -> None:
     from safin.integrations.sumo import SumoError, sumo_connection
 

@@ -55,16 +55,18 @@ against, which safin also imports, so it is opt-in).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import importlib
 import io
+import itertools
 import math
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 import time
 import types
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,6 +75,15 @@ from typing import Any, Self, cast
 import numpy as np
 
 from safin.config import Physics
+from safin.integrations.sumo_network import (
+    EDGE_ID,
+    EGO_VCLASS,
+    NetworkEdge,
+    network_edge,
+    network_xml,
+    read_sumocfg,
+    write_network,
+)
 from safin.sim.dynamics import integrate, integrate_clipped, integrate_command
 from safin.sim.idm import NOT_IDM
 from safin.sim.state import Observation, TrafficState
@@ -110,11 +121,6 @@ ORIGINAL_LANE = 0
 """SUMO lane index of the ego's original lane (the right lane)."""
 TARGET_LANE = 1
 """SUMO lane index of the target lane."""
-EDGE_ID = "road"
-"""SUMO id of the single edge."""
-EGO_VCLASS = "custom1"
-"""SUMO vehicle class of the ego: the only class allowed to change from the target
-lane back to the original lane when ``TrafficConfig.keep_target_lane`` is set."""
 BACKENDS = ("traci", "libsumo")
 """How SUMO is run: a subprocess over TraCI, or in-process via libsumo."""
 
@@ -361,6 +367,13 @@ class SumoCosimConfig:
         physics: Lane width w_l, vehicle size l_v x w_v (all vehicles), and the
             constants the planners use.
         traffic: The road and its traffic.
+        net: A user's ``.net.xml`` to drive on instead of safin's straight road
+            (:mod:`safin.integrations.sumo_network`); None: safin's road.
+        sumocfg: A user's ``.sumocfg``: SUMO runs with it (its network, its route
+            files and other options; safin adds its episode routes and overrides
+            the options the co-simulation needs).
+        edge: The edge of the user's network (default: its longest with 2+ lanes).
+        gui: Run ``sumo-gui`` (traci backend; it starts and quits by itself).
     """
 
     dt: float = 0.1  # [s]
@@ -373,8 +386,16 @@ class SumoCosimConfig:
     start_timeout: float = 20.0  # [s]
     physics: Physics = field(default_factory=Physics)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    net: str | None = None
+    sumocfg: str | None = None
+    edge: str | None = None
+    gui: bool = False
 
     def __post_init__(self) -> None:
+        if self.net is not None and self.sumocfg is not None:
+            raise ValueError("cosim.net: give --net or --sumocfg, not both")
+        if self.gui and self.backend != "traci":
+            raise ValueError("cosim.gui: sumo-gui runs with the traci backend only")
         for name in (
             "dt",
             "horizon",
@@ -416,65 +437,6 @@ class SumoCosimConfig:
 
 
 # -------------------------------------------------------------- network and routes
-
-
-def network_xml(phys: Physics, traffic: TrafficConfig) -> tuple[str, str]:
-    """The ``.nod.xml`` and ``.edg.xml`` texts of the straight two-lane road.
-
-    The edge runs along +x from (0, 0); ``spreadType="center"`` puts the lane centres at
-    y = ∓w_l/2, so lane 0 (original) is the right lane and lane 1 (target) the left.
-    """
-    nodes = (
-        "<nodes>\n"
-        '  <node id="A" x="0.0" y="0.0"/>\n'
-        f'  <node id="B" x="{traffic.road_length!r}" y="0.0"/>\n'
-        "</nodes>\n"
-    )
-    change = f' changeRight="{EGO_VCLASS}"' if traffic.keep_target_lane else ""
-    edges = (
-        "<edges>\n"
-        f'  <edge id="{EDGE_ID}" from="A" to="B" numLanes="2" '
-        f'speed="{traffic.speed_limit!r}" spreadType="center">\n'
-        f'    <lane index="0" width="{phys.w_l!r}"/>\n'
-        f'    <lane index="1" width="{phys.w_l!r}"{change}/>\n'
-        "  </edge>\n"
-        "</edges>\n"
-    )
-    return nodes, edges
-
-
-def write_network(directory: Path, phys: Physics, traffic: TrafficConfig) -> Path:
-    """Write the road's plain XML and build ``road.net.xml`` with ``netconvert``.
-
-    Returns:
-        Path of the network file.
-
-    Raises:
-        SumoError: netconvert is missing or failed (its output is in the message).
-    """
-    directory.mkdir(parents=True, exist_ok=True)
-    nodes, edges = network_xml(phys, traffic)
-    nod, edg = directory / "road.nod.xml", directory / "road.edg.xml"
-    net = directory / "road.net.xml"
-    nod.write_text(nodes, encoding="utf-8")
-    edg.write_text(edges, encoding="utf-8")
-    cmd = [
-        str(sumo_binary("netconvert")),
-        "--node-files",
-        str(nod),
-        "--edge-files",
-        str(edg),
-        "--output-file",
-        str(net),
-        "--no-turnarounds",
-        "--no-warnings",
-    ]
-    res = subprocess.run(
-        cmd, capture_output=True, text=True, env=_sumo_env(), timeout=60, check=False
-    )
-    if res.returncode != 0 or not net.is_file():
-        raise SumoError(f"netconvert failed: {(res.stderr or res.stdout).strip()}")
-    return net
 
 
 @dataclass(frozen=True, slots=True)
@@ -599,7 +561,12 @@ def sample_layout(rng: np.random.Generator, traffic: TrafficConfig) -> EpisodeLa
 
 
 def routes_xml(
-    layout: EpisodeLayout, phys: Physics, traffic: TrafficConfig, *, dt: float = 0.1
+    layout: EpisodeLayout,
+    phys: Physics,
+    traffic: TrafficConfig,
+    *,
+    dt: float = 0.1,
+    edge: str = EDGE_ID,
 ) -> str:
     """The ``.rou.xml`` text of an episode: the driver distribution, the ego, the traffic.
 
@@ -630,7 +597,7 @@ def routes_xml(
             'latAlignment="center" probability="1"/>'
         )
     lines.append("  </vTypeDistribution>")
-    lines.append(f'  <route id="r" edges="{EDGE_ID}"/>')
+    lines.append(f'  <route id="safin_r" edges="{edge}"/>')
     vehicles = [(EGO_ID, EGO_ID, ORIGINAL_LANE, layout.ego_x, layout.ego_v)]
     vehicles += [
         (vid, "drivers", int(ln), float(x), float(v))
@@ -640,7 +607,7 @@ def routes_xml(
     ]
     for vid, vtype, ln, x, v in vehicles:
         lines.append(
-            f'  <vehicle id="{vid}" type="{vtype}" route="r" depart="0" '
+            f'  <vehicle id="{vid}" type="{vtype}" route="safin_r" depart="0" '
             f'departLane="{ln}" departPos="{x + half:.3f}" departSpeed="{v:.3f}" '
             'departPosLat="center" insertionChecks="none"/>'
         )
@@ -651,10 +618,26 @@ def routes_xml(
 # -------------------------------------------------------------------- connection
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+_LABELS = itertools.count()
+
+
+@contextlib.contextmanager
+def _stderr_to(sink: Any) -> Iterator[None]:
+    """Point file descriptor 2 at ``sink`` while SUMO is launched (it inherits it).
+
+    ``traci.start`` redirects only SUMO's stdout; its errors (bad options) and
+    warnings go to stderr, which should land in the log as well.
+    """
+    if sink is subprocess.DEVNULL or not hasattr(sink, "fileno"):
+        yield
+        return
+    saved = os.dup(2)
+    try:
+        os.dup2(sink.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _import_libsumo() -> Any:
@@ -671,6 +654,7 @@ def sumo_connection(
     backend: str = "traci",
     timeout: float = 20.0,
     log: Path | None = None,
+    binary: str = "sumo",
 ) -> Iterator[Any]:
     """Start a headless SUMO with ``args`` and yield its API; always close it.
 
@@ -680,6 +664,7 @@ def sumo_connection(
             ``traci.connection.Connection``) or ``libsumo`` (in-process, the module).
         timeout: Seconds to wait for a TraCI connection.
         log: File that receives SUMO's stdout and stderr (traci backend).
+        binary: ``sumo`` or ``sumo-gui`` (traci backend).
 
     Yields:
         The API object: ``.vehicle``, ``.simulation``, ``.simulationStep()``,
@@ -693,12 +678,12 @@ def sumo_connection(
         raise ValueError(
             f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}"
         )
-    binary = str(sumo_binary())
+    binary_path = str(sumo_binary(binary))
     if backend == "libsumo":
         lib = _import_libsumo()
         os.environ.setdefault("SUMO_HOME", str(_sumo_home()))
         try:
-            lib.start([binary, *args])
+            lib.start([binary_path, *args])
         except Exception as e:
             raise SumoError(f"libsumo could not start SUMO: {e}") from e
         try:
@@ -711,46 +696,37 @@ def sumo_connection(
     import traci
     from traci.exceptions import FatalTraCIError, TraCIException
 
+    label = f"safin-{os.getpid()}-{next(_LABELS)}"
     sink: Any = subprocess.DEVNULL
     with contextlib.ExitStack() as stack:
         if log is not None:
             sink = stack.enter_context(log.open("ab"))
-        proc: subprocess.Popen[bytes] | None = None
         conn: Any = None
+        proc: subprocess.Popen[bytes] | None = None
         try:
-            deadline = time.monotonic() + timeout
-            attempts = 0
-            while conn is None:
-                attempts += 1
-                port = _free_port()
-                proc = subprocess.Popen(
-                    [binary, *args, "--remote-port", str(port)],
-                    stdout=sink,
-                    stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL,
-                    env=_sumo_env(),
-                )
-                while conn is None:
-                    try:
-                        conn = traci.connect(port, numRetries=0, proc=proc)
-                    except (FatalTraCIError, TraCIException, OSError):
-                        if proc.poll() is not None:
-                            break  # SUMO exited: bad options or a port race
-                        if time.monotonic() > deadline:
-                            raise SumoError(
-                                f"SUMO did not accept a connection in {timeout:g} s"
-                            ) from None
-                        time.sleep(0.02)
-                if conn is None:
-                    code = proc.wait()
-                    # Exited before accepting: retry on another port (a port race),
-                    # but not forever (bad options fail the same way every time).
-                    if attempts >= 3 or time.monotonic() > deadline:
-                        detail = ""
-                        if log is not None and log.is_file():
-                            tail = log.read_text(errors="replace").strip()
-                            detail = f": {tail.splitlines()[-1]}" if tail else ""
-                        raise SumoError(f"SUMO exited with status {code}{detail}")
+            # traci.start picks a free port, launches SUMO and retries the connection
+            # (one retry a second); SUMO_HOME must point at the packaged SUMO.
+            os.environ.setdefault("SUMO_HOME", str(_sumo_home()))
+            try:
+                with warnings.catch_warnings(), _stderr_to(sink):
+                    warnings.simplefilter("ignore")  # traci warns on each port retry
+                    traci.start(
+                        [binary_path, *args],
+                        numRetries=max(1, math.ceil(timeout)),
+                        label=label,
+                        stdout=sink,
+                        doSwitch=False,
+                    )
+            except (FatalTraCIError, TraCIException, OSError) as e:
+                detail = ""
+                if log is not None and log.is_file():
+                    tail = log.read_text(errors="replace").strip()
+                    detail = f": {tail.splitlines()[-1]}" if tail else ""
+                raise SumoError(
+                    f"SUMO exited or did not connect ({e}){detail}"
+                ) from None
+            conn = traci.getConnection(label)
+            proc = getattr(conn, "_process", None)
             conn.sumo_process = proc
             yield conn
         finally:
@@ -897,6 +873,37 @@ def _collision_list(api: Any) -> list[Any]:
     return list(api.simulation.getCollisions())
 
 
+def _check_fits(road: NetworkEdge, c: SumoCosimConfig) -> None:
+    """The user's edge must match w_l and be as long as the traffic config's road."""
+    if abs(road.lane_width - c.physics.w_l) > 1e-6:
+        raise SumoError(
+            f"--net: the lanes of edge {road.edge!r} are {road.lane_width:g} m wide, "
+            f"the co-simulation's w_l is {c.physics.w_l:g} m"
+        )
+    if road.length + 1e-6 < c.traffic.road_length:
+        raise SumoError(
+            f"--edge: edge {road.edge!r} is {road.length:.0f} m long; the episode "
+            f"needs {c.traffic.road_length:.0f} m"
+        )
+
+
+def config_for_network(
+    road: NetworkEdge, base: SumoCosimConfig | None = None, **kw: Any
+) -> SumoCosimConfig:
+    """A config whose w_l and road length are those of a user's edge.
+
+    Raises:
+        ValueError: The edge is too short for the traffic placement (it needs
+            ego_start + span_ahead + 1000 m).
+    """
+    b = base or SumoCosimConfig()
+    traffic = dataclasses.replace(
+        b.traffic, road_length=road.length, speed_limit=road.speed_limit
+    )
+    phys = dataclasses.replace(b.physics, w_l=road.lane_width)
+    return dataclasses.replace(b, physics=phys, traffic=traffic, **kw)
+
+
 class SumoCosim:
     """A running SUMO co-simulation; a context manager that always closes SUMO.
 
@@ -923,6 +930,9 @@ class SumoCosim:
         self._api: Any = None
         self.workdir: Path | None = None
         self.net: Path | None = None
+        self.edge = EDGE_ID
+        self.road: NetworkEdge | None = None
+        self.user_routes: list[Path] = []
 
     # -- lifecycle
 
@@ -938,9 +948,18 @@ class SumoCosim:
             else:
                 self.workdir = self._workdir_arg
                 self.workdir.mkdir(parents=True, exist_ok=True)
-            self.net = write_network(
-                self.workdir, self.config.physics, self.config.traffic
-            )
+            c = self.config
+            self.user_routes = []
+            if c.sumocfg is not None:
+                net, self.user_routes = read_sumocfg(Path(c.sumocfg))
+                self.road = network_edge(net, c.edge)
+            elif c.net is not None:
+                self.road = network_edge(Path(c.net), c.edge)
+            if self.road is not None:
+                _check_fits(self.road, c)
+                self.net, self.edge = self.road.net, self.road.edge
+            else:
+                self.net = write_network(self.workdir, c.physics, c.traffic)
         except BaseException:
             stack.close()
             raise
@@ -976,11 +995,16 @@ class SumoCosim:
         c = self.config
         assert self.net is not None
         assert self.workdir is not None
+        head = ["-c", str(c.sumocfg)] if c.sumocfg is not None else []
+        route_files = ",".join(str(p) for p in [*self.user_routes, routes])
+        gui = ["--start", "true", "--quit-on-end", "true"] if c.gui else []
         return [
+            *head,
+            *gui,
             "--net-file",
             str(self.net),
             "--route-files",
-            str(routes),
+            route_files,
             "--step-length",
             repr(c.dt),
             "--step-method.ballistic",
@@ -1015,6 +1039,7 @@ class SumoCosim:
                 sumo_connection(
                     args,
                     backend=self.config.backend,
+                    binary="sumo-gui" if self.config.gui else "sumo",
                     timeout=self.config.start_timeout,
                     log=self.workdir / "sumo.stdout" if self.workdir else None,
                 )
@@ -1079,7 +1104,9 @@ class SumoCosim:
             layout = sample_layout(np.random.default_rng(seed), c.traffic)
         assert self.workdir is not None
         routes = self.workdir / "episode.rou.xml"
-        routes.write_text(routes_xml(layout, phys, c.traffic, dt=dt), encoding="utf-8")
+        routes.write_text(
+            routes_xml(layout, phys, c.traffic, dt=dt, edge=self.edge), encoding="utf-8"
+        )
         api = self._load(self._sumo_args(routes, seed))
         veh = api.vehicle
 
