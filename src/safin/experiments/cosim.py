@@ -10,6 +10,8 @@ p_y = w_l / 2, successful runs; SPEC 7).
 Command line (wired by :mod:`safin.commands`)::
 
     safin cosim sumo --planner nn,safin,feedback --n 100 --seed 0 [--out DIR]
+    safin cosim sumo --net my.net.xml [--edge E] [--gui]    # the user's own network
+    safin cosim sumo --sumocfg my.sumocfg                   # ... or SUMO configuration
 
 Library::
 
@@ -307,6 +309,30 @@ def add_cosim_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="write episodes_<planner>.jsonl, summary.json and cosim.md here",
     )
+    road = p.add_mutually_exclusive_group()
+    road.add_argument(
+        "--net",
+        metavar="NET.xml",
+        help="drive on this SUMO network instead of safin's straight road "
+        "(an edge with two equally wide lanes: lane 0 original, lane 1 target)",
+    )
+    road.add_argument(
+        "--sumocfg",
+        metavar="CFG",
+        help="run SUMO with this configuration (its network, routes and options); "
+        "safin adds the ego and the traffic around it",
+    )
+    p.add_argument(
+        "--edge",
+        metavar="ID",
+        help="the edge of --net / --sumocfg to drive on (default: its longest edge "
+        "with two lanes or more)",
+    )
+    p.add_argument(
+        "--gui",
+        action="store_true",
+        help="show the run in sumo-gui (installed with eclipse-sumo; needs a display)",
+    )
 
 
 def cosim_main(args: argparse.Namespace) -> int:
@@ -328,14 +354,20 @@ def cosim_main(args: argparse.Namespace) -> int:
     out = Path(args.out) if getattr(args, "out", None) else None
     if out is not None and out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a directory")
-    cfg = SumoCosimConfig(backend=getattr(args, "backend", "traci"))
+    cfg = config_from_args(args)
     t0 = time.perf_counter()
-    results, table = compare(names, args.n, args.seed, args.assess, config=cfg)
+    with _progress(len(names) * args.n) as bar:
+        results, table = compare(
+            names, args.n, args.seed, args.assess, config=cfg, progress=bar.update
+        )
     wall = time.perf_counter() - t0
+    where = ""
+    if cfg.net or cfg.sumocfg:
+        where = f", {cfg.net or cfg.sumocfg}"
     header = (
-        f"SUMO co-simulation ({sumo_version()}), {args.n} episodes per planner, "
-        f"seeds {args.seed}..{args.seed + args.n - 1}, assess={args.assess}, "
-        f"{wall:.1f} s"
+        f"SUMO co-simulation ({sumo_version()}{where}), {args.n} episodes per "
+        f"planner, seeds {args.seed}..{args.seed + args.n - 1}, "
+        f"assess={args.assess}, {wall:.1f} s"
     )
     print(header)
     print(table)
@@ -351,6 +383,68 @@ def cosim_main(args: argparse.Namespace) -> int:
         )
         (out / "cosim.md").write_text(header + "\n\n" + table + "\n", encoding="utf-8")
     return 0
+
+
+def config_from_args(args: argparse.Namespace) -> SumoCosimConfig:
+    """The co-simulation config of ``safin cosim sumo``'s arguments.
+
+    With ``--net`` / ``--sumocfg`` the lane width w_l and the road length are the
+    chosen edge's (:func:`safin.integrations.sumo.config_for_network`).
+
+    Raises:
+        ValueError: A missing or unusable network, configuration, edge or binary.
+    """
+    from safin.integrations.sumo import SumoError, config_for_network, sumo_binary
+    from safin.integrations.sumo_network import network_edge, read_sumocfg
+
+    gui = bool(getattr(args, "gui", False))
+    backend = getattr(args, "backend", "traci")
+    if gui:
+        if backend != "traci":
+            raise ValueError("--gui: sumo-gui runs with --backend traci only")
+        try:
+            sumo_binary("sumo-gui")
+        except SumoError:
+            raise ValueError(
+                "--gui: sumo-gui is not installed (pip install eclipse-sumo)"
+            ) from None
+    net, sumocfg = getattr(args, "net", None), getattr(args, "sumocfg", None)
+    edge = getattr(args, "edge", None)
+    if edge is not None and net is None and sumocfg is None:
+        raise ValueError("--edge: needs --net or --sumocfg")
+    base = SumoCosimConfig(backend=backend, gui=gui)
+    if net is None and sumocfg is None:
+        return base
+    if sumocfg is not None:
+        if not Path(sumocfg).is_file():
+            raise ValueError(f"--sumocfg: {sumocfg} does not exist")
+        net_path, _ = read_sumocfg(Path(sumocfg))
+    else:
+        net_path = Path(str(net))
+    road = network_edge(net_path, edge)
+    try:
+        return config_for_network(
+            road, base, net=None if sumocfg else str(net_path), sumocfg=sumocfg,
+            edge=road.edge,
+        )  # fmt: skip
+    except ValueError as e:
+        raise ValueError(
+            f"--edge: edge {road.edge!r} ({road.length:.0f} m) is too short for "
+            f"the traffic placement ({e})"
+        ) from None
+
+
+def _progress(total: int) -> Any:
+    """A tqdm bar over the episodes; in a non-terminal, one line every 10 s at most."""
+    import sys
+
+    from tqdm import tqdm
+
+    tty = sys.stderr.isatty()
+    return tqdm(
+        total=total, desc="cosim sumo", unit="episode", file=sys.stderr,
+        mininterval=0.5 if tty else 10.0, ascii=not tty,
+    )  # fmt: skip
 
 
 def _clean(v: Any) -> Any:
