@@ -27,7 +27,7 @@ pytestmark = pytest.mark.skipif(
 
 def _tiny_network(d: Path, width: float = 3.2, length: float = 1800.0) -> Path:
     """A user's network: a 2-lane edge "hw" (curving gently) and a 1-lane ramp."""
-    from safin.integrations.sumo import _sumo_env, sumo_binary
+    from safin.integrations.sumo_connection import _sumo_env, sumo_binary
 
     (d / "u.nod.xml").write_text(
         '<nodes><node id="a" x="0" y="0"/><node id="b" x="900" y="40"/>'

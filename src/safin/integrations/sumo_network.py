@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from safin.config import Physics
 
 if TYPE_CHECKING:
-    from safin.integrations.sumo import TrafficConfig
+    from safin.integrations.sumo_config import TrafficConfig
 
 __all__ = [
     "EDGE_ID",
@@ -77,7 +77,7 @@ def write_network(directory: Path, phys: Physics, traffic: TrafficConfig) -> Pat
     Raises:
         SumoError: netconvert is missing or failed (its output is in the message).
     """
-    from safin.integrations.sumo import SumoError, _sumo_env, sumo_binary
+    from safin.integrations.sumo_connection import SumoError, _sumo_env, sumo_binary
 
     directory.mkdir(parents=True, exist_ok=True)
     nodes, edges = network_xml(phys, traffic)
