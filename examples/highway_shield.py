@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -70,7 +72,15 @@ def run_arm(
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes; return the counts."""
     env = SafinHighwayShield(
-        make_highway_env(density=density, duration=duration, action=action),
+        # The agents read safin's state from ``info``: highway-env's cheapest real
+        # observation (Lidar) keeps the run fast; its default (Kinematics, built in
+        # pandas every step) costs more than the traffic simulation itself.
+        make_highway_env(
+            density=density,
+            duration=duration,
+            action=action,
+            observation={"type": "LidarObservation"},
+        ),
         shield=shield,
         task="lane-change",
         action_mode="safin" if action == "continuous" else "highway",
@@ -130,11 +140,16 @@ def main() -> None:
         help="highway-env's ContinuousAction or its DiscreteMetaAction",
     )
     ap.add_argument("--json", default=None, help="also write the results here")
+    ap.add_argument(
+        "--jobs", type=int, default=os.cpu_count() or 1, help="arms run in parallel"
+    )
     args = ap.parse_args()
-    rows = []
-    for agent in args.agent:
-        for shield in (False, True):
-            c = run_arm(
+    arms = [(agent, shield) for agent in args.agent for shield in (False, True)]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, len(arms)))) as pool:
+        futures = [
+            pool.submit(
+                run_arm,
                 agent,
                 shield,
                 args.episodes,
@@ -143,12 +158,18 @@ def main() -> None:
                 args.duration,
                 args.action,
             )
+            for agent, shield in arms
+        ]
+        rows = []
+        for (agent, shield), fut in zip(arms, futures, strict=True):
+            c = fut.result()
             c.update(agent=agent, shield=shield, action=args.action)
             rows.append(c)
             print(json.dumps(c), flush=True)
     print()
+    print(f"elapsed: {time.perf_counter() - t0:.0f} s with {args.jobs} job(s)")
     total = sum(c["wall_s"] for c in rows)
-    print(f"total wall time: {total:.0f} s")
+    print(f"sum of the arms' wall times: {total:.0f} s")
     print(
         "| agent | shield | episodes | collisions | with target-lane L/F | other | success | hesitate / abort steps | wall [s] |"
     )

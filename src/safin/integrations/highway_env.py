@@ -454,6 +454,7 @@ class SafinHighwayShield(
         self._t = 0.0
         self._home: tuple[Any, Any, int] | None = None
         self._pair: LanePair | None = None
+        self._cache: dict[Any, Any] = {}
 
     @property
     def lane_pair(self) -> LanePair | None:
@@ -500,6 +501,16 @@ class SafinHighwayShield(
         else:
             xf, vxf, af = x - _FAR, vx, 0.0
         return xl, max(vxl, 0.0), al, xf, max(vxf, 0.0), af, front, rear
+
+    def _measure_now(
+        self, pair: LanePair
+    ) -> tuple[TrafficState, float, float, Any, Any]:
+        """:meth:`_measure`, once per pair and step (the road does not move between)."""
+        key = (pair.origin, pair.target)
+        got = self._cache.get(key)
+        if got is None:
+            got = self._cache[key] = self._measure(pair)
+        return got
 
     def _measure(self, pair: LanePair) -> tuple[TrafficState, float, float, Any, Any]:
         """Safin state (B = 1) in ``pair``'s frame, a_l, a_f, and the L and F vehicles."""
@@ -645,12 +656,13 @@ class SafinHighwayShield(
         if self._home is None:
             raise RuntimeError("reset() must be called before step()")
         native: Any
+        self._cache = {}
         if self.discrete:
             native, extra = self._vet_discrete(action)
         else:
             native, extra = self._filter_continuous(action)
         pair = self._pair
-        before = self._measure(pair) if pair is not None else None
+        before = self._measure_now(pair) if pair is not None else None
         obs, reward, terminated, truncated, info = self.env.step(native)
         self._t += self.dt
         self._update_home()
@@ -718,7 +730,7 @@ class SafinHighwayShield(
                 phys = self._phys_for(pair.w_l)
                 e = np.array([pair.coords(p, hd, sp) for p, hd, sp in
                               zip(pred.position, pred.heading, pred.speed, strict=True)])  # fmt: skip
-                state, al, af, *_ = self._measure(pair)
+                state, al, af, *_ = self._measure_now(pair)
                 aggr = self._aggressive(self._observation(state, al, af), phys)
                 ok2, m2 = period_safe(
                     e, (float(state.xl[0]), float(state.vxl[0])),
@@ -770,7 +782,7 @@ class SafinHighwayShield(
                 "applied_action": np.array([ax_h, ay_h]),
             }  # fmt: skip
         phys = self._phys_for(pair.w_l)
-        state, al, af, *_ = self._measure(pair)
+        state, al, af, *_ = self._measure_now(pair)
         psi = float(math.atan2(state.vy[0], max(state.vx[0], 1e-9)))
         if self.action_mode == "highway":
             acc, delta = self.bridge.denormalize(a)
