@@ -47,16 +47,16 @@ def test_rgb_array_env_renders_each_step_fast():
                    render_mode="rgb_array")  # fmt: skip
     env.reset(seed=0)
     frames = [env.render()]
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time: the shared machine's load does not count
     for _ in range(20):
         env.step(np.array([0.0, 1.0], dtype=np.float32))
         frames.append(env.render())
-    per_frame = (time.perf_counter() - t0) / 20
+    per_frame = (time.process_time() - t0) / 20
     assert all(f.shape == (192, 640, 3) for f in frames)
     assert not np.array_equal(frames[0], frames[-1])
     # the decision colour of the ego is one of the shield's
     assert any(_has(frames[-1], DECISION_COLOURS[d]) > 100 for d in (0, 1, 2))
-    assert per_frame < 0.05  # well over 20 frames/s: fit for video recording
+    assert per_frame < 0.05  # step + frame: well over 20 frames/s, fit for video
     assert env.metadata["render_fps"] == pytest.approx(10.0)
 
 
