@@ -9,6 +9,11 @@ Importing this package registers:
 * ``safin/LaneChangeVector-v0``: the vector environment for ``gym.make_vec`` too
   (it accepts the same keyword arguments).
 
+In a process that has not imported this package (stable-baselines3's
+``SubprocVecEnv`` workers, for example), the id ``"safin.envs:safin/LaneChange-v0"``
+makes gymnasium import it. ``render_mode="rgb_array"`` / ``"human"``:
+:mod:`safin.envs.render`.
+
 The task (observation, action, reward, termination) is documented in
 :mod:`safin.envs.core`.
 """

@@ -6,10 +6,11 @@ The task (observation, action, reward, termination) is documented in
     import gymnasium as gym
     import safin.envs  # registers the environments
 
-    env = gym.make("safin/LaneChange-v0", shield=True)
+    env = gym.make("safin/LaneChange-v0", shield=True, render_mode="rgb_array")
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     info["decision"], info["mode"]  # the supervisor's choice and F's assessed mode
+    frame = env.render()  # (192, 640, 3) uint8
 """
 
 from __future__ import annotations

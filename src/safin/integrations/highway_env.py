@@ -1,10 +1,13 @@
 """A SafIn shield for highway-env lane changes (needs ``pip install highway-env``).
 
-:class:`SafinHighwayShield` wraps a highway-env environment with a ``ContinuousAction``
-(acceleration and steering) and, at every step:
+:class:`SafinHighwayShield` wraps a highway-env environment as its users configure
+it: with the default ``DiscreteMetaAction`` each meta-action is vetted over the
+control period (:mod:`safin.integrations.highway_meta`); with a ``ContinuousAction``
+(acceleration and steering) the wrapper, at every step:
 
-1. reads the ego, and its leader L and follower F in the *target lane* (the adjacent
-   lane chosen at reset), from highway-env's road (``Road.neighbour_vehicles``);
+1. reads the ego, and its leader L and follower F in the *target lane* (the lane the
+   ego moves towards, or the adjacent lane chosen at reset in the ``lane-change``
+   task), from highway-env's road (``Road.neighbour_vehicles``);
 2. maps them to safin's frame (SPEC 1): x along the road (the original lane's
    longitudinal coordinate of the vehicle centres), y lateral from the original lane's
    centre towards the target lane, v_x = v·cos ψ, v_y = v·sin ψ with ψ the heading
