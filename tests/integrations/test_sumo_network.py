@@ -133,6 +133,11 @@ def test_gui_options(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-un
         config_from_args(_args(gui=True, backend="libsumo"))
     with pytest.raises(ValueError, match="traci"):
         SumoCosimConfig(gui=True, backend="libsumo")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ValueError, match="needs a display"):
+        config_from_args(_args(gui=True))
+    monkeypatch.setenv("DISPLAY", ":99")
     cfg = config_from_args(_args(gui=True))  # sumo-gui ships with eclipse-sumo
     assert cfg.gui
     with sumo.SumoCosim(cfg, workdir=tmp_path) as sim:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -408,6 +409,8 @@ def config_from_args(args: argparse.Namespace) -> SumoCosimConfig:
             raise ValueError(
                 "--gui: sumo-gui is not installed (pip install eclipse-sumo)"
             ) from None
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ValueError("--gui: sumo-gui needs a display (DISPLAY is not set)")
     net, sumocfg = getattr(args, "net", None), getattr(args, "sumocfg", None)
     edge = getattr(args, "edge", None)
     if edge is not None and net is None and sumocfg is None:
