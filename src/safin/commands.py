@@ -32,6 +32,32 @@ def _planner_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _params_arg(p: argparse.ArgumentParser) -> None:
+    """``--params JSON``: the world's constants, the keys of a scenario's ``params``."""
+    p.add_argument(
+        "--params",
+        default=None,
+        metavar="JSON",
+        help="constants by name, the keys of a scenario file's params, e.g. "
+        "'{\"latency\": 0.2, \"err_x\": 0.5, \"err_v\": 0.5}' (latency [s], a "
+        "multiple of dt; err_x [m], err_v [m/s], err_a [m/s^2]: perception error "
+        "bounds of L and F)",
+    )
+
+
+def _noise_arg(p: argparse.ArgumentParser, default: str = "uniform") -> None:
+    """``--noise``: how the world's perception errors are drawn within the bounds."""
+    p.add_argument(
+        "--noise",
+        choices=("none", "uniform", "bias", "adversarial"),
+        default=default,
+        help="perception errors within err_x/err_v/err_a: none, uniform (i.i.d. per "
+        "step), bias (slowly varying), adversarial (the falsifier searches them; "
+        f"elsewhere the optimistic corner); default {default} (no effect without "
+        "error bounds)",
+    )
+
+
 def _out_path(value: str, force: bool = False, what: str = "--out") -> Path:
     """An output file path: not a directory, and not an earlier result unless force."""
     from safin.io import refuse_overwrite
@@ -78,6 +104,7 @@ def _weights_arg(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
+    from safin.experiments.check import parse_params_dict
     from safin.experiments.simulate import simulate_files
 
     if a.batch is None and a.scenario is None:
@@ -93,6 +120,9 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         assess=a.assess,
         out=out,
         plot=plot,
+        params=parse_params_dict(a.params),
+        noise=a.noise,
+        seed=a.seed,
         strict_model=a.strict_model,
     )
     print(summary)
@@ -116,6 +146,9 @@ def _add_simulate(sub: Any) -> None:
     p.add_argument(
         "--plot", metavar="FIG.png", help="draw the run (first scenario with --batch)"
     )
+    _params_arg(p)
+    _noise_arg(p)
+    p.add_argument("--seed", type=int, default=0, help="seed of the perception errors")
     p.add_argument(
         "--strict-model",
         action="store_true",
@@ -193,6 +226,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
         for part in ("table2", "figures", "realworld"):
             refuse_overwrite(out / part, force=a.force)
     if a.what == "table1":
+        from safin.experiments.check import parse_params_dict
         from safin.experiments.table1 import DEFAULT_METHODS, Table1Config, run_table1
 
         cfg = Table1Config(
@@ -203,9 +237,26 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
             a_y_evasion=a.a_y_evasion or (2.0,),
             chunk=a.chunk_size,
             jobs=a.jobs,
+            params=tuple(sorted(parse_params_dict(a.params).items())),
+            noise=a.noise,
         )
         run_table1(cfg, out, progress=not a.quiet, backend=a.backend, address=a.address)
         print(f"wrote {out / 'table1.csv'} and {out / 'table1.md'}")
+        return 0
+    if a.what == "robustness":
+        from safin.experiments.robustness import RobustnessConfig, run_robustness
+
+        rcfg = RobustnessConfig(
+            n=a.n if a.n is not None else 200_000,
+            seed=a.seed,
+            classes=a.classes or (1, 2, 3, 4),
+            latencies=a.latencies or (0.0, 0.1, 0.2, 0.3),
+            errors=a.errors or (0.0, 0.25, 0.5, 1.0),
+            noise=a.noise,
+            jobs=a.jobs,
+        )
+        run_robustness(rcfg, out, progress=not a.quiet)
+        print(f"wrote {out / 'robustness.csv'}, robustness.md and robustness.png")
         return 0
     if a.what == "realworld":
         from safin.experiments.realworld.evaluate import (
@@ -319,7 +370,10 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
 def _add_reproduce(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's tables and figures")
     p.add_argument(
-        "what", choices=("table1", "table2", "figures", "realworld", "ceiling", "all")
+        "what",
+        choices=(
+            "table1", "table2", "figures", "realworld", "ceiling", "robustness", "all"
+        ),
     )
     p.add_argument(
         "--n",
@@ -406,6 +460,21 @@ def _add_reproduce(sub: Any) -> None:
         help="ceiling: comma-separated Table 1 output directories (their chunk files)",
     )
     _add_backend_args(p, "chunks")
+    _params_arg(p)
+    _noise_arg(p)
+    p.add_argument(
+        "--latencies",
+        type=_float_list,
+        default=None,
+        help="robustness: latencies τ [s] (default 0,0.1,0.2,0.3)",
+    )
+    p.add_argument(
+        "--errors",
+        type=_float_list,
+        default=None,
+        help="robustness: error bounds e, err_x = e [m] = err_v [m/s] "
+        "(default 0,0.25,0.5,1)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument(
         "--force",
@@ -623,6 +692,7 @@ def _range(value: str) -> tuple[float, float]:
 
 
 def _cmd_falsify(a: argparse.Namespace) -> int:
+    from safin.experiments.check import parse_params_dict
     from safin.experiments.falsify import FalsifyConfig, falsify
 
     if a.realworld is not None:
@@ -646,6 +716,9 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
         top_k=a.top_k,
         seed=a.seed,
         a_y_evasion=a.a_y_evasion,
+        params=tuple(sorted(parse_params_dict(a.params).items())),
+        noise=a.noise,
+        error_segments=a.error_segments,
         with_p=a.with_p,
         p_gap=a.p_gap,
     )
@@ -749,6 +822,14 @@ def _add_falsify(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--a-y-evasion", type=float, default=2.0)
+    _params_arg(p)
+    _noise_arg(p, default="adversarial")
+    p.add_argument(
+        "--error-segments",
+        type=_positive_int,
+        default=2,
+        help="adversarial noise: piecewise-constant segments of the searched errors",
+    )
     p.add_argument(
         "--with-p",
         action="store_true",
@@ -796,11 +877,7 @@ def _add_check(sub: Any) -> None:
         help="the states with safe, t_yf, t2, margin; the format follows the "
         "extension: .csv, .parquet, .jsonl (JSON lines)",
     )
-    p.add_argument(
-        "--params",
-        default=None,
-        help="constants by name, e.g. '{\"a_y_evasion\": 1.0}'",
-    )
+    _params_arg(p)
     _force_arg(p)
     p.set_defaults(handler=_cmd_check)
 
@@ -809,15 +886,19 @@ def _cmd_verify(a: argparse.Namespace) -> int:
     from safin.experiments.check import parse_params
     from safin.safety.verify import format_table, verify
 
-    table = verify(
-        a.n,
-        a.seed,
-        parse_params(a.params),
-        with_p=a.with_p,
-        progress=not a.quiet,
-    )
+    phys = parse_params(a.params)
+    if phys.exact_world:
+        table = verify(a.n, a.seed, phys, with_p=a.with_p, progress=not a.quiet)
+    else:
+        if a.with_p:
+            raise ValueError(
+                "--with-p: not yet supported with latency or perception errors"
+            )
+        from safin.safety.verify_robust import verify_robust
+
+        table = verify_robust(a.n, a.seed, phys)
     print(format_table(table))
-    bad = sum(r.false_safe for r in table.rows if r.analysis == "exact")
+    bad = sum(r.false_safe for r in table.rows if r.analysis in ("exact", "robust"))
     return 1 if bad else 0
 
 
@@ -829,7 +910,7 @@ def _add_verify(sub: Any) -> None:
         "--n", type=_positive_int, default=20_000, help="random states per mode"
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--params", default=None, help="constants by name (JSON object)")
+    _params_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "--with-p",

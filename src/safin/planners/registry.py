@@ -9,6 +9,7 @@ from safin.types import Planner
 
 if TYPE_CHECKING:
     from safin.safety.assessment import Assessment
+    from safin.safety.supervisor import Supervisor
 
 __all__ = [
     "ASSESS_CHOICES",
@@ -17,6 +18,7 @@ __all__ = [
     "ax_search_grid",
     "make_assessment",
     "make_planner",
+    "supervisor_class",
 ]
 
 PLANNER_CHOICES = (
@@ -26,6 +28,7 @@ PLANNER_CHOICES = (
     "nn-paper",
     "safin",
     "safin-paper",
+    "safin-nominal",
     "lane-keep",
     "feedback",
     "rss",
@@ -68,6 +71,22 @@ def make_assessment(name: str, phys: Physics) -> Assessment:
             f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {name!r}"
         )
     return build(name, phys)
+
+
+def supervisor_class(phys: Physics) -> type[Supervisor]:
+    """The supervisor class for a world: plain in the ideal one, else robust.
+
+    :class:`~safin.safety.supervisor.Supervisor` in the ideal world (τ = 0, exact
+    perception), else :class:`~safin.safety.robust.RobustSupervisor` (told the
+    world's latency and error bounds).
+    """
+    if phys.exact_world:
+        from safin.safety.supervisor import Supervisor
+
+        return Supervisor
+    from safin.safety.robust import RobustSupervisor
+
+    return RobustSupervisor
 
 
 def make_planner(
@@ -118,17 +137,18 @@ def make_planner(
         # 'nn': the seven inputs of the paper and L's acceleration (the default);
         # 'nn-paper': the paper's seven inputs only (README, 'Choices').
         return shipped_planner("paper" if name == "nn-paper" else "leader-accel")
-    if name in ("safin", "safin-paper"):
+    if name in ("safin", "safin-paper", "safin-nominal"):
         from safin.planners.neural import shipped_planner
-        from safin.safety.supervisor import Supervisor
 
         # 'safin': the a_x search and the assessment relied on only to avoid an
-        # abort; 'safin-paper': the paper's rule (docs/method.md §6.6, §10.3).
+        # abort; 'safin-paper': the paper's rule (docs/method.md §6.6, §10.3);
+        # 'safin-nominal': 'safin' assuming τ = 0 and exact perception.
         paper = name == "safin-paper"
-        return Supervisor(
+        told = phys.nominal() if name == "safin-nominal" else phys
+        return supervisor_class(told)(
             shipped_planner(),
-            phys,
-            make_assessment(assess, phys),
+            told,
+            make_assessment(assess, told),
             dt=dt,
             ax_search=() if paper else ax_search_grid(phys),
             assessment_use="always" if paper else "to-avoid-abort",
@@ -152,12 +172,10 @@ def make_planner(
     if name.startswith(("safin:", "safin-paper:")):
         # The supervisor under any other planner, e.g. safin:onnx:model.onnx, safin:mpc;
         # 'safin-paper:' with the paper's rule, as 'safin-paper' over the shipped NN.
-        from safin.safety.supervisor import Supervisor
-
         prefix, inner_name = name.split(":", 1)
         paper = prefix == "safin-paper"
         inner = make_planner(inner_name, phys, assess=assess, dt=dt)
-        return Supervisor(
+        return supervisor_class(phys)(
             inner,
             phys,
             make_assessment(assess, phys),

@@ -345,6 +345,12 @@ def format_table(table: VerifyTable) -> str:
             else ""
         )
     )
+    if not p.exact_world:
+        head = head.replace("the exact boundary", "the robust verdict's boundary")
+        head += (
+            f"; latency = {p.latency:g} s, err_x = {p.err_x:g} m, "
+            f"err_v = {p.err_v:g} m/s (brute force over the perception box)"
+        )
     cols = (
         "analysis",
         "mode",
