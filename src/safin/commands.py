@@ -39,7 +39,7 @@ def _params_arg(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="JSON",
         help="constants by name, the keys of a scenario file's params, e.g. "
-        "'{\"latency\": 0.2, \"err_x\": 0.5, \"err_v\": 0.5}' (latency [s], a "
+        '\'{"latency": 0.2, "err_x": 0.5, "err_v": 0.5}\' (latency [s], a '
         "multiple of dt; err_x [m], err_v [m/s], err_a [m/s^2]: perception error "
         "bounds of L and F)",
     )
@@ -372,7 +372,13 @@ def _add_reproduce(sub: Any) -> None:
     p.add_argument(
         "what",
         choices=(
-            "table1", "table2", "figures", "realworld", "ceiling", "robustness", "all"
+            "table1",
+            "table2",
+            "figures",
+            "realworld",
+            "ceiling",
+            "robustness",
+            "all",
         ),
     )
     p.add_argument(

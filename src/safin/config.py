@@ -123,7 +123,10 @@ class Physics:
     def exact_world(self) -> bool:
         """No latency and no perception error: the paper's idealised world."""
         return (
-            self.latency == 0 and self.err_x == 0 and self.err_v == 0 and self.err_a == 0
+            self.latency == 0
+            and self.err_x == 0
+            and self.err_v == 0
+            and self.err_a == 0
         )
 
     def nominal(self) -> Physics:

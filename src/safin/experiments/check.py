@@ -378,7 +378,6 @@ def check_file(
     return {"states": int(m.shape[0]), "safe": int(np.sum(res["safe"]))}
 
 
-
 def _check_robust(
     path: Path,
     header: list[str],

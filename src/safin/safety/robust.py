@@ -432,7 +432,10 @@ class RobustAssessment:
         corners = box_corners(sub.state, self.phys)
         k, m = len(corners), rows.size
         big = TrafficState.from_arrays(
-            **{f: np.concatenate([getattr(c, f) for c in corners]) for f in STATE_FIELDS}
+            **{
+                f: np.concatenate([getattr(c, f) for c in corners])
+                for f in STATE_FIELDS
+            }
         )
         a1, a0 = inner.predict(
             Observation(
