@@ -79,6 +79,6 @@ def test_simulate_warns_and_strict_model_refuses(
 
 
 def test_realworld_rows_report_the_excess() -> None:
-    from safin.experiments.realworld_replay import CSV_COLUMNS
+    from safin.experiments.realworld.evaluate import CSV_COLUMNS
 
     assert {"model_excess_leader_m", "model_excess_follower_m"} <= set(CSV_COLUMNS)

@@ -411,6 +411,11 @@ def config_from_args(args: argparse.Namespace) -> SumoCosimConfig:
             ) from None
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise ValueError("--gui: sumo-gui needs a display (DISPLAY is not set)")
+    if backend == "libsumo":
+        # Fail on a missing libsumo now, before any progress bar is drawn.
+        from safin.integrations.sumo_connection import _import_libsumo
+
+        _import_libsumo()
     net, sumocfg = getattr(args, "net", None), getattr(args, "sumocfg", None)
     edge = getattr(args, "edge", None)
     if edge is not None and net is None and sumocfg is None:
