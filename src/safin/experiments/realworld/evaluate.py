@@ -54,6 +54,7 @@ from safin.experiments.realworld.modes import (
     replay_world,
 )
 from safin.experiments.realworld.sim import RunTrace, World, at_fault, simulate
+from safin.experiments.table1 import wilson
 from safin.io import atomic_write_text, run_metadata, write_json
 from safin.planners.registry import make_planner
 from safin.sim.model_check import model_excess_fields
@@ -92,17 +93,6 @@ CSV_COLUMNS = (
 
 SLOW_METHODS = ("mpc",)
 """Methods left out of the ``challenging`` mode unless asked for (``--slow-challenging``)."""
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a proportion k/n (95 % by default)."""
-    if n == 0:
-        return (math.nan, math.nan)
-    p = k / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, mid - half), min(1.0, mid + half))
 
 
 def _worlds(
