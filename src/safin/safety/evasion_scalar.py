@@ -36,6 +36,66 @@ def _exit_root_scalar(c0: float, c1: float, c2: float) -> float:
     return (-c1 - sq) / (2.0 * c2)
 
 
+def _leader_like_t2(
+    p: float, v: float, pl: float, vl: float, t_lo: float, t_hi: float, phys: Physics
+) -> tuple[float, bool]:
+    """t2_star of one state for a leader at (pl, vl) on [t_lo, t_hi] (same pieces)."""
+    aa, dd = phys.a_x_a, phys.a_x_d
+    m = phys.p_m + phys.tol
+    slack = phys.tol * ROUNDING_SLACK
+    k = 1.0 + aa / dd
+    ad = aa + dd
+    t_es0, t_ls = v / dd, vl / dd
+
+    def p_l(t: float) -> float:
+        tau = min(t, t_ls)
+        return pl + tau * (vl - 0.5 * dd * tau)
+
+    def tau(t: float) -> float:
+        return (t - t_es0) / k
+
+    p_l_lo = p_l(t_lo)
+    stop_shift = p + v * v / (2.0 * dd)
+    tau_lo, tau_hi = tau(t_lo), tau(t_hi)
+    pieces = (
+        (0.0, min(tau_lo, t_hi), p_l_lo - stop_shift - m, -k * v, -0.5 * k * aa),
+        (
+            max(tau_lo, 0.0),
+            t_lo,
+            p_l_lo - (p + t_lo * (v - 0.5 * dd * t_lo)) - m,
+            -ad * t_lo,
+            0.5 * ad,
+        ),
+        (
+            max(tau(max(t_lo, t_ls)), 0.0),
+            min(tau_hi, t_hi),
+            pl + vl * vl / (2.0 * dd) - stop_shift - m,
+            -k * v,
+            -0.5 * k * aa,
+        ),
+        (
+            max(tau_hi, 0.0),
+            t_hi,
+            p_l(t_hi) - (p + t_hi * (v - 0.5 * dd * t_hi)) - m,
+            -ad * t_hi,
+            0.5 * ad,
+        ),
+    )
+    ex = math.inf
+    feasible = True
+    for lo, hi, c0, c1, c2 in pieces:
+        if lo > hi:
+            continue
+        q_lo = c0 + lo * (c1 + lo * c2)
+        if q_lo < 0.0:
+            ex = min(ex, lo)
+            if lo <= 0.0 and q_lo < -slack:
+                feasible = False
+        elif c0 + hi * (c1 + hi * c2) < 0.0:
+            ex = min(ex, min(max(_exit_root_scalar(c0, c1, c2), lo), hi))
+    return min(ex, t_hi), feasible
+
+
 def safe_evasion_fast_scalar(
     x: float,
     y: float,
@@ -89,61 +149,15 @@ def safe_evasion_fast_scalar(
         t_lo = -2.0 * d / (vy + math.sqrt(2.0 * r))
     # The largest L-safe t_2 (docs/method.md §5.4): the five pieces of t2_star.
     aa, dd = phys.a_x_a, phys.a_x_d
-    m = phys.p_m + phys.tol
-    slack = phys.tol * ROUNDING_SLACK
-    k = 1.0 + aa / dd
-    ad = aa + dd
     p, v, pl, vl = x, vx, xl, vxl
-    t_es0, t_ls = v / dd, vl / dd
+    t_ls = vl / dd
 
     def p_l(t: float) -> float:
         tau = min(t, t_ls)
         return pl + tau * (vl - 0.5 * dd * tau)
 
-    def tau(t: float) -> float:
-        return (t - t_es0) / k
-
-    p_l_lo = p_l(t_lo)
-    stop_shift = p + v * v / (2.0 * dd)
-    tau_lo, tau_yf = tau(t_lo), tau(t_yf)
-    lo_m = max(tau_lo, 0.0)
-    pieces = (
-        (0.0, min(tau_lo, t_yf), p_l_lo - stop_shift - m, -k * v, -0.5 * k * aa),
-        (
-            lo_m,
-            t_lo,
-            p_l_lo - (p + t_lo * (v - 0.5 * dd * t_lo)) - m,
-            -ad * t_lo,
-            0.5 * ad,
-        ),
-        (
-            max(tau(max(t_lo, t_ls)), 0.0),
-            min(tau_yf, t_yf),
-            pl + vl * vl / (2.0 * dd) - stop_shift - m,
-            -k * v,
-            -0.5 * k * aa,
-        ),
-        (
-            max(tau_yf, 0.0),
-            t_yf,
-            p_l(t_yf) - (p + t_yf * (v - 0.5 * dd * t_yf)) - m,
-            -ad * t_yf,
-            0.5 * ad,
-        ),
-    )
-    ex = math.inf
-    feasible = True
-    for lo, hi, c0, c1, c2 in pieces:
-        if lo > hi:
-            continue
-        q_lo = c0 + lo * (c1 + lo * c2)
-        if q_lo < 0.0:
-            ex = min(ex, lo)
-            if lo <= 0.0 and q_lo < -slack:
-                feasible = False
-        elif c0 + hi * (c1 + hi * c2) < 0.0:
-            ex = min(ex, min(max(_exit_root_scalar(c0, c1, c2), lo), hi))
-    t2 = min(ex, t_yf, t2_cap) if feasible else 0.0
+    t2_l, feasible = _leader_like_t2(p, v, pl, vl, t_lo, t_yf, phys)
+    t2 = min(t2_l, t2_cap) if feasible else 0.0
     # Gaps along the evasion with t2 (docs/method.md §5.3, 5.5, 5.6).
     v2 = v + aa * t2
 

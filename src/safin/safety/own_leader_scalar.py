@@ -14,11 +14,13 @@ import math
 import numpy as np
 
 from safin.config import Physics
-from safin.safety.evasion_scalar import _exit_root_scalar, safe_evasion_fast_scalar
+from safin.safety.evasion_scalar import (
+    _leader_like_t2,
+    safe_evasion_fast_scalar,
+)
 from safin.safety.frame import ego_frame
 from safin.safety.own_leader import P_LATERAL_GUARD, own_lane_level
 from safin.safety.verdict import (
-    ROUNDING_SLACK,
     EvasionResult,
     Violation,
     aggressive_mask,
@@ -45,66 +47,6 @@ def own_lane_entry_time_scalar(y: float, vy: float, phys: Physics) -> float:
         d1 = math.sqrt(vy * vy + 2.0 * a * c)
         return (vy + d1) / a if vy >= 0.0 else 2.0 * c / (d1 - vy)
     return (vy + 2.0 * sq) / a - math.sqrt(2.0 * (h - ys) / a)
-
-
-def _leader_like_t2(
-    p: float, v: float, pl: float, vl: float, t_lo: float, t_hi: float, phys: Physics
-) -> tuple[float, bool]:
-    """t2_star of one state for a leader at (pl, vl) on [t_lo, t_hi] (same pieces)."""
-    aa, dd = phys.a_x_a, phys.a_x_d
-    m = phys.p_m + phys.tol
-    slack = phys.tol * ROUNDING_SLACK
-    k = 1.0 + aa / dd
-    ad = aa + dd
-    t_es0, t_ls = v / dd, vl / dd
-
-    def p_l(t: float) -> float:
-        tau = min(t, t_ls)
-        return pl + tau * (vl - 0.5 * dd * tau)
-
-    def tau(t: float) -> float:
-        return (t - t_es0) / k
-
-    p_l_lo = p_l(t_lo)
-    stop_shift = p + v * v / (2.0 * dd)
-    tau_lo, tau_hi = tau(t_lo), tau(t_hi)
-    pieces = (
-        (0.0, min(tau_lo, t_hi), p_l_lo - stop_shift - m, -k * v, -0.5 * k * aa),
-        (
-            max(tau_lo, 0.0),
-            t_lo,
-            p_l_lo - (p + t_lo * (v - 0.5 * dd * t_lo)) - m,
-            -ad * t_lo,
-            0.5 * ad,
-        ),
-        (
-            max(tau(max(t_lo, t_ls)), 0.0),
-            min(tau_hi, t_hi),
-            pl + vl * vl / (2.0 * dd) - stop_shift - m,
-            -k * v,
-            -0.5 * k * aa,
-        ),
-        (
-            max(tau_hi, 0.0),
-            t_hi,
-            p_l(t_hi) - (p + t_hi * (v - 0.5 * dd * t_hi)) - m,
-            -ad * t_hi,
-            0.5 * ad,
-        ),
-    )
-    ex = math.inf
-    feasible = True
-    for lo, hi, c0, c1, c2 in pieces:
-        if lo > hi:
-            continue
-        q_lo = c0 + lo * (c1 + lo * c2)
-        if q_lo < 0.0:
-            ex = min(ex, lo)
-            if lo <= 0.0 and q_lo < -slack:
-                feasible = False
-        elif c0 + hi * (c1 + hi * c2) < 0.0:
-            ex = min(ex, min(max(_exit_root_scalar(c0, c1, c2), lo), hi))
-    return min(ex, t_hi), feasible
 
 
 def _p_min_gap(
