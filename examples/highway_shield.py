@@ -19,7 +19,10 @@ Usage::
     python examples/highway_shield.py --episodes 300 --agent aggressive random
     python examples/highway_shield.py --episodes 300 --action discrete
 
-Both arms use the same seeds (same traffic at reset) and the same own-lane guard.
+Both arms use the same seeds (same traffic at reset, and the random agent draws from a
+generator seeded per episode) and the same own-lane guard. The episodes of every arm are
+split into chunks that run in parallel (``--jobs``), longest arms first; the counts do not
+depend on the number of jobs or chunks.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import argparse
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 import numpy as np
@@ -69,23 +72,24 @@ def run_arm(
     density: float,
     duration: float,
     action: str = "continuous",
+    first: int = 0,
 ) -> dict[str, Any]:
-    """Run ``episodes`` episodes; return the counts."""
+    """Run episodes ``first`` .. ``first + episodes - 1``; return the counts."""
     env = SafinHighwayShield(
-        # The agents read safin's state from ``info``: highway-env's cheapest real
-        # observation (Lidar) keeps the run fast; its default (Kinematics, built in
-        # pandas every step) costs more than the traffic simulation itself.
+        # The agents read safin's state from ``info``, so the observation is unused:
+        # a coarse Lidar (8 sectors, 30 m), highway-env's cheapest real observation,
+        # keeps the run fast (0.8 ms a step against 2.9 ms for its 16-sector, 60 m
+        # default; its default Kinematics, built in pandas, costs 6.5 ms).
         make_highway_env(
             density=density,
             duration=duration,
             action=action,
-            observation={"type": "LidarObservation"},
+            observation={"type": "LidarObservation", "cells": 8, "maximum_range": 30},
         ),
         shield=shield,
         task="lane-change",
         action_mode="safin" if action == "continuous" else "highway",
     )
-    rng = np.random.default_rng(seed)
     c = {
         "episodes": 0,
         "crashed": 0,
@@ -97,7 +101,8 @@ def run_arm(
         "abort": 0,
     }
     t0 = time.perf_counter()
-    for ep in range(episodes):
+    for ep in range(first, first + episodes):
+        rng = np.random.default_rng([seed, ep])
         _, info = env.reset(seed=seed + ep)
         while True:
             if action == "continuous":
@@ -141,37 +146,58 @@ def main() -> None:
     )
     ap.add_argument("--json", default=None, help="also write the results here")
     ap.add_argument(
-        "--jobs", type=int, default=os.cpu_count() or 1, help="arms run in parallel"
+        "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes"
+    )
+    ap.add_argument(
+        "--chunk", type=int, default=25, help="episodes per task (load balancing)"
     )
     args = ap.parse_args()
+    if args.episodes < 1 or args.chunk < 1 or args.jobs < 1:
+        ap.error("--episodes, --chunk and --jobs must be at least 1")
     arms = [(agent, shield) for agent in args.agent for shield in (False, True)]
+    # Shielded arms run longer (the shield keeps episodes alive): submit them first.
+    tasks = [
+        (arm, first, min(args.chunk, args.episodes - first))
+        for arm in sorted(arms, key=lambda a: not a[1])
+        for first in range(0, args.episodes, args.chunk)
+    ]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, len(arms)))) as pool:
-        futures = [
+    totals: dict[tuple[str, bool], dict[str, Any]] = {}
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = {
             pool.submit(
                 run_arm,
                 agent,
                 shield,
-                args.episodes,
+                count,
                 args.seed,
                 args.density,
                 args.duration,
                 args.action,
-            )
-            for agent, shield in arms
-        ]
-        rows = []
-        for (agent, shield), fut in zip(arms, futures, strict=True):
+                first,
+            ): (agent, shield)
+            for (agent, shield), first, count in tasks
+        }
+        for fut in as_completed(futures):
+            arm = futures[fut]
             c = fut.result()
-            c.update(agent=agent, shield=shield, action=args.action)
-            rows.append(c)
-            print(json.dumps(c), flush=True)
+            if arm in totals:
+                for k, v in c.items():
+                    totals[arm][k] += v
+            else:
+                totals[arm] = c
+    rows = []
+    for agent, shield in arms:
+        c = totals[(agent, shield)]
+        c.update(agent=agent, shield=shield, action=args.action)
+        rows.append(c)
+        print(json.dumps(c), flush=True)
     print()
     print(f"elapsed: {time.perf_counter() - t0:.0f} s with {args.jobs} job(s)")
     total = sum(c["wall_s"] for c in rows)
-    print(f"sum of the arms' wall times: {total:.0f} s")
+    print(f"sum of the arms' compute times: {total:.0f} s")
     print(
-        "| agent | shield | episodes | collisions | with target-lane L/F | other | success | hesitate / abort steps | wall [s] |"
+        "| agent | shield | episodes | collisions | with target-lane L/F | other | success | hesitate / abort steps | compute [s] |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for c in rows:

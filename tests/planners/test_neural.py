@@ -306,3 +306,39 @@ def test_assessor_clip_and_threads_env(rng, monkeypatch):
     monkeypatch.setenv("SAFIN_NN_THREADS", "1")
     big = rng.standard_normal((5 * 2048, 5)).astype(np.float32)
     np.testing.assert_array_equal(m(big), m(big, threads=2))
+
+
+def test_lane_width_scaling_is_identity_at_the_trained_width(rng):
+    b = 300
+    state = random_state(rng, b)
+    obs = Observation(state, 0.0, np.zeros(b), rng.uniform(-6, 4, b), np.zeros(b, np.int8))
+    base = shipped_planner()
+    for same in (base, base.for_lane_width(3.5), shipped_planner(lane_width=3.5)):
+        ax, ay = same(obs)
+        ax0, ay0 = base.plan_features(base.features(obs))
+        np.testing.assert_array_equal(ax, ax0)
+        np.testing.assert_array_equal(ay, ay0)
+    with pytest.raises(ValueError, match="lane_width"):
+        shipped_planner(lane_width=0.0)
+    with pytest.raises(ValueError, match="lane_width"):
+        base.for_lane_width(float("nan"))
+
+
+@pytest.mark.parametrize("w_l", [3.2, 3.8])
+@pytest.mark.parametrize("inputs", ["leader-accel", "paper"])
+def test_lane_width_scaling_steers_to_the_worlds_lane(w_l, inputs):
+    from safin.config import SimConfig
+    from safin.sim.rollout import rollout
+    from safin.sim.scenario import sample_class
+
+    phys = dataclasses.replace(Physics(), w_l=w_l)
+    sc = sample_class(1, 400, seed=3, cfg=SimConfig(physics=phys))
+    raw = rollout(shipped_planner(inputs), sc, record=False).outcome
+    scaled = rollout(
+        shipped_planner(inputs, lane_width=w_l), sc, record=False
+    ).outcome
+    done = ~raw.collided & ~scaled.collided
+    assert done.sum() > 100
+    # unscaled, the networks steer to the trained 3.5 m; scaled, to the world's lane
+    assert np.median(np.abs(raw.final_y[done] - 3.5)) < 0.05
+    assert np.median(np.abs(scaled.final_y[done] - w_l)) < 0.05

@@ -26,3 +26,18 @@ def test_safin_accepts_every_valid_limit(a_x_a: float, a_x_d: float) -> None:
     for name in ("safin", "safin:lane-keep"):
         sup = make_planner(name, phys, assess="aggressive")
         assert sup.ax_search == grid  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("name", ["nn", "nn-paper", "safin", "safin-paper", "rss", "cbf"])
+def test_neural_planners_are_built_for_the_worlds_lane_width(name):
+    import dataclasses
+
+    from safin.config import Physics
+    from safin.planners.neural import NNPlanner
+    from safin.planners.registry import make_planner
+
+    phys = dataclasses.replace(Physics(), w_l=3.3)
+    p = make_planner(name, phys)
+    nets = [v for v in (p, *vars(p).values()) if isinstance(v, NNPlanner)]
+    assert nets, f"{name}: no NNPlanner found"
+    assert all(n.lane_width == 3.3 for n in nets)

@@ -156,6 +156,10 @@ def model_metadata(planner: NNPlanner) -> dict[str, str]:
                 },
             ]
         ),
+        # The networks steer to a target lane centre at this lateral offset; for
+        # another lane width scale p_y, v_y by it / w_l and a_y by w_l / it
+        # (safin.planners.neural.NNPlanner).
+        "safin.trained_lane_width_m": repr(planner.trained_lane_width),
         "safin.weights_sha256": json.dumps(
             {
                 "nn_x": weights_sha256(planner.nn_x),

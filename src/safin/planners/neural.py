@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import importlib.resources
+import math
 import os
 import re
 import threading
@@ -78,6 +79,8 @@ Float32: Any = npt.NDArray[np.float32]
 
 PLANNER_FEATURES = ("p_y", "v_x", "v_y", "dp_l", "v_xl", "dp_f", "v_xf")
 """Input columns of the paper's NN_x and NN_y (docs/method.md §3.1), as :meth:`Observation.features`."""
+_P_Y = PLANNER_FEATURES.index("p_y")
+_V_Y = PLANNER_FEATURES.index("v_y")
 PLANNER_FEATURES_AL = (*PLANNER_FEATURES, "a_xl")
 """The same and L's acceleration a_{x,l}: the input the MPC's "perfect model" uses
 (docs/method.md §4), without which its a_x is ambiguous (see :class:`NNPlanner`)."""
@@ -589,8 +592,23 @@ def planner_inputs(obs: Observation, n_in: int) -> np.ndarray:
     return np.concatenate([f, leader_accel_feature(obs)[:, None]], axis=1)
 
 
+TRAINED_LANE_WIDTH = 3.5
+"""Lane width w_l [m] of the world the shipped planner networks were trained in (the
+default :class:`~safin.config.Physics`, in which the planner data is synthesized)."""
+
+
 class NNPlanner:
     """The "only NN" planner: a_x = NN_x(features), a_y = NN_y(features) (docs/method.md §3.1).
+
+    **Other lane widths.** The networks learned lane changes to a target lane centre at
+    ``trained_lane_width`` (3.5 m); in a world with another w_l they would steer to
+    3.5 m all the same (on the US-101 lanes, 3.3 m wide, that is a 0.2 m overshoot into
+    the next lane). With ``lane_width`` set, the planner works in a lateral frame
+    scaled by s = trained_lane_width / lane_width: it feeds s·p_y and s·v_y to both
+    networks and returns a_y / s, so that (the lateral motion being a double
+    integrator) its lateral trajectory is the trained one scaled to the world's lane.
+    With ``lane_width`` equal to ``trained_lane_width`` (or None) the inputs are
+    untouched, bit for bit.
 
     ``inputs`` names the feature columns: the paper's seven (:data:`PLANNER_FEATURES`,
     planner ``nn-paper``) or those and L's acceleration (:data:`PLANNER_FEATURES_AL`,
@@ -606,6 +624,8 @@ class NNPlanner:
         weights_y: NN_y (n_in → 1) as an :class:`MLP` or a safetensors path.
         inputs: The feature columns, :data:`PLANNER_FEATURES` or
             :data:`PLANNER_FEATURES_AL`.
+        lane_width: The world's lane width w_l [m] (None: ``trained_lane_width``).
+        trained_lane_width: The lane width the networks were trained at [m].
     """
 
     def __init__(
@@ -613,16 +633,36 @@ class NNPlanner:
         weights_x: MLP | str | Path,
         weights_y: MLP | str | Path,
         inputs: tuple[str, ...] = PLANNER_FEATURES,
+        *,
+        lane_width: float | None = None,
+        trained_lane_width: float = TRAINED_LANE_WIDTH,
     ) -> None:
         if tuple(inputs) not in (PLANNER_FEATURES, PLANNER_FEATURES_AL):
             raise ValueError(
                 f"inputs: expected {PLANNER_FEATURES} or {PLANNER_FEATURES_AL}, "
                 f"got {tuple(inputs)}"
             )
+        for nm, v in (("lane_width", lane_width), ("trained_lane_width", trained_lane_width)):
+            if v is not None and not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{nm}: expected a positive lane width [m], got {v}")
         self.inputs = tuple(inputs)
         n = len(self.inputs)
         self.nn_x = _as_mlp(weights_x, n, 1)
         self.nn_y = _as_mlp(weights_y, n, 1)
+        self.trained_lane_width = float(trained_lane_width)
+        self.lane_width = self.trained_lane_width if lane_width is None else float(lane_width)
+        self.lane_scale = self.trained_lane_width / self.lane_width
+        """s = trained_lane_width / lane_width (1: the trained world)."""
+
+    def for_lane_width(self, lane_width: float) -> NNPlanner:
+        """The same networks for a world with lane width ``lane_width`` [m]."""
+        return NNPlanner(
+            self.nn_x,
+            self.nn_y,
+            self.inputs,
+            lane_width=lane_width,
+            trained_lane_width=self.trained_lane_width,
+        )
 
     def plan_features(self, features: npt.ArrayLike) -> tuple[FloatB, FloatB]:
         """Accelerations from a (B, n_in) feature matrix (columns ``self.inputs``).
@@ -640,8 +680,19 @@ class NNPlanner:
         return planner_inputs(obs, len(self.inputs))
 
     def __call__(self, obs: Observation) -> tuple[FloatB, FloatB]:
-        """Planner protocol: (a_x, a_y), each (B,) [m/s^2], from :meth:`features`."""
-        return self.plan_features(self.features(obs))
+        """Planner protocol: (a_x, a_y), each (B,) [m/s^2], from :meth:`features`.
+
+        In the lateral frame scaled to the trained lane width (class docstring).
+        """
+        f = self.features(obs)
+        s = self.lane_scale
+        if s == 1.0:
+            return self.plan_features(f)
+        f = np.array(f, dtype=np.float64)
+        f[:, _P_Y] *= s
+        f[:, _V_Y] *= s
+        ax, ay = self.plan_features(f)
+        return ax, ay / s
 
 
 def assessor_features(state: TrafficState) -> np.ndarray:
@@ -715,12 +766,16 @@ def shipped_assessor(
     return AssessorNet(load_shipped(filename, n_in=5, n_out=2), clip=clip)
 
 
-def shipped_planner(inputs: str = "leader-accel") -> NNPlanner:
+def shipped_planner(
+    inputs: str = "leader-accel", lane_width: float | None = None
+) -> NNPlanner:
     """The planners NN_x, NN_y shipped in ``safin/data``.
 
     Args:
         inputs: ``"leader-accel"`` (the default, planner ``nn``: the seven inputs and
             a_{x,l}) or ``"paper"`` (planner ``nn-paper``: the paper's seven inputs).
+        lane_width: The world's lane width [m] (None: the trained 3.5 m); see
+            :class:`NNPlanner`.
 
     Raises:
         ValueError: Unknown ``inputs``, or the weights are not shipped (names the file).
@@ -736,6 +791,7 @@ def shipped_planner(inputs: str = "leader-accel") -> NNPlanner:
         load_shipped(files[0], n_in=n, n_out=1),
         load_shipped(files[1], n_in=n, n_out=1),
         inputs=cols,
+        lane_width=lane_width,
     )
 
 

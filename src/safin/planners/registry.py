@@ -136,7 +136,9 @@ def make_planner(
 
         # 'nn': the seven inputs of the paper and L's acceleration (the default);
         # 'nn-paper': the paper's seven inputs only (README, 'Choices').
-        return shipped_planner("paper" if name == "nn-paper" else "leader-accel")
+        return shipped_planner(
+            "paper" if name == "nn-paper" else "leader-accel", lane_width=phys.w_l
+        )
     if name in ("safin", "safin-paper", "safin-nominal"):
         from safin.planners.neural import shipped_planner
 
@@ -146,7 +148,7 @@ def make_planner(
         paper = name == "safin-paper"
         told = phys.nominal() if name == "safin-nominal" else phys
         return supervisor_class(told)(
-            shipped_planner(),
+            shipped_planner(lane_width=phys.w_l),
             told,
             make_assessment(assess, told),
             dt=dt,
@@ -158,7 +160,7 @@ def make_planner(
         from safin.planners.rss import RSSPlanner
 
         # 'nn' under RSS (ad-rss's formulas and proper response)
-        return RSSPlanner(shipped_planner(), phys, dt=dt)
+        return RSSPlanner(shipped_planner(lane_width=phys.w_l), phys, dt=dt)
     if name == "mobil":
         from safin.planners.mobil import MobilPlanner
 
@@ -168,7 +170,7 @@ def make_planner(
         from safin.safety.cbf import CBFFilter
 
         # 'nn' under a control-barrier-function safety filter
-        return CBFFilter(shipped_planner(), phys, dt=dt)
+        return CBFFilter(shipped_planner(lane_width=phys.w_l), phys, dt=dt)
     if name.startswith(("safin:", "safin-paper:")):
         # The supervisor under any other planner, e.g. safin:onnx:model.onnx, safin:mpc;
         # 'safin-paper:' with the paper's rule, as 'safin-paper' over the shipped NN.
