@@ -311,7 +311,9 @@ def test_assessor_clip_and_threads_env(rng, monkeypatch):
 def test_lane_width_scaling_is_identity_at_the_trained_width(rng):
     b = 300
     state = random_state(rng, b)
-    obs = Observation(state, 0.0, np.zeros(b), rng.uniform(-6, 4, b), np.zeros(b, np.int8))
+    obs = Observation(
+        state, 0.0, np.zeros(b), rng.uniform(-6, 4, b), np.zeros(b, np.int8)
+    )
     base = shipped_planner()
     for same in (base, base.for_lane_width(3.5), shipped_planner(lane_width=3.5)):
         ax, ay = same(obs)
@@ -334,9 +336,7 @@ def test_lane_width_scaling_steers_to_the_worlds_lane(w_l, inputs):
     phys = dataclasses.replace(Physics(), w_l=w_l)
     sc = sample_class(1, 400, seed=3, cfg=SimConfig(physics=phys))
     raw = rollout(shipped_planner(inputs), sc, record=False).outcome
-    scaled = rollout(
-        shipped_planner(inputs, lane_width=w_l), sc, record=False
-    ).outcome
+    scaled = rollout(shipped_planner(inputs, lane_width=w_l), sc, record=False).outcome
     done = ~raw.collided & ~scaled.collided
     assert done.sum() > 100
     # unscaled, the networks steer to the trained 3.5 m; scaled, to the world's lane

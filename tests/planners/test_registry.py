@@ -28,7 +28,9 @@ def test_safin_accepts_every_valid_limit(a_x_a: float, a_x_d: float) -> None:
         assert sup.ax_search == grid  # type: ignore[attr-defined]
 
 
-@pytest.mark.parametrize("name", ["nn", "nn-paper", "safin", "safin-paper", "rss", "cbf"])
+@pytest.mark.parametrize(
+    "name", ["nn", "nn-paper", "safin", "safin-paper", "rss", "cbf"]
+)
 def test_neural_planners_are_built_for_the_worlds_lane_width(name):
     import dataclasses
 

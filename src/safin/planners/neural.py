@@ -642,7 +642,10 @@ class NNPlanner:
                 f"inputs: expected {PLANNER_FEATURES} or {PLANNER_FEATURES_AL}, "
                 f"got {tuple(inputs)}"
             )
-        for nm, v in (("lane_width", lane_width), ("trained_lane_width", trained_lane_width)):
+        for nm, v in (
+            ("lane_width", lane_width),
+            ("trained_lane_width", trained_lane_width),
+        ):
             if v is not None and not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{nm}: expected a positive lane width [m], got {v}")
         self.inputs = tuple(inputs)
@@ -650,7 +653,9 @@ class NNPlanner:
         self.nn_x = _as_mlp(weights_x, n, 1)
         self.nn_y = _as_mlp(weights_y, n, 1)
         self.trained_lane_width = float(trained_lane_width)
-        self.lane_width = self.trained_lane_width if lane_width is None else float(lane_width)
+        self.lane_width = (
+            self.trained_lane_width if lane_width is None else float(lane_width)
+        )
         self.lane_scale = self.trained_lane_width / self.lane_width
         """s = trained_lane_width / lane_width (1: the trained world)."""
 

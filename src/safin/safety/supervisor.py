@@ -64,6 +64,7 @@ from safin.safety.own_leader import (
     own_leader_step_check_needed,
     own_leader_step_min_gap,
 )
+from safin.safety.side import side_cap
 from safin.sim.dynamics import integrate_command
 from safin.sim.state import Observation, TrafficState
 from safin.types import BoolB, EgoCommand, FloatB, PlanStep
@@ -334,6 +335,15 @@ class Supervisor:
         if not (np.all(np.isfinite(ax_nn)) and np.all(np.isfinite(ay_nn))):
             raise ValueError("filter: the proposed action is not finite")
         info = dict(info or {})
+        if obs.side_ymax is not None:
+            # Lateral clearance to traffic beyond the target lane (docs/method.md
+            # §6.7): cap a_y before vetting, so the guarantees hold for the capped action.
+            cap = side_cap(s.y, s.vy, obs.side_ymax, self.hesitate_a_y, self.dt)
+            cap = np.maximum(cap, -phys.a_y_evasion)
+            capped = ay_nn > cap
+            if capped.any():
+                ay_nn = np.where(capped, cap, ay_nn)
+            info["side_capped"] = capped
         assessed = aggressive_mask(self.assess(obs), b)
         worst_first = self.assessment_use == "to-avoid-abort"
         aggr = np.ones(b, dtype=bool) if worst_first else assessed.copy()

@@ -256,6 +256,10 @@ class Observation:
             -1 not an IDM driver); only the ``oracle`` assessment may read it.
         ap: The own-lane leader P's current acceleration [m/s^2] (0 on rows without
             P); None when the state has no P fields.
+        side_ymax: The largest p_y [m] that keeps E clear of traffic beyond the
+            target lane (+inf on rows with none); None in the paper's world. The
+            supervisor caps a_y so that E stays below it
+            (:mod:`safin.safety.side`).
     """
 
     state: TrafficState
@@ -264,6 +268,7 @@ class Observation:
     al: FloatB
     f_mode: np.ndarray
     ap: FloatB | None = None
+    side_ymax: FloatB | None = None
 
     def features(self) -> np.ndarray:
         """The 7 independent NN inputs of docs/method.md §3.1 (see :meth:`TrafficState.features`)."""

@@ -193,3 +193,40 @@ def test_safin_keeps_off_a_stopped_own_lane_leader():
     pl = make_planner("safin", s.phys, assess="aggressive", dt=s.dt)
     tr = simulate(pl, w)
     assert not tr.collided[0]
+
+
+def test_safin_keeps_clear_of_a_vehicle_riding_into_the_target_lane():
+    """A vehicle beyond the target lane, beside E and 0.45 m into the target lane.
+
+    MPC and only NN, steering to the target-lane centre, side-swipe it; SafIn's
+    lateral cap (safin.safety.side) keeps E below it and still completes the change.
+    """
+    from safin.experiments.realworld.sim import SIDE_CLEARANCE, side_bound
+    from safin.planners.registry import make_planner
+
+    road = road_with([(6, 48.0, 15.0, 2 * 3.5 - 1.75)])
+    road.n_lanes = 3
+    s = event_setup(synthetic_event(road))
+    six = int(np.flatnonzero(s.traffic.ids == 6)[0])
+    w = replay_world(s)
+    _, we = w.ego_size
+    # the bound at the start: its lower edge, less E's half width and the clearance
+    y0 = side_bound(
+        w,
+        s.traffic.x[None, :, 0],
+        s.traffic.vx[None, :, 0],
+        0,
+        w.ego_x0,
+        w.ego_vx0,
+        np.zeros(1),
+        np.zeros(1),
+    )
+    want = 5.25 - 0.5 * s.traffic.width[six] - 0.5 * we - SIDE_CLEARANCE
+    assert y0[0] == pytest.approx(want)
+    for m in ("mpc", "nn"):
+        tr = simulate(make_planner(m, s.phys, dt=s.dt), w)
+        assert tr.collided[0] and int(tr.collided_row[0]) == six
+    tr = simulate(make_planner("safin", s.phys, assess="aggressive", dt=s.dt), w)
+    assert not tr.collided[0]
+    assert tr.ego["y"][-1, 0] >= s.phys.w_l / 2  # a completed lane change
+    assert tr.ego["y"].max() <= want + 1e-6

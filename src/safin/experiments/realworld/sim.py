@@ -60,8 +60,17 @@ __all__ = [
     "obb_margin",
     "obb_margin_reference",
     "own_leader_rows",
+    "side_bound",
     "simulate",
 ]
+
+SIDE_HORIZON = 3.0
+"""Look-ahead [s] of :func:`side_bound`: a vehicle beyond the target lane counts when
+its body could overlap E's longitudinally within it at the current speeds."""
+SIDE_DRIFT_TIME = 1.0
+"""Time [s] over which :func:`side_bound` extrapolates that vehicle's drift towards E."""
+SIDE_CLEARANCE = 0.2
+"""Lateral clearance [m] :func:`side_bound` keeps between the bodies."""
 
 REPLAY = 0
 """Kind: follows its recording."""
@@ -286,6 +295,52 @@ def own_leader_rows(
     return row, np.asarray(ahead.any(axis=1))
 
 
+def side_bound(
+    w: World,
+    xs: FloatN,
+    vs: FloatN,
+    k: int,
+    ex: FloatN,
+    evx: FloatN,
+    ey: FloatN,
+    evy: FloatN,
+) -> FloatN:
+    """(B,) the bound Y on E's p_y for the supervisor's lateral cap (docs/method.md §6.7).
+
+    Over the vehicles beyond the target lane (other than L and F, centre at least a
+    quarter lane above the target lane's centre, y >= 1.25 w_l) that could overlap E longitudinally within :data:`SIDE_HORIZON` (centre distance
+    below the half lengths + |Δv|·horizon + 2 m), the smallest of
+
+        lower edge − drift − E's lateral half extent − :data:`SIDE_CLEARANCE`,
+
+    with the lower edge y − (w/2)|cos ψ| − (l/2)|sin ψ| at the recorded heading ψ, the
+    drift max(0, −v_y)·:data:`SIDE_DRIFT_TIME` at its recorded lateral speed, and
+    E's half extent (w_E/2) + (l_E/2)|sin ψ_E|. +inf where no vehicle counts.
+    """
+    tr = w.traffic
+    le, we = w.ego_size
+    y, h = tr.y[:, k], np.nan_to_num(tr.heading[:, k])
+    beyond = tr.present[:, k] & (np.nan_to_num(y, nan=-1e9) >= 1.25 * w.phys.w_l)
+    beyond[[w.leader, w.follower]] = False
+    if not beyond.any():
+        return np.full(ex.shape[0], np.inf)
+    reach = (
+        0.5 * (tr.length[None, :] + le)
+        + np.abs(np.nan_to_num(vs) - evx[:, None]) * SIDE_HORIZON
+        + 2.0
+    )
+    near = beyond[None, :] & np.isfinite(xs) & (np.abs(xs - ex[:, None]) < reach)
+    edge = (
+        y
+        - 0.5 * tr.width * np.abs(np.cos(h))
+        - 0.5 * tr.length * np.abs(np.sin(h))
+        - np.maximum(-np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
+    )
+    half_e = 0.5 * we + 0.5 * le * np.abs(np.sin(_ego_heading(evx, evy)))
+    bound = np.where(near, np.nan_to_num(edge, nan=np.inf)[None, :], np.inf).min(axis=1)
+    return np.asarray(bound - half_e - SIDE_CLEARANCE)
+
+
 def _ego_step(
     x: FloatN, y: FloatN, vx: FloatN, vy: FloatN, out: object, dt: float
 ) -> tuple[FloatN, FloatN, FloatN, FloatN, dict[str, np.ndarray]]:
@@ -399,6 +454,7 @@ def simulate(
             al=acc[:, l_row],
             f_mode=w.f_mode,
             ap=np.where(has_p, acc[cols, p_row], 0.0),
+            side_ymax=side_bound(w, xs, vs, k, ex, evx, ey, evy),
         )
         nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)

@@ -1,0 +1,109 @@
+"""The lateral cap towards traffic beyond the target lane (safin.safety.side)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from safin.config import Physics
+from safin.planners.basic import LaneKeep
+from safin.safety.side import side_cap, side_cap_scalar, side_peak_scalar
+from safin.safety.supervisor import Supervisor
+from safin.sim.state import Observation, TrafficState
+
+
+def _peak_brute(y: float, vy: float, a: float, b: float, dt: float) -> float:
+    """Highest p_y of one step at ``a`` then braking at ``b``, by fine time stepping."""
+    n = 500
+    h = dt / n
+    top = y
+    for _ in range(n):  # the step, at a
+        y, vy = y + vy * h + 0.5 * a * h * h, vy + a * h
+        top = max(top, y)
+    while vy > 0.0:  # braking until the lateral speed is 0
+        hh = min(1e-3, vy / b)
+        y, vy = y + vy * hh - 0.5 * b * hh * hh, vy - b * hh
+        top = max(top, y)
+    return top
+
+
+def _cap_brute(y: float, vy: float, y_max: float, b: float, dt: float) -> float:
+    """Largest a whose brute-force peak stays <= y_max, by bisection."""
+    lo, hi = -1e4, 1e4
+    for _ in range(45):
+        mid = 0.5 * (lo + hi)
+        if _peak_brute(y, vy, mid, b, dt) <= y_max:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def test_side_cap_matches_brute_force(rng):
+    for _ in range(40):
+        y = rng.uniform(-1.0, 4.0)
+        vy = rng.uniform(-2.0, 2.0)
+        y_max = rng.uniform(0.0, 4.0)
+        b = rng.uniform(0.5, 3.0)
+        a = side_cap_scalar(y, vy, y_max, b, 0.1)
+        if y > y_max:  # already beyond: no action keeps the peak below
+            assert a == -np.inf
+            continue
+        assert a == pytest.approx(_cap_brute(y, vy, y_max, b, 0.1), abs=2e-3)
+        # the closed form is exactly on the bound, and the peak rises with a
+        assert side_peak_scalar(y, vy, a, b, 0.1) == pytest.approx(y_max, abs=1e-9)
+        assert side_peak_scalar(y, vy, a + 1e-3, b, 0.1) > y_max
+
+
+def test_side_cap_vectorised_equals_scalar(rng):
+    n = 5000
+    y, vy = rng.uniform(-1, 4, n), rng.uniform(-2, 2, n)
+    y_max = np.where(rng.random(n) < 0.2, np.inf, rng.uniform(0, 4, n))
+    got = side_cap(y, vy, y_max, 1.0, 0.1)
+    want = [side_cap_scalar(*t, 1.0, 0.1) for t in zip(y, vy, y_max, strict=True)]
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+    assert np.isneginf(got).any() and np.isfinite(got).any()
+    assert np.all(np.isposinf(got) == np.isinf(y_max))
+
+
+def _states(rng, b: int) -> TrafficState:
+    x = np.zeros(b)
+    return TrafficState(
+        x,
+        rng.uniform(0.0, 3.0, b),
+        np.full(b, 25.0),
+        rng.uniform(0.0, 1.5, b),
+        x + rng.uniform(30, 80, b),
+        np.full(b, 25.0),
+        x - rng.uniform(30, 80, b),
+        np.full(b, 25.0),
+    )
+
+
+def test_supervisor_caps_a_y_below_the_side_bound(rng):
+    b = 400
+    phys = Physics()
+    s = _states(rng, b)
+    zeros = np.zeros(b)
+
+    def obs(side):
+        return Observation(s, 0.0, zeros, zeros, np.ones(b, np.int8), side_ymax=side)
+
+    sup = Supervisor(LaneKeep(), phys)
+    push = np.full(b, 1.0)  # a planner that pushes towards the target lane
+    free = sup.filter(obs(None), zeros, push)
+    same = sup.filter(obs(np.full(b, np.inf)), zeros, push)
+    np.testing.assert_array_equal(free.ay, same.ay)
+    np.testing.assert_array_equal(free.info["decision"], same.info["decision"])
+    y_max = s.y + rng.uniform(0.0, 1.0, b)
+    capped = sup.filter(obs(y_max), zeros, push)
+    cap = np.maximum(side_cap(s.y, s.vy, y_max, phys.a_y_plan, 0.1), -phys.a_y_evasion)
+    proceed = capped.info["decision"] == 0
+    assert proceed.sum() > 100
+    assert np.all(capped.ay[proceed] <= np.minimum(push, cap)[proceed] + 1e-12)
+    assert capped.info["side_capped"].sum() > 50
+    # where the cap binds and is reachable, the peak after braking at a_y_plan is <= Y
+    for i in np.flatnonzero(proceed & capped.info["side_capped"])[:50]:
+        if cap[i] > -phys.a_y_evasion:
+            peak = _peak_brute(s.y[i], s.vy[i], capped.ay[i], phys.a_y_plan, 0.1)
+            assert peak <= y_max[i] + 1e-6
