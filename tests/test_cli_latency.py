@@ -191,3 +191,38 @@ def test_reproduce_robustness_resumes(tmp_path: Path) -> None:
     assert main(argv) == 0  # a second invocation adds its cell to the same table
     rows = list(csv.DictReader((out / "robustness.csv").read_text().splitlines()))
     assert len(rows) == 3
+
+
+def test_check_judges_the_own_leader_in_the_box(tmp_path: Path) -> None:
+    """The optional P columns with latency and errors: P's lower corner counts (a P
+    that is just safe when exact is unsafe 0.5 m and 0.5 m/s worse), and a row
+    with empty P cells has no P."""
+    st = tmp_path / "st.csv"
+    rows = [f"0,0,20,0,80,30,-80,10,{5.0 + 0.05 * i},20" for i in range(400)]
+    rows.append("0,0,20,0,80,30,-80,10,,")
+    st.write_text(f"{HEADER},xp,vxp\n" + "\n".join(rows) + "\n")
+    got = {}
+    for name, params in (("exact", "{}"), ("world", WORLD)):
+        out = tmp_path / f"{name}.csv"
+        args = ["check", str(st), "--mode", "aggressive", "--out", str(out),
+                "--params", params]  # fmt: skip
+        assert main(args) == 0
+        got[name] = [r["safe"] for r in csv.DictReader(out.read_text().splitlines())]
+    exact, world = got["exact"][:-1], got["world"][:-1]
+    assert got["exact"][-1] == got["world"][-1] == "1"  # no P: nothing ahead
+    assert all(w <= e for e, w in zip(exact, world, strict=True))
+    assert exact.index("1") < world.index("1")  # the box needs a larger P gap
+    assert "0" in world and "1" in world
+
+
+def test_falsify_with_p_searches_p_errors_too(tmp_path: Path) -> None:
+    out = tmp_path / "f"
+    argv = ["falsify", "--planner", "safin", "--assess", "aggressive", "--budget", "16",
+            "--population", "8", "--out", str(out), "--params", WORLD, "--with-p",
+            "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["collisions_found"] == 0
+    e = s["worst"][0]["errors_in_bounds_units"]
+    assert e["channels"][-2:] == ["xp", "vxp"]
+    assert all(len(seg) == 8 for seg in e["segments"])

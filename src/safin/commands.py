@@ -896,13 +896,9 @@ def _cmd_verify(a: argparse.Namespace) -> int:
     if phys.exact_world:
         table = verify(a.n, a.seed, phys, with_p=a.with_p, progress=not a.quiet)
     else:
-        if a.with_p:
-            raise ValueError(
-                "--with-p: not yet supported with latency or perception errors"
-            )
         from safin.safety.verify_robust import verify_robust
 
-        table = verify_robust(a.n, a.seed, phys)
+        table = verify_robust(a.n, a.seed, phys, with_p=a.with_p)
     print(format_table(table))
     bad = sum(r.false_safe for r in table.rows if r.analysis in ("exact", "robust"))
     return 1 if bad else 0

@@ -240,3 +240,177 @@ def test_scalar_path_equals_the_vectorized_verdict() -> None:
             assert one.committed_ok[0] == big.committed_ok[i], i
             np.testing.assert_allclose(one.predicted.xl, big.predicted.xl[i])
             np.testing.assert_allclose(one.predicted.x, big.predicted.x[i])
+
+
+# ------------------------------------------------ the own-lane leader P in the box
+
+
+def _with_p(n: int, seed: int, **kw: tuple[float, float]):
+    """Random states with an own-lane leader P 5-40 m ahead of E."""
+    rng = np.random.default_rng(seed)
+    s = uniform_states(rng, n, **kw)
+    return s.with_own_leader(rng.uniform(5.0, 40.0, n), rng.uniform(0.0, 35.0, n))
+
+
+def test_worst_corner_moves_p_back_and_slower_like_l() -> None:
+    s = _with_p(50, 20, v=(0.0, 30.0))
+    c = worst_corner(s, WORLD)
+    assert c.xp is not None and c.vxp is not None and s.xp is not None
+    np.testing.assert_allclose(c.xp, s.xp - 0.5)
+    np.testing.assert_allclose(c.vxp, np.maximum(s.vxp - 0.5, 0.0))
+    np.testing.assert_array_equal(c.p_mask(), s.p_mask())
+    np.testing.assert_allclose(c.xl, s.xl - 0.5)  # L and F as before
+    np.testing.assert_allclose(c.xf, s.xf + 0.5)
+
+
+def test_observer_carries_p_lower_bound() -> None:
+    """P's lower bound is max(measured − e, last bound braked at D for dt)."""
+    phys = dataclasses.replace(Physics(), err_x=0.5, err_v=0.5)
+    ob = IntervalObserver(phys, 0.1)
+    s0 = uniform_states(np.random.default_rng(21), 1).with_own_leader(30.0, 20.0)
+    c0 = ob(s0)
+    assert c0.xp is not None and c0.vxp is not None
+    assert c0.xp[0] == pytest.approx(29.5) and c0.vxp[0] == pytest.approx(19.5)
+    # a measurement 1 m further back and 1 m/s slower than the braked bound allows
+    lo_x = 29.5 + 19.5 * 0.1 - 0.5 * 6.0 * 0.01
+    lo_v = 19.5 - 0.6
+    c1 = ob(s0.replace(xp=np.array([lo_x - 0.5]), vxp=np.array([lo_v - 0.5])))
+    assert c1.xp is not None and c1.vxp is not None
+    assert c1.xp[0] == pytest.approx(lo_x) and c1.vxp[0] == pytest.approx(lo_v)
+    # a measurement ahead of the bound moves it up
+    c2 = ob(s0.replace(xp=np.array([lo_x + 5.0]), vxp=np.array([25.0])))
+    assert c2.xp is not None and c2.vxp is not None
+    assert c2.xp[0] == pytest.approx(lo_x + 4.5) and c2.vxp[0] == pytest.approx(24.5)
+
+
+def test_observer_bounds_hold_the_truth_of_p() -> None:
+    """In a class-5 rollout with uniform errors P is never behind its lower bound."""
+    cfg = SimConfig(horizon=4.0, physics=WORLD)
+    sc = sample_class(5, 64, 0, cfg)
+    ob = IntervalObserver(WORLD, cfg.dt)
+    bounds: list = []
+
+    def planner(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        bounds.append(ob(obs.state))
+        return np.zeros(obs.state.batch), np.zeros(obs.state.batch)
+
+    tr = rollout(planner, sc, record=True, perception=UniformErrors(WORLD, 1)).traj
+    assert tr is not None
+    below = False
+    for k, c in enumerate(bounds):
+        live = tr.alive[k]  # a collided run's state freezes; the bounds go on
+        assert np.all(tr.states["xp"][k][live] >= c.xp[live] - 1e-9)
+        assert np.all(tr.states["vxp"][k][live] >= c.vxp[live] - 1e-9)
+        below |= bool(np.any(c.xp < tr.states["xp"][k] - 1e-9))
+    assert below  # the bound is a bound (the box reaches P), not the truth
+
+
+def test_safe_at_the_corner_is_safe_for_every_true_p_in_the_box() -> None:
+    """Brute-force property: a state with P judged safe at the corner (after the
+    latency's committed commands) is safe for the oracle at random true states of
+    its box, P's position and speed included."""
+    rng = np.random.default_rng(22)
+    n = 400
+    s = _with_p(n, 23, y=(0.0, 3.5), gap=(5.0, 30.0))
+    s = s.replace(y=np.where(rng.random(n) < 0.3, rng.uniform(-0.5, 1.0, n), s.y))
+    cax = rng.uniform(-6.0, 4.0, (n, 2))
+    cay = rng.uniform(-1.0, 1.0, (n, 2))
+    for aggr in (True, False):
+        says = robust_safe_evasion(
+            s, aggr, WORLD, committed_ax=cax, committed_ay=cay
+        ).safe
+        assert says.sum() > 0.2 * n
+        rows = np.flatnonzero(says)
+        sub = s.take(rows)
+        assert sub.xp is not None and sub.vxp is not None
+        for _ in range(4):
+            u = rng.uniform(-1.0, 1.0, (6, rows.size))
+            truth = sub.replace(
+                xl=sub.xl + 0.5 * u[0], vxl=np.maximum(sub.vxl + 0.5 * u[1], 0.0),
+                xf=sub.xf + 0.5 * u[2], vxf=np.maximum(sub.vxf + 0.5 * u[3], 0.0),
+                xp=sub.xp + 0.5 * u[4], vxp=np.maximum(sub.vxp + 0.5 * u[5], 0.0),
+            )  # fmt: skip
+            o = oracle_safe_delayed(truth, WORLD, cax[rows], cay[rows], 0.1,
+                                    dt_max=0.005, n_t2=15)  # fmt: skip
+            assert np.all(o.safe(aggr)), rows[~o.safe(aggr)]
+
+
+def test_p_in_the_committed_steps_is_modelled_by_both() -> None:
+    """An ego in its own lane behind P: committed hard acceleration makes a state
+    that is safe with calm commands unsafe, for the analysis and the brute force."""
+    s = uniform_states(np.random.default_rng(24), 1, y=(0.0, 0.0), vy=(0.0, 0.0))
+    s = s.replace(x=np.zeros(1), vx=np.array([25.0]), xl=np.array([80.0]),
+                  xf=np.array([-60.0]), vxf=np.array([10.0]))  # fmt: skip
+    phys = dataclasses.replace(WORLD, latency=0.3)
+    calm = np.zeros((1, 3))
+    hard = np.full((1, 3), 4.0)
+    gaps = np.arange(5.0, 60.0, 0.01)
+    idx = np.zeros(gaps.size, dtype=int)
+    many = s.take(idx).with_own_leader(gaps, np.full(gaps.size, 20.0))
+    ok = robust_safe_evasion(many, True, phys, committed_ax=np.zeros((gaps.size, 3)),
+                             committed_ay=np.zeros((gaps.size, 3))).safe  # fmt: skip
+    assert ok.any() and not ok.all()
+    s = s.with_own_leader(gaps[np.argmax(ok)] + 0.02, 20.0)
+    truth = s.replace(xp=s.xp - 0.5, vxp=s.vxp - 0.5)  # the box's lower corner
+    for cax, expect in ((calm, True), (hard, False)):
+        v = robust_safe_evasion(s, True, phys, committed_ax=cax, committed_ay=calm)
+        o = oracle_safe_delayed(truth, phys, cax, calm, 0.1)
+        assert bool(v.safe[0]) == bool(o.safe_aggressive[0]) == expect
+
+
+def test_verify_robust_with_p_has_no_false_safe() -> None:
+    t = verify_robust(200, 5, WORLD, interior=1, dt_max=0.005, n_t2=15, with_p=True)
+    assert t.with_p
+    assert t.near_boundary > 0.1 * 200
+    for r in t.rows:
+        assert r.false_safe == 0, r
+        assert r.analysis_safe > 0.2 * r.n
+
+
+def test_the_brute_force_catches_p_taken_as_exact(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With P's box ignored (L's and F's kept) the brute force finds false-safe
+    states: it models P's perception error."""
+    plain = robust.worst_corner
+
+    def no_p_box(s, p):  # type: ignore[no-untyped-def]
+        c = plain(s, p)
+        return c if s.xp is None else c.replace(xp=s.xp, vxp=s.vxp)
+
+    monkeypatch.setattr(robust, "worst_corner", no_p_box)
+    t = verify_robust(200, 5, WORLD, interior=0, dt_max=0.005, n_t2=15, with_p=True)
+    assert sum(r.false_safe for r in t.rows) > 0
+
+
+def test_scalar_path_equals_the_vectorized_verdict_with_p() -> None:
+    rng = np.random.default_rng(25)
+    n = 400
+    s = _with_p(n, 26, y=(0.0, 3.5), v=(0.0, 35.0), gap=(5.0, 30.0))
+    s = s.replace(y=np.where(rng.random(n) < 0.3, rng.uniform(-0.5, 2.8, n), s.y))
+    phys = dataclasses.replace(Physics(), latency=0.3, err_x=0.5, err_v=0.5)
+    cax = rng.uniform(-6.0, 4.0, (n, 3))
+    cay = rng.uniform(-1.0, 1.0, (n, 3))
+    for aggr in (True, False):
+        big = robust_safe_evasion(s, aggr, phys, committed_ax=cax, committed_ay=cay)
+        assert 0.1 * n < big.safe.sum() < 0.9 * n
+        for i in range(n):
+            one = robust_safe_evasion(
+                s.take([i]), aggr, phys,
+                committed_ax=cax[i : i + 1], committed_ay=cay[i : i + 1],
+            )  # fmt: skip
+            assert one.safe[0] == big.safe[i], i
+            assert one.committed_ok[0] == big.committed_ok[i], i
+            assert one.predicted.xp is not None and big.predicted.xp is not None
+            np.testing.assert_allclose(one.predicted.xp, big.predicted.xp[i])
+
+
+@pytest.mark.parametrize("noise", ["adversarial", "uniform"])
+def test_closed_loop_robust_safin_with_p_never_collides(noise: str) -> None:
+    cfg = SimConfig(physics=WORLD)
+    sc = sample_class(5, 200, 0, cfg)
+    pl = make_planner("safin", WORLD, assess="aggressive")
+    out = rollout(pl, sc, record=False,
+                  perception=make_perception(noise, WORLD, 0)).outcome  # fmt: skip
+    assert not out.collided.any()
+    assert not out.occupancy_violation.any()

@@ -86,3 +86,34 @@ def test_verify_with_p_has_no_false_safe() -> None:
     assert b.xp is not None
     same = b.y == a.y
     assert same.mean() > 0.7
+
+
+WORLD = '{"latency": 0.2, "err_x": 0.5, "err_v": 0.5}'
+
+
+def test_cli_verify_with_p_runs_in_a_world_with_latency_and_errors(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from safin.cli import main
+
+    assert main(["verify", "--n", "20", "--params", WORLD, "--with-p", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "own-lane leader P" in out and "robust" in out
+    assert "latency = 0.2 s" in out
+
+
+@pytest.mark.parametrize(
+    ("params", "field"),
+    [
+        ('{"latency": 0.2, "err_x": -0.5}', "params.err_x: must be >= 0"),
+        ('{"err_v": -1}', "params.err_v: must be >= 0"),
+    ],
+)
+def test_cli_verify_with_p_bad_bound_exits_2_naming_the_field(
+    capsys: pytest.CaptureFixture[str], params: str, field: str
+) -> None:
+    from safin.cli import main
+
+    assert main(["verify", "--n", "20", "--params", params, "--with-p"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and field in err[0]

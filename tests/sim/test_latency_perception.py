@@ -126,3 +126,66 @@ def test_scheduled_errors_follow_their_segments() -> None:
     assert np.all(sch.unit_errors(60, 6.0, 2)[:, 0] == 1.0)
     with pytest.raises(ValueError, match="expected"):
         ScheduledErrors(WORLD, np.zeros((2, 6)), 10.0)
+
+
+def _observed_p(mode: str, horizon: float = 3.0) -> tuple:
+    cfg = SimConfig(horizon=horizon, physics=WORLD)
+    sc = sample_class(5, 32, 0, cfg)
+    seen: list[Observation] = []
+
+    def planner(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        seen.append(obs)
+        return np.zeros(obs.state.batch), np.zeros(obs.state.batch)
+
+    res = rollout(planner, sc, record=True, perception=make_perception(mode, WORLD, 3))
+    return seen, res.traj
+
+
+@pytest.mark.parametrize("mode", ["uniform", "bias", "adversarial"])
+def test_errors_reach_the_own_leader_within_the_bounds(mode: str) -> None:
+    seen, tr = _observed_p(mode)
+    moved = False
+    for k, obs in enumerate(seen):
+        s = obs.state
+        assert s.xp is not None and s.vxp is not None
+        np.testing.assert_array_equal(s.p_mask(), True)
+        assert np.all(np.abs(s.xp - tr.states["xp"][k]) <= 0.5 + 1e-12)
+        assert np.all(np.abs(s.vxp - tr.states["vxp"][k]) <= 0.4 + 1e-12)
+        assert np.all(s.vxp >= 0)
+        moved |= bool(np.any(s.xp != tr.states["xp"][k]))
+    assert moved
+    if mode == "adversarial":  # the optimistic corner: P seen ahead (and faster)
+        np.testing.assert_allclose(seen[3].state.xp, tr.states["xp"][3] + 0.5)
+
+
+@pytest.mark.parametrize("cls", [UniformErrors, BiasErrors])
+def test_p_errors_leave_the_draws_of_l_and_f_unchanged(cls: type) -> None:
+    """P's errors come from their own stream: L's and F's are the same draws with
+    and without P (so every P-free result stays bit for bit)."""
+    sc = sample_class(5, 16, 0, SimConfig(physics=WORLD))
+    with_p = sc.state0
+    without = with_p.without_own_leader()
+    a, b = cls(WORLD, 7), cls(WORLD, 7)
+    a.reset(16)
+    b.reset(16)
+    z = np.zeros(16)
+    for k in range(3):
+        ma, _, _ = a(k, 0.1 * k, with_p, z, z)
+        mb, _, _ = b(k, 0.1 * k, without, z, z)
+        np.testing.assert_array_equal(ma.to_matrix(), mb.to_matrix())
+        assert ma.xp is not None and mb.xp is None
+
+
+def test_scheduled_errors_may_carry_p_channels() -> None:
+    unit = np.zeros((2, 1, 8))
+    unit[:, 0, 6] = 1.0
+    unit[:, 0, 7] = -1.0
+    sc = sample_class(5, 2, 0, SimConfig(physics=WORLD))
+    s = sc.state0
+    z = np.zeros(2)
+    m, _, _ = ScheduledErrors(WORLD, unit, 10.0)(0, 0.0, s, z, z)
+    assert m.xp is not None and s.xp is not None and m.vxp is not None
+    np.testing.assert_allclose(m.xp, s.xp + 0.5)
+    np.testing.assert_allclose(m.vxp, np.maximum(s.vxp - 0.4, 0.0))
+    m6, _, _ = ScheduledErrors(WORLD, unit[:, :, :6], 10.0)(0, 0.0, s, z, z)
+    np.testing.assert_array_equal(m6.xp, s.xp)  # no P channels: P exact

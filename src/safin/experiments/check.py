@@ -334,7 +334,8 @@ def check_file(
     (:func:`output_format`).
 
     Optional columns ``xp``, ``vxp`` add an own-lane leader P (rows with both cells
-    empty have none).
+    empty have none); with latency or perception errors in ``params`` P is measured
+    with the same error bounds as L (docs/method.md §5.9).
     """
     from safin.safety.verify import check_states
 
@@ -353,18 +354,13 @@ def check_file(
         own = read_own_leader_columns(states, header, rows)
     if phys.exact_world:
         res = check_states(m, mode, phys, own_leader=own)
-    elif own is not None:
-        raise ValueError(
-            "--params: latency and perception errors are not yet supported together "
-            "with the own-lane leader columns xp, vxp"
-        )
     else:
         header = list(columns)
         rows = [
             ["" if columns[c][i] is None else str(columns[c][i]) for c in header]
             for i in range(m.shape[0])
         ]
-        res = _check_robust(states, header, rows, m, mode, phys)
+        res = _check_robust(states, header, rows, m, mode, phys, own_leader=own)
     if output_format(out) != "csv":  # typed formats: the state columns as numbers
         for j, c in enumerate(STATE_FIELDS):
             columns[c] = [float(v) for v in m[:, j]]
@@ -386,12 +382,17 @@ def _check_robust(
     mode: str,
     phys: Physics,
     dt: float = 0.1,
+    *,
+    own_leader: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """The robust verdict (latency, perception box) of logged measured states.
 
     The committed commands are read from the columns of :func:`committed_columns`
     where present (all of them), else taken as zeros (the world's initial queue).
+    ``own_leader`` is (xp, vxp, has_p) of the optional P columns
+    (:func:`read_own_leader_columns`): P in the box like L (docs/method.md §5.9).
     """
+    from safin.safety.frame import POSITION_FIELDS, check_positions
     from safin.safety.robust import robust_safe_evasion
     from safin.sim.state import TrafficState
 
@@ -421,7 +422,13 @@ def _check_robust(
                     )
                 c[line - 2, k] = v
     state = TrafficState.from_matrix(m)
+    if own_leader is not None:
+        state = state.with_own_leader(*own_leader)
     state.validate()
+    for f in POSITION_FIELDS:
+        check_positions(getattr(state, f), phys, f"column {f}")
+    if state.xp is not None:
+        check_positions(state.xp[state.p_mask()], phys, "column xp")
     verdict = robust_safe_evasion(
         state, mode == "aggressive", phys,
         committed_ax=c[:, 0::2], committed_ay=c[:, 1::2], dt=dt,

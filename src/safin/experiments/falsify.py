@@ -34,8 +34,9 @@ latency and the perception-error bounds; the planner is told them). With
 ``noise="adversarial"`` and non-zero bounds the perception errors are search
 variables too: for each of ``error_segments`` equal intervals, six values in [−1, 1] (the
 errors of p_{x,l}, v_{x,l}, p_{x,f}, v_{x,f}, a_{x,l}, a_{x,f} in units of their
-bounds, :class:`~safin.sim.perception.ScheduledErrors`). A scenario file holds no
-error schedule: the worst scenarios' schedules are in ``summary.json``.
+bounds, :class:`~safin.sim.perception.ScheduledErrors`), eight with ``with_p`` (P's
+p_{x,P}, v_{x,P} last). A scenario file holds no error schedule: the worst scenarios'
+schedules are in ``summary.json``.
 """
 
 from __future__ import annotations
@@ -53,7 +54,13 @@ from safin.config import SimConfig
 from safin.io import run_metadata, write_json
 from safin.planners.registry import make_planner
 from safin.sim.behavior import Behavior
-from safin.sim.perception import CHANNELS, Perception, ScheduledErrors, make_perception
+from safin.sim.perception import (
+    CHANNELS,
+    P_CHANNELS,
+    Perception,
+    ScheduledErrors,
+    make_perception,
+)
 from safin.sim.rollout import rollout
 from safin.sim.scenario import (
     CLASSES,
@@ -177,9 +184,15 @@ class FalsifyConfig:
         )
 
     @property
+    def error_channels(self) -> tuple[str, ...]:
+        """The searched error channels of each segment (P's two last with ``with_p``)."""
+        return (*CHANNELS, *P_CHANNELS) if self.with_p else CHANNELS
+
+    @property
     def dim(self) -> int:
         """Dimension of the search space."""
-        extra = 6 * self.error_segments if self.searches_errors else 0
+        n_ch = len(self.error_channels)
+        extra = n_ch * self.error_segments if self.searches_errors else 0
         return 5 + 2 * self.segments + (2 + self.segments if self.with_p else 0) + extra
 
     @property
@@ -221,7 +234,8 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
         g0 = phys.p_m + np.maximum(state.vx**2 - vxp**2, 0.0) / (2.0 * phys.a_x_d)
         xp = state.x + g0 + 2.0 * phys.tol + lin(z[:, j + 1], 0.0, cfg.p_gap)
         state = state.with_own_leader(xp, vxp)
-        own = Behavior.schedule([times] * p, list(acc[:, 2 * k + 2 :]))
+        # P's segments end where the searched errors begin (error_offset)
+        own = Behavior.schedule([times] * p, list(acc[:, 2 * k + 2 : 3 * k + 2]))
     return ScenarioBatch(
         state, leader, follower, sim, np.full(p, cfg.cls, dtype=np.int8), None, own
     )
@@ -238,8 +252,11 @@ def decode_errors(
     if not cfg.searches_errors:
         return make_perception(cfg.noise, sim.physics, cfg.seed)
     m = cfg.error_segments
-    u = 2.0 * np.clip(z[:, cfg.error_offset :], 0.0, 1.0) - 1.0  # (P, 6m) in [-1, 1]
-    return ScheduledErrors(sim.physics, u.reshape(z.shape[0], m, 6), sim.horizon)
+    n_ch = len(cfg.error_channels)
+    u = (
+        2.0 * np.clip(z[:, cfg.error_offset :], 0.0, 1.0) - 1.0
+    )  # (P, n_ch m) in [-1, 1]
+    return ScheduledErrors(sim.physics, u.reshape(z.shape[0], m, n_ch), sim.horizon)
 
 
 def margins(
@@ -371,9 +388,10 @@ def falsify(
             if cfg.searches_errors:
                 m = cfg.error_segments
                 u = 2.0 * np.clip(z_w[i, cfg.error_offset :], 0.0, 1.0) - 1.0
+                n_ch = len(cfg.error_channels)
                 entry["errors_in_bounds_units"] = {
-                    "channels": list(CHANNELS),
-                    "segments": u.reshape(m, 6).round(4).tolist(),
+                    "channels": list(cfg.error_channels),
+                    "segments": u.reshape(m, n_ch).round(4).tolist(),
                 }
             files.append(
                 {

@@ -33,9 +33,12 @@ Latency and perception error (:func:`oracle_safe_delayed`): for one *true* state
 ego is stepped through the committed commands on a fine time grid (constant
 accelerations, speed clipped at 0, integrated sub-step by sub-step), L and F at their
 worst case alongside, the gaps checked at every grid point where the ego overlaps the
-target lane, and the state reached at t + τ judged by :func:`oracle_safe`. A measured
-state is safe for the brute force only if that holds for every sampled true state of
-its perception box (the caller samples them: corners and interior points).
+target lane, and the state reached at t + τ judged by :func:`oracle_safe`. An
+own-lane leader P brakes at D alongside, sub-step by sub-step, and its gap must be
+>= p_m at every grid point where the ego is at or below w_l − y_s. A measured state
+is safe for the brute force only if that holds for every sampled true state of its
+perception box (the caller samples them: corners and interior points, P's position
+and speed among the box's coordinates).
 """
 
 from __future__ import annotations
@@ -391,9 +394,12 @@ def oracle_safe_delayed(
     Over [0, n δt] the ego holds (committed_ax[:, j], committed_ay[:, j]) on step j,
     on a grid of spacing <= ``dt_max``; L brakes at D, F accelerates at a_{x,f,a}
     (aggressive) or brakes at a_{x,f,d} (cautious); at every grid point with
-    p_y > y_s both gaps must be >= p_m. The states reached at n δt (one per F mode)
-    are then judged by :func:`oracle_safe` (its keyword arguments pass through).
-    ``state`` is one true state per row (the perception box is the caller's).
+    p_y > y_s both gaps must be >= p_m. With an own-lane leader P (rows with
+    ``has_p``), P brakes at D too and p_P − p_E >= p_m must hold at every grid point
+    with p_y <= w_l − y_s. The states reached at n δt (one per F mode, with P where
+    the state has it) are then judged by :func:`oracle_safe` (its keyword arguments
+    pass through). ``state`` is one true state per row (the perception box is the
+    caller's).
 
     Returns:
         The :class:`OracleResult` (margins of the final states, −inf where a gap
@@ -414,12 +420,21 @@ def oracle_safe_delayed(
     fc, vfc = s.xf, s.vxf
     ok_a = np.ones(s.batch, dtype=bool)
     ok_c = np.ones(s.batch, dtype=bool)
+    with_p = s.xp is not None and s.vxp is not None
+    hp = s.p_mask()
+    xp = s.xp if s.xp is not None else np.zeros(s.batch)
+    vxp = s.vxp if s.vxp is not None else np.zeros(s.batch)
+    level_p = phys.w_l - ys  # at or below it the ego overlaps the original lane
 
     def check() -> None:
         inside = y > ys
         gl = xl - x >= pm
         ok_a[:] &= ~inside | (gl & (x - fa >= pm))
         ok_c[:] &= ~inside | (gl & (x - fc >= pm))
+        if with_p:
+            gp = ~(hp & (y <= level_p)) | (xp - x >= pm)
+            ok_a[:] &= gp
+            ok_c[:] &= gp
 
     check()
     for j in range(n):
@@ -429,15 +444,22 @@ def oracle_safe_delayed(
             xl, vxl = _substep(xl, vxl, -phys.a_x_d, h)
             fa, vfa = _substep(fa, vfa, phys.a_x_f_a, h)
             fc, vfc = _substep(fc, vfc, -phys.a_x_f_d, h)
+            if with_p:
+                xp, vxp = _substep(xp, vxp, -phys.a_x_d, h)
             check()
+    end_a = TrafficState(x, y, vx, vy, xl, vxl, fa, vfa)
+    end_c = TrafficState(x, y, vx, vy, xl, vxl, fc, vfc)
+    if with_p:
+        end_a = end_a.with_own_leader(xp, vxp, hp)
+        end_c = end_c.with_own_leader(xp, vxp, hp)
     ra = oracle_safe(
-        TrafficState(x, y, vx, vy, xl, vxl, fa, vfa),
+        end_a,
         phys,
         dt_max=dt_max,
         **kwargs,  # type: ignore[arg-type]
     )
     rc = oracle_safe(
-        TrafficState(x, y, vx, vy, xl, vxl, fc, vfc),
+        end_c,
         phys,
         dt_max=dt_max,
         **kwargs,  # type: ignore[arg-type]

@@ -59,10 +59,26 @@ The base case is the initial state with its initial queue (τ/δt holds of a_x =
 0 in the simulator): it must have the property, as the initial state must for τ = 0;
 an ego that starts in its own lane at rest laterally does.
 
-The own-lane leader P, where present, is predicted braking at D over [t, t + τ] like
-L (the same monotonicity holds for its gap); its state is taken as measured exactly
-(no perception error is injected for it or assumed; extending the box to P is the
-same lower corner as for L).
+**The own-lane leader P** (docs/method.md §5.9), where present, is measured like L:
+its truth (p_P, v_P) lies in [p̂_P ± e_x] × [v̂_P ± e_v] (speeds >= 0). Its worst case
+brakes at D like L's,
+
+    p_P(t) = p_P + v_P τ_P − D τ_P²/2,  τ_P = min(t, v_P/D)             (P brakes at D)
+
+non-decreasing in p_P and v_P pointwise in t by the argument above (∂/∂p = 1,
+∂/∂v_P = τ_P >= 0); the ego's motion and the original-lane window [t_P, ∞) of
+:mod:`safin.safety.own_leader` do not depend on P. So, pointwise in t and t_2, the
+P gap p_P(t) − p_E(t; t_2) is smallest at P's *lower* corner (p̂_P − e_x,
+max(v̂_P − e_v, 0)), exactly as L's, and the set of safe t_2 at the corner of the
+whole box (L lower, F upper, P lower) is a subset of that set for every true state
+in it (:func:`worst_corner`). Over [t, t + τ] P brakes at D from its corner
+alongside L (:func:`predict_through`: a lower bound of the true P at t + τ, by the
+semigroup argument below), and its gap is checked over every committed step in
+which the ego reaches the original lane (:func:`committed_own_leader_ok`,
+conservatively over the whole step). The observer carries P's lower bound like
+L's (max(measured − e, previous lower bound braked at D for δt)), so the induction
+below covers P unchanged: P(t + δt) is at least as favourable in P's components
+too.
 
 The assumptions are those of the analysis (L brakes at most at D, F accelerates at
 most at a_{x,f,a}, or the cautious bound when the assessment is relied on) plus the
@@ -83,6 +99,11 @@ import numpy as np
 from safin.config import Physics
 from safin.safety.assessment import AlwaysAggressive, Learned, classify
 from safin.safety.evasion import SCALAR_BATCH_MAX, safe_evasion, step_min_gap
+from safin.safety.own_leader import (
+    P_LATERAL_GUARD,
+    own_lane_level,
+    own_leader_step_min_gap,
+)
 from safin.safety.supervisor import Supervisor
 from safin.safety.verdict import EvasionResult, aggressive_mask
 from safin.sim.dynamics import hold_command, integrate_clipped, integrate_command
@@ -95,7 +116,9 @@ __all__ = [
     "RobustSupervisor",
     "RobustVerdict",
     "box_corners",
+    "committed_own_leader_ok",
     "hold_commands",
+    "own_lane_step_overlap",
     "predict_through",
     "robust_safe_evasion",
     "worst_corner",
@@ -103,10 +126,13 @@ __all__ = [
 
 
 def worst_corner(state: TrafficState, phys: Physics) -> TrafficState:
-    """The corner of the perception box the analysis must assume (module docstring).
+    """The corner of the perception box the analysis must assume (docs/method.md §5.9).
 
     L at its lower corner (p̂_l − e_x, max(v̂_l − e_v, 0)), F at its upper corner
-    (p̂_f + e_x, v̂_f + e_v); the ego unchanged (its state is exact).
+    (p̂_f + e_x, v̂_f + e_v), the own-lane leader P, where the state has one, at
+    its lower corner (p̂_P − e_x, max(v̂_P − e_v, 0)) like L (module docstring: the
+    gaps to L and P are smallest there, F's at its upper corner); the ego unchanged
+    (its state is exact). ``has_p`` is kept.
 
     Args:
         state: (B,) measured states.
@@ -115,12 +141,71 @@ def worst_corner(state: TrafficState, phys: Physics) -> TrafficState:
     ex, ev = phys.err_x, phys.err_v
     if ex == 0 and ev == 0:
         return state
-    return state.replace(
+    out = state.replace(
         xl=state.xl - ex,
         vxl=np.maximum(state.vxl - ev, 0.0),
         xf=state.xf + ex,
         vxf=state.vxf + ev,
     )
+    if state.xp is not None and state.vxp is not None:
+        out = out.replace(xp=state.xp - ex, vxp=np.maximum(state.vxp - ev, 0.0))
+    return out
+
+
+def own_lane_step_overlap(
+    y: FloatB, vy: FloatB, ay: FloatB, dt: float, phys: Physics
+) -> BoolB:
+    """Rows whose ego reaches the original lane inside one step of held a_y.
+
+    docs/method.md §5.9: p_y(s) = p_y + v_y s + a_y s²/2 on [0, dt] is at or below
+    y_P + :data:`~safin.safety.own_leader.P_LATERAL_GUARD` (y_P = w_l − y_s, the
+    level of :func:`~safin.safety.own_leader.own_lane_level`) at s = 0, at s = dt,
+    or at its lowest point s = −v_y/a_y where a_y > 0 and that lies inside the step.
+
+    Args:
+        y: (B,) lateral position at the start of the step [m].
+        vy: (B,) lateral speed [m/s].
+        ay: (B,) held lateral acceleration [m/s^2].
+        dt: Step [s].
+        phys: Constants (w_l, w_v).
+    """
+    h = own_lane_level(phys) + P_LATERAL_GUARD
+    y1 = y + vy * dt + 0.5 * ay * dt * dt
+    with np.errstate(all="ignore"):
+        s_bot = np.where(ay > 0.0, -vy / ay, -1.0)
+        y_bot = y - vy * vy / (2.0 * np.where(ay > 0.0, ay, 1.0))
+    dip = (s_bot > 0.0) & (s_bot < dt) & (y_bot <= h)
+    return np.asarray((y <= h) | (y1 <= h) | dip, dtype=bool)
+
+
+def committed_own_leader_ok(
+    state: TrafficState, ax: FloatB, ay: FloatB, dt: float, phys: Physics
+) -> BoolB:
+    """The P gap over one committed step of held (a_x, a_y), from the worst corner.
+
+    docs/method.md §5.9: where the row has a P and the ego reaches the original lane
+    during the step (:func:`own_lane_step_overlap`), the smallest gap p_P − p_E
+    over the *whole* step, P braking at D from its lower corner and the ego holding
+    a_x (:func:`~safin.safety.own_leader.own_leader_step_min_gap`), must be
+    >= p_m + tol (less the rounding guard). Conservative: the whole step instead of
+    its overlap with the original lane. True where the row has no P. The scalar
+    path of :func:`robust_safe_evasion` (``_robust_small``) is its reference: it
+    compares the gap at the step's ends and calls the in-step minimum only where it
+    can lie inside (the criterion of
+    :func:`~safin.safety.own_leader.own_leader_step_check_needed`).
+
+    Args:
+        state: (B,) states at the start of the step (with P fields).
+        ax: (B,) held ego longitudinal acceleration [m/s^2].
+        ay: (B,) held ego lateral acceleration [m/s^2].
+        dt: Step [s].
+        phys: Constants.
+    """
+    near = state.p_mask() & own_lane_step_overlap(state.y, state.vy, ay, dt, phys)
+    if not near.any():
+        return np.ones(state.batch, dtype=bool)
+    m = own_leader_step_min_gap(state, ax, dt, phys)
+    return np.asarray(~near | (m >= phys.tol * (1.0 - 1e-3)), dtype=bool)
 
 
 def hold_commands(ax: FloatB, ay: FloatB, dt: float) -> list[EgoCommand]:
@@ -210,11 +295,14 @@ def robust_safe_evasion(
 ) -> RobustVerdict:
     """Safe evasion for every true state in the perception box, after the latency.
 
-    The stateless verdict (``safin check``, ``safin verify``): the worst corner of
-    the box (:func:`worst_corner`), the committed commands, each held for a step
-    (their in-step gaps checked with :func:`~safin.safety.evasion.step_min_gap`
-    from the worst-case state at the step's start), then
-    :func:`~safin.safety.evasion.safe_evasion` of the predicted state at t + τ.
+    The stateless verdict (``safin check``, ``safin verify``; docs/method.md §5.9):
+    the worst corner of the box (:func:`worst_corner`), the committed commands, each
+    held for a step (their in-step gaps checked with
+    :func:`~safin.safety.evasion.step_min_gap` from the worst-case state at the
+    step's start, and the own-lane leader P's, where present, with
+    :func:`committed_own_leader_ok`), then
+    :func:`~safin.safety.evasion.safe_evasion` of the predicted state at t + τ
+    (with P, the analysis of :mod:`safin.safety.own_leader`).
 
     Args:
         state: (B,) measured states.
@@ -243,9 +331,12 @@ def robust_safe_evasion(
         return _robust_small(state, aggr, phys, cax, cay, dt)
     s = worst_corner(state, phys)
     ok = np.ones(b, dtype=bool)
+    with_p = s.xp is not None and bool(s.p_mask().any())
     for j in range(n):
         m = step_min_gap(s, cax[:, j], cay[:, j], aggr, dt, phys)
         ok &= m >= phys.tol * (1.0 - 1e-3)
+        if with_p:
+            ok &= committed_own_leader_ok(s, cax[:, j], cay[:, j], dt, phys)
         s = predict_through(s, hold_commands(cax[:, j : j + 1], cay[:, j : j + 1], dt),
                             aggr, dt, phys)  # fmt: skip
     res = safe_evasion(s, aggr, phys)
@@ -273,27 +364,63 @@ def _robust_small(
     The same verdict: the gaps at each committed step's ends are compared directly,
     and :func:`~safin.safety.evasion.step_min_gap` runs only where its minimum can
     lie inside the step (the criterion of
-    :func:`~safin.safety.evasion.step_check_needed`).
+    :func:`~safin.safety.evasion.step_check_needed`); likewise the own-lane leader
+    P's gap (the scalar reference of :func:`committed_own_leader_ok`: its ends where
+    the ego is at or below y_P + guard there,
+    :func:`~safin.safety.own_leader.own_leader_step_min_gap` where the overlap with
+    the original lane begins or ends inside the step or the relative speed
+    v_P − v_E turns non-negative, as in
+    :func:`~safin.safety.own_leader.own_leader_step_check_needed`).
     """
     s = worst_corner(state, phys)
     ys, pm, d = phys.y_s, phys.p_m, phys.a_x_d
+    h_p = own_lane_level(phys) + P_LATERAL_GUARD
     accept = phys.tol * (1.0 - 1e-3)
     out = []
+    out_p = []
     ok = np.ones(s.batch, dtype=bool)
+    with_p = s.xp is not None and s.vxp is not None
+    hp_all = s.p_mask()
     for i, ag in enumerate(aggr.tolist()):
         x, y, vx, vy = float(s.x[i]), float(s.y[i]), float(s.vx[i]), float(s.vy[i])
         xl, vxl = float(s.xl[i]), float(s.vxl[i])
         xf, vxf = float(s.xf[i]), float(s.vxf[i])
+        hp = bool(hp_all[i])
+        xp = float(s.xp[i]) if s.xp is not None else 0.0
+        vxp = float(s.vxp[i]) if s.vxp is not None else 0.0
         a_f = phys.a_x_f_a if ag else -phys.a_x_f_d
         good = not (y >= ys and min(xl - x, x - xf) - pm < accept)
+        if good and hp and y <= h_p and xp - x - pm < accept:
+            good = False
         for j in range(cax.shape[1]):
             a_x, a_y = float(cax[i, j]), float(cay[i, j])
             x1, vx1 = _step(x, vx, a_x, dt)
             y1, vy1 = y + vy * dt + 0.5 * a_y * dt * dt, vy + a_y * dt
             xl1, vxl1 = _step(xl, vxl, -d, dt)
             xf1, vxf1 = _step(xf, vxf, a_f, dt)
+            xp1, vxp1 = _step(xp, vxp, -d, dt)
             if good and y1 >= ys and min(xl1 - x1, x1 - xf1) - pm < accept:
                 good = False
+            if good and hp:  # the own-lane leader P (committed_own_leader_ok)
+                p0, p1 = y <= h_p, y1 <= h_p
+                dip = (
+                    a_y > 0.0
+                    and 0.0 < -vy / a_y < dt
+                    and y - vy * vy / (2.0 * a_y) <= h_p
+                )
+                if p1 and xp1 - x1 - pm < accept:
+                    good = False
+                elif (
+                    p0 != p1
+                    or (not p0 and dip)
+                    or (p0 and vxp - vx < 0.0 <= vxp1 - vx1)
+                ):
+                    row_p = TrafficState.from_arrays(
+                        x=x, y=y, vx=vx, vy=vy, xl=xl, vxl=vxl, xf=xf, vxf=vxf,
+                        xp=xp, vxp=vxp,
+                    )  # fmt: skip
+                    m_p = own_leader_step_min_gap(row_p, np.array([a_x]), dt, phys)
+                    good = bool(m_p[0] >= accept)
             in0, in1 = y > ys, y1 > ys
             bump = a_y < 0.0 and 0.0 < -vy / a_y < dt and y - vy * vy / (2 * a_y) > ys
             turn = (vxl - vx < 0.0 <= vxl1 - vx1) or (vx - vxf < 0.0 <= vx1 - vxf1)
@@ -306,10 +433,15 @@ def _robust_small(
                 )
                 good = bool(m[0] >= accept)
             x, vx, y, vy, xl, vxl, xf, vxf = x1, vx1, y1, vy1, xl1, vxl1, xf1, vxf1
+            xp, vxp = xp1, vxp1
         ok[i] = good
         out.append((x, y, vx, vy, xl, vxl, xf, vxf))
+        out_p.append((xp, vxp))
     arr = np.array(out, dtype=np.float64).reshape(len(out), 8)
     pred = TrafficState.from_matrix(arr)
+    if with_p:
+        arr_p = np.array(out_p, dtype=np.float64).reshape(len(out_p), 2)
+        pred = pred.with_own_leader(arr_p[:, 0], arr_p[:, 1], hp_all.copy())
     res = safe_evasion(pred, aggr, phys)
     return RobustVerdict(res.safe & ok, ok, res, pred)
 
@@ -318,15 +450,19 @@ def _robust_small(
 
 
 class IntervalObserver:
-    """Bounds on L's and F's true states that are carried from step to step.
+    """Bounds on L's, F's and P's true states that are carried from step to step.
 
-    Keeps the lower bound (p_l, v_l) of L and the upper bound (p_f, v_f) of F: at
-    each step the new measurement's box end (measured ∓ e) is intersected with the
-    previous bound propagated over δt at the extreme accelerations (L braking at D,
-    F accelerating at a_{x,f,a}; speeds clipped at 0). Both are valid bounds of the
-    truth, so is their componentwise max (min for F). This makes the supervisor's
-    corner at t + δt at least as favourable as its one-step prediction from t, which
-    the induction of the module docstring needs.
+    Keeps the lower bound (p_l, v_l) of L, the upper bound (p_f, v_f) of F and,
+    where the state has an own-lane leader, the lower bound (p_P, v_P) of P
+    (docs/method.md §5.9): at each step the new measurement's box end (measured ∓ e,
+    :func:`worst_corner`) is intersected with the previous bound propagated over δt
+    at the extreme accelerations (L and P braking at D, F accelerating at
+    a_{x,f,a}; speeds clipped at 0). Both are valid bounds of the truth, so is their
+    componentwise max (min for F). This makes the supervisor's corner at t + δt at
+    least as favourable as its one-step prediction from t, which the induction of
+    the module docstring needs. P's bound is carried only in rows that had a P at
+    the previous call too; the observer assumes each vehicle stays the same one
+    from call to call (reset it when one is replaced).
 
     Args:
         phys: Constants (err_x, err_v, a_x_d, a_x_f_a).
@@ -337,10 +473,12 @@ class IntervalObserver:
         self.phys = phys
         self.dt = float(dt)
         self._bounds: tuple[FloatB, FloatB, FloatB, FloatB] | None = None
+        self._p_bounds: tuple[FloatB, FloatB, BoolB] | None = None
 
     def reset(self) -> None:
         """Forget the bounds (a new batch)."""
         self._bounds = None
+        self._p_bounds = None
 
     def __call__(self, measured: TrafficState) -> TrafficState:
         """Update with one step's measurement; returns the worst-corner state."""
@@ -356,7 +494,25 @@ class IntervalObserver:
                 xf=np.minimum(c.xf, xf),
                 vxf=np.minimum(c.vxf, vxf),
             )
+            if (
+                c.xp is not None
+                and c.vxp is not None
+                and self._p_bounds is not None
+                and self._p_bounds[0].shape == c.xp.shape
+            ):
+                xp, vxp, had_p = self._p_bounds
+                xp, vxp = integrate_clipped(
+                    xp, vxp, np.full(b, -self.phys.a_x_d), self.dt
+                )
+                carry = had_p & c.p_mask()
+                c = c.replace(
+                    xp=np.where(carry, np.maximum(c.xp, xp), c.xp),
+                    vxp=np.where(carry, np.maximum(c.vxp, vxp), c.vxp),
+                )
         self._bounds = (c.xl, c.vxl, c.xf, c.vxf)
+        self._p_bounds = (
+            None if c.xp is None or c.vxp is None else (c.xp, c.vxp, c.p_mask().copy())
+        )
         return c
 
 

@@ -340,7 +340,12 @@ def format_table(table: VerifyTable) -> str:
         f"a_y_evasion = {p.a_y_evasion:g}, p_m = {p.p_m:g}, w_v = {p.w_v:g}, "
         f"tol = {p.tol:g}"
         + (
-            "; with an own-lane leader P (the paper-faithful analysis ignores it)"
+            "; with an own-lane leader P"
+            + (
+                " (the paper-faithful analysis ignores it)"
+                if any(r.analysis == "paper-faithful" for r in table.rows)
+                else ""
+            )
             if table.with_p
             else ""
         )
@@ -349,7 +354,8 @@ def format_table(table: VerifyTable) -> str:
         head = head.replace("the exact boundary", "the robust verdict's boundary")
         head += (
             f"; latency = {p.latency:g} s, err_x = {p.err_x:g} m, "
-            f"err_v = {p.err_v:g} m/s (brute force over the perception box)"
+            f"err_v = {p.err_v:g} m/s (brute force over the perception box"
+            + (", P's position and speed included)" if table.with_p else ")")
         )
     cols = (
         "analysis",

@@ -7,8 +7,13 @@ verdict's own boundary) and, where τ > 0, random committed commands
 for both F modes with :func:`~safin.safety.robust.robust_safe_evasion`, and with the
 brute force of :func:`~safin.safety.oracle.oracle_safe_delayed` at every one of a set
 of *true* states in the perception box: its 16 corners (of p_l, v_l, p_f, v_f) and
-``interior`` uniform points. The brute force calls a measured state safe only if every
-sampled true state is safe, so
+``interior`` uniform points. With ``with_p`` every state also has an own-lane leader P
+(:func:`~safin.safety.verify.sample_states`), a share of the near-boundary states is
+moved next to the robust boundary in P's gap, and P's position and speed join the
+box: its 64 corners (of p_l, v_l, p_f, v_f, p_P, v_P) and the interior points in
+all six coordinates; the brute force then models P too (braking at D through the
+committed steps and the evasion). The brute force calls a measured state safe only
+if every sampled true state is safe, so
 
 * false-safe (the verdict says safe, some sampled truth is unsafe) is a real
   soundness failure;
@@ -17,6 +22,9 @@ sampled true state is safe, so
 """
 
 from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -61,19 +69,39 @@ def _bisect_robust(
 def _truths(
     s: TrafficState, phys: Physics, interior: int, rng: np.random.Generator
 ) -> list[TrafficState]:
-    """The sampled true states of each row's perception box."""
-    out = box_corners(s, phys)
+    """The sampled true states of each row's perception box.
+
+    Without P: the 16 corners of (p_l, v_l, p_f, v_f) and ``interior`` uniform
+    points. With P (the state has ``xp``): the 64 corners of (p_l, v_l, p_f, v_f,
+    p_P, v_P) and uniform points in all six; speeds clipped at 0.
+    """
     ex, ev = phys.err_x, phys.err_v
-    for _ in range(interior):
-        u = rng.uniform(-1.0, 1.0, (4, s.batch))
-        out.append(
-            s.replace(
-                xl=s.xl + u[0] * ex,
-                vxl=np.maximum(s.vxl + u[1] * ev, 0.0),
-                xf=s.xf + u[2] * ex,
-                vxf=np.maximum(s.vxf + u[3] * ev, 0.0),
+    if s.xp is None:
+        out = box_corners(s, phys)
+        for _ in range(interior):
+            u = rng.uniform(-1.0, 1.0, (4, s.batch))
+            out.append(
+                s.replace(
+                    xl=s.xl + u[0] * ex,
+                    vxl=np.maximum(s.vxl + u[1] * ev, 0.0),
+                    xf=s.xf + u[2] * ex,
+                    vxf=np.maximum(s.vxf + u[3] * ev, 0.0),
+                )
             )
-        )
+        return out
+    fields = ("xl", "vxl", "xf", "vxf", "xp", "vxp")
+    bound = {f: (ev if f.startswith("v") else ex) for f in fields}
+
+    def moved(u: Sequence[np.ndarray | float]) -> TrafficState:
+        new = {}
+        for f, uf in zip(fields, u, strict=True):
+            v = getattr(s, f) + uf * bound[f]
+            new[f] = np.maximum(v, 0.0) if f.startswith("v") else v
+        return s.replace(**new)
+
+    out = [moved(list(c)) for c in itertools.product((-1.0, 1.0), repeat=6)]
+    for _ in range(interior):
+        out.append(moved(list(rng.uniform(-1.0, 1.0, (6, s.batch)))))
     return out
 
 
@@ -88,6 +116,7 @@ def verify_robust(
     band: float = 0.05,
     dt_max: float = 0.002,
     n_t2: int = 25,
+    with_p: bool = False,
 ) -> VerifyTable:
     """The robust verdict against the brute force over the perception box.
 
@@ -102,6 +131,9 @@ def verify_robust(
         band: Half-width of that band [m].
         dt_max: Brute-force time-grid spacing [s].
         n_t2: Brute-force t_2 grid size.
+        with_p: Every state has an own-lane leader P, measured with the same error
+            bounds as L (module docstring); the near-boundary states then cycle
+            through the L gap, the F gap and the P gap.
 
     Returns:
         A :class:`~safin.safety.verify.VerifyTable` with rows ``robust`` per mode.
@@ -110,7 +142,7 @@ def verify_robust(
         raise ValueError(f"n: must be a positive number of states, got {n}")
     k = phys.latency_steps(dt)
     rng = np.random.default_rng(seed)
-    s, _ = sample_states(n, rng, phys, near_fraction=0.0)
+    s, _ = sample_states(n, rng, phys, near_fraction=0.0, with_p=with_p)
     cax = rng.uniform(-phys.a_x_d, phys.a_x_a, (n, k))
     cay = rng.uniform(-phys.a_y_plan, phys.a_y_plan, (n, k))
     near = np.zeros(n, dtype=bool)
@@ -119,7 +151,8 @@ def verify_robust(
         idx = rng.choice(n, size=n_near, replace=False)
         sub = s.take(idx)
         aggr = np.arange(n_near) % 2 == 0
-        by_leader = (np.arange(n_near) // 2) % 2 == 0
+        which = (np.arange(n_near) // 2) % (3 if with_p else 2)  # 0 L, 1 F, 2 P
+        by_leader, by_follower = which == 0, which == 1
         c_x, c_y = cax[idx], cay[idx]
         xl_b, ok_l = _bisect_robust(
             sub, c_x, c_y, "xl", sub.x - 10.0, sub.x + 200.0, aggr, phys, dt
@@ -131,9 +164,21 @@ def verify_robust(
         xl = s.xl.copy()
         xf = s.xf.copy()
         xl[idx] = np.where(by_leader & ok_l, xl_b + off, sub.xl)
-        xf[idx] = np.where(~by_leader & ok_f, xf_b - off, sub.xf)
+        xf[idx] = np.where(by_follower & ok_f, xf_b - off, sub.xf)
         s = s.replace(xl=xl, xf=xf)
-        near[idx[(by_leader & ok_l) | (~by_leader & ok_f)]] = True
+        moved = (by_leader & ok_l) | (by_follower & ok_f)
+        if with_p:
+            assert sub.xp is not None
+            assert s.xp is not None
+            by_p = which == 2
+            xp_b, ok_p = _bisect_robust(
+                sub, c_x, c_y, "xp", sub.x - 10.0, sub.x + 300.0, aggr, phys, dt
+            )
+            xp = s.xp.copy()
+            xp[idx] = np.where(by_p & ok_p, xp_b + off, sub.xp)
+            s = s.replace(xp=xp)
+            moved |= by_p & ok_p
+        near[idx[moved]] = True
     verdict = {
         m: robust_safe_evasion(
             s, m == "aggressive", phys, committed_ax=cax, committed_ay=cay, dt=dt
@@ -144,7 +189,7 @@ def verify_robust(
     # unsafe in both modes are not judged again.
     o_safe = {m: np.ones(n, dtype=bool) for m in MODES}
     worst = {m: np.full(n, np.inf) for m in MODES}
-    extra = verdict["aggressive"].evasion.t2_best  # t_2 depends on L only
+    extra = verdict["aggressive"].evasion.t2_best  # t_2 depends on L (and P) only
     for truth in _truths(s, phys, interior, rng):
         rows = np.flatnonzero(o_safe["aggressive"] | o_safe["cautious"])
         if rows.size == 0:
@@ -174,4 +219,4 @@ def verify_robust(
                 worst_violation=float(np.min(worst[m][fs])) if fs.any() else np.nan,
             )
         )
-    return VerifyTable(tuple(out), n, seed, phys, int(near.sum()), band)
+    return VerifyTable(tuple(out), n, seed, phys, int(near.sum()), band, with_p)
