@@ -10,7 +10,8 @@ each episode ends at a crash, when the ego is entirely in the target lane, or af
 * ``random``: a_x ~ U[−3, 3], a_y ~ U[−1, 2] m/s², independently every step.
 
 With ``--action discrete`` highway-env's own ``DiscreteMetaAction`` is used instead
-(the shield vets each meta-action over the control period): ``aggressive`` asks for
+(the shield vets each meta-action over the control period; the ego's target speeds
+span 0-30 m/s so that SLOWER can brake it): ``aggressive`` asks for
 the lane change towards the target lane at every step, ``random`` draws LANE_LEFT,
 IDLE, LANE_RIGHT, FASTER, SLOWER uniformly.
 
@@ -37,6 +38,9 @@ from typing import Any
 import numpy as np
 
 from safin.integrations.highway_env import SafinHighwayShield, make_highway_env
+
+TARGET_SPEEDS = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
+"""The discrete ego's target speeds [m/s] (``--action discrete``)."""
 
 
 def agent_action(
@@ -85,6 +89,9 @@ def run_arm(
             duration=duration,
             action=action,
             observation={"type": "LidarObservation", "cells": 8, "maximum_range": 30},
+            # FASTER / SLOWER between 0 and 30 m/s: highway-env's default target
+            # speeds (20, 25, 30) cannot brake the ego behind a slower vehicle
+            target_speeds=None if action == "continuous" else TARGET_SPEEDS,
         ),
         shield=shield,
         task="lane-change",

@@ -48,7 +48,9 @@ class EpisodeCounter(BaseCallback):
 
 def evaluate(model: PPO, env_kwargs: dict[str, Any], episodes: int, seed: int) -> dict:
     """Run the trained policy on fresh episodes; count collisions and successes."""
-    env = make_vec_env("safin/LaneChange-v0", n_envs=1, seed=seed, env_kwargs=env_kwargs)
+    env = make_vec_env(
+        "safin/LaneChange-v0", n_envs=1, seed=seed, env_kwargs=env_kwargs
+    )
     n = coll = succ = 0
     obs = env.reset()
     while n < episodes:

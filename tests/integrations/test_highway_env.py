@@ -115,7 +115,10 @@ def _checked(env):
 @pytest.mark.parametrize("action", ["DiscreteMetaAction", "ContinuousAction"])
 def test_wrapper_passes_check_env(action, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # check_env also renders "human"
-    cfg = {"vehicles_count": 8, "lanes_count": 3, "action": {"type": action},
+    act = {"type": action} | (
+        {"target_speeds": TARGET_SPEEDS} if action == "DiscreteMetaAction" else {}
+    )
+    cfg = {"vehicles_count": 8, "lanes_count": 3, "action": act,
            "policy_frequency": 5 if action == "DiscreteMetaAction" else 10}  # fmt: skip
     env = SafinHighwayShield(gym.make("highway-v0", config=cfg))
     msgs = _checked(env)
@@ -128,8 +131,10 @@ def test_wrapper_passes_check_env(action, monkeypatch):
 def test_default_keeps_highway_envs_task():
     """Unshielded, the wrapper changes nothing: same observations, rewards, ends."""
     raw = gym.make("highway-v0", config={"vehicles_count": 8})
-    wrapped = SafinHighwayShield(gym.make("highway-v0", config={"vehicles_count": 8}),
-                                 shield=False)  # fmt: skip
+    with pytest.warns(UserWarning, match="lowest target speed is 20 m/s"):
+        wrapped = SafinHighwayShield(
+            gym.make("highway-v0", config={"vehicles_count": 8}), shield=False
+        )
     assert wrapped.action_space == raw.action_space
     assert wrapped.observation_space == raw.observation_space
     o1, _ = raw.reset(seed=3)
@@ -141,13 +146,18 @@ def test_default_keeps_highway_envs_task():
         assert s1[1:4] == s2[1:4]
 
 
+TARGET_SPEEDS = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
+"""DiscreteMetaAction target speeds that can brake the ego to a stop [m/s]."""
+
+
 def _two_lane_scene(others, ego_speed=25.0, policy_frequency=1):
     """highway-v0 (DiscreteMetaAction) with the ego at x = 100 m in lane 0 and
     ``others`` = [(x, lane, speed), ...] as highway-env IDM vehicles."""
     from highway_env.vehicle.behavior import IDMVehicle
 
     env = SafinHighwayShield(gym.make("highway-v0", config={
-        "lanes_count": 2, "vehicles_count": 1, "policy_frequency": policy_frequency}))  # fmt: skip
+        "lanes_count": 2, "vehicles_count": 1, "policy_frequency": policy_frequency,
+        "action": {"type": "DiscreteMetaAction", "target_speeds": TARGET_SPEEDS}}))  # fmt: skip
     env.reset(seed=0)
     u = env.unwrapped
     road, ego = u.road, u.vehicle
@@ -168,6 +178,21 @@ def _two_lane_scene(others, ego_speed=25.0, policy_frequency=1):
 
 
 LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER = range(5)
+
+
+def test_discrete_default_target_speeds_warn_and_a_trap_is_decision_2():
+    """highway-env's default target speeds (20-30 m/s) cannot brake the ego: warned.
+
+    Behind a slow leader, with a car alongside in the other lane, no meta-action is
+    safe: the shield applies the one with the largest margin and says decision 2.
+    """
+    cfg = {"lanes_count": 2, "vehicles_count": 1}
+    with pytest.warns(UserWarning, match="target speeds down to 0"):
+        SafinHighwayShield(gym.make("highway-v0", config=cfg))
+    env = _two_lane_scene([(112.0, 0, 5.0), (100.0, 1, 25.0)])
+    _, _, _, _, info = env.step(FASTER)
+    assert info["safe_actions"] == []
+    assert info["decision"] == 2
 
 
 def test_discrete_lane_change_into_a_car_alongside_is_replaced():

@@ -65,6 +65,7 @@ import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -144,17 +145,22 @@ def make_highway_env(
     simulation_frequency: int = 10,
     render_mode: str | None = None,
     action: str = "continuous",
+    target_speeds: Sequence[float] | None = None,
     **config: Any,
 ) -> gym.Env[Any, Any]:
     """A two-lane ``highway-v0`` for the ``lane-change`` task of the shield.
 
     ``action="continuous"``: (acceleration, steering) with the acceleration range
     (−6, 4) m/s² (safin's −a_x_d, a_x_a); ``"discrete"``: highway-env's
-    ``DiscreteMetaAction``. Policy step 1 / ``policy_frequency`` s (0.1 s: safin's
-    δt). ``config`` overrides any highway-env setting.
+    ``DiscreteMetaAction``, with ``target_speeds`` [m/s] for its FASTER / SLOWER
+    (None: highway-env's default 20, 25, 30 m/s, which cannot slow the ego below
+    20 m/s; see :class:`SafinHighwayShield`). Policy step 1 / ``policy_frequency`` s
+    (0.1 s: safin's δt). ``config`` overrides any highway-env setting.
     """
     if action not in ("continuous", "discrete"):
         raise ValueError(f"action: expected 'continuous' or 'discrete', got {action!r}")
+    if target_speeds is not None and action != "discrete":
+        raise ValueError("target_speeds: only for action='discrete'")
     import highway_env  # noqa: F401  (registers highway-v0)
 
     cfg = {
@@ -170,7 +176,8 @@ def make_highway_env(
             "steering_range": (-math.pi / 4, math.pi / 4),
         }
         if action == "continuous"
-        else {"type": "DiscreteMetaAction"},
+        else {"type": "DiscreteMetaAction"}
+        | ({} if target_speeds is None else {"target_speeds": list(target_speeds)}),
     }
     cfg.update(config)
     return gym.make("highway-v0", config=cfg, render_mode=render_mode)
@@ -417,6 +424,20 @@ class SafinHighwayShield(
                 UserWarning,
                 stacklevel=2,
             )
+        if self.discrete:
+            ts = np.asarray(getattr(at, "target_speeds", [0.0]), dtype=np.float64)
+            if ts.size and float(ts.min()) > 0.0:
+                warnings.warn(
+                    f"DiscreteMetaAction: the lowest target speed is {ts.min():g} m/s "
+                    "(highway-env's default target speeds are 20, 25, 30 m/s), so no "
+                    "meta-action slows the ego below it: behind a slower vehicle in "
+                    "its lane the shield may find no safe action (it then applies the "
+                    "one with the largest margin, decision 2). Give the action "
+                    "target speeds down to 0, e.g. make_highway_env(action='discrete', "
+                    "target_speeds=[0, 5, 10, 15, 20, 25, 30])",
+                    UserWarning,
+                    stacklevel=2,
+                )
         if not self.discrete:
             self.bridge = HighwayBridge(
                 length=float(Vehicle.LENGTH),
@@ -747,7 +768,9 @@ class SafinHighwayShield(
         chosen = nearest_safe(
             proposed, safe, end, margin, home_lane.width_at(0.0), order
         )
-        decision = 0 if chosen == proposed else (1 if safe[chosen] else 2)
+        # 2: no meta-action is safe (the chosen one, the proposed one included, has
+        # the largest margin); 1: a safe one replaced the proposed one
+        decision = 2 if not safe[chosen] else (0 if chosen == proposed else 1)
         extra.update(
             applied_action=chosen,
             decision=decision,
