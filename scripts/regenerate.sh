@@ -27,6 +27,9 @@ case "$SCALE" in
   full)
     PLANNER_DATA=(--n-sims 360000)
     PLANNER_TRAIN=(--epochs 8 --batch-size 2048 --patience 2)
+    # nn-paper's NN_x was still improving at 8 epochs: trained until the validation
+    # loss stops improving (5 epochs without a gain of 1e-4; 3 stopped on noise)
+    PAPER_X_TRAIN=(--epochs 100 --batch-size 2048 --patience 5)
     ASSESSOR_N=1000000
     ASSESSOR_TRAIN=()
     WIDE_TRAIN=(--epochs 80 --patience 10)
@@ -34,6 +37,7 @@ case "$SCALE" in
   small)
     PLANNER_DATA=(--n-sims 16 --shard-sims 8)
     PLANNER_TRAIN=(--epochs 1 --batch-size 256 --patience 1)
+    PAPER_X_TRAIN=("${PLANNER_TRAIN[@]}")
     ASSESSOR_N=2000
     ASSESSOR_TRAIN=(--epochs 1 --batch-size 256 --patience 1)
     WIDE_TRAIN=(--epochs 1 --batch-size 256 --patience 1)
@@ -65,7 +69,7 @@ safin synthesize planner-data "${PLANNER_DATA[@]}" --jobs "$JOBS" --out "$WORK/p
 train planners "$WORK/planner" "$WORK/planners-al-x" planner_al_x --head x "${PLANNER_TRAIN[@]}"
 train planners "$WORK/planner" "$WORK/planners-al-y" planner_al_y --head y --hidden 32,32 "${PLANNER_TRAIN[@]}"
 # nn-paper: the paper's seven inputs, 7-64-64-64-1
-train planners "$WORK/planner" "$WORK/planners-x" planner_x --head x --inputs paper "${PLANNER_TRAIN[@]}"
+train planners "$WORK/planner" "$WORK/planners-x" planner_x --head x --inputs paper "${PAPER_X_TRAIN[@]}"
 train planners "$WORK/planner" "$WORK/planners-y" planner_y --head y --inputs paper "${PLANNER_TRAIN[@]}"
 
 # assessor data: manifest.json is written last, so its presence means complete
