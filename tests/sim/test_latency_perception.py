@@ -67,9 +67,9 @@ def test_latency_zero_is_bit_for_bit_today() -> None:
         np.testing.assert_array_equal(za[k], zb[k])
 
 
-def _observed(mode: str, phys: Physics, horizon: float = 3.0) -> tuple:
+def _observed(mode: str, phys: Physics, horizon: float = 3.0, cls: int = 2) -> tuple:
     cfg = SimConfig(horizon=horizon, physics=phys)
-    sc = sample_class(2, 32, 0, cfg)
+    sc = sample_class(cls, 32, 0, cfg)
     seen: list[Observation] = []
 
     def planner(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
@@ -129,16 +129,8 @@ def test_scheduled_errors_follow_their_segments() -> None:
 
 
 def _observed_p(mode: str, horizon: float = 3.0) -> tuple:
-    cfg = SimConfig(horizon=horizon, physics=WORLD)
-    sc = sample_class(5, 32, 0, cfg)
-    seen: list[Observation] = []
-
-    def planner(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
-        seen.append(obs)
-        return np.zeros(obs.state.batch), np.zeros(obs.state.batch)
-
-    res = rollout(planner, sc, record=True, perception=make_perception(mode, WORLD, 3))
-    return seen, res.traj
+    """As :func:`_observed` on class 5 (an own-lane leader P in every run)."""
+    return _observed(mode, WORLD, horizon, cls=5)
 
 
 @pytest.mark.parametrize("mode", ["uniform", "bias", "adversarial"])
