@@ -37,10 +37,11 @@ from typing import Any
 
 import numpy as np
 
-from safin.integrations.highway_env import SafinHighwayShield, make_highway_env
-
-TARGET_SPEEDS = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
-"""The discrete ego's target speeds [m/s] (``--action discrete``)."""
+from safin.integrations.highway_env import (
+    BRAKING_TARGET_SPEEDS,
+    SafinHighwayShield,
+    make_highway_env,
+)
 
 
 def agent_action(
@@ -91,7 +92,7 @@ def run_arm(
             observation={"type": "LidarObservation", "cells": 8, "maximum_range": 30},
             # FASTER / SLOWER between 0 and 30 m/s: highway-env's default target
             # speeds (20, 25, 30) cannot brake the ego behind a slower vehicle
-            target_speeds=None if action == "continuous" else TARGET_SPEEDS,
+            target_speeds=None if action == "continuous" else BRAKING_TARGET_SPEEDS,
         ),
         shield=shield,
         task="lane-change",

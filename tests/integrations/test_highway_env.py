@@ -11,6 +11,7 @@ pytest.importorskip("highway_env")
 gym = pytest.importorskip("gymnasium")
 
 from safin.integrations.highway_env import (  # noqa: E402
+    BRAKING_TARGET_SPEEDS,
     HighwayBridge,
     SafinHighwayShield,
     highway_physics,
@@ -146,8 +147,7 @@ def test_default_keeps_highway_envs_task():
         assert s1[1:4] == s2[1:4]
 
 
-TARGET_SPEEDS = [0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0]
-"""DiscreteMetaAction target speeds that can brake the ego to a stop [m/s]."""
+TARGET_SPEEDS = list(BRAKING_TARGET_SPEEDS)
 
 
 def _two_lane_scene(others, ego_speed=25.0, policy_frequency=1):

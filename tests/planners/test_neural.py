@@ -315,7 +315,8 @@ def test_lane_width_scaling_is_identity_at_the_trained_width(rng):
         state, 0.0, np.zeros(b), rng.uniform(-6, 4, b), np.zeros(b, np.int8)
     )
     base = shipped_planner()
-    for same in (base, base.for_lane_width(3.5), shipped_planner(lane_width=3.5)):
+    again = NNPlanner(base.nn_x, base.nn_y, base.inputs, lane_width=3.5)
+    for same in (base, again, shipped_planner(lane_width=3.5)):
         ax, ay = same(obs)
         ax0, ay0 = base.plan_features(base.features(obs))
         np.testing.assert_array_equal(ax, ax0)
@@ -323,7 +324,7 @@ def test_lane_width_scaling_is_identity_at_the_trained_width(rng):
     with pytest.raises(ValueError, match="lane_width"):
         shipped_planner(lane_width=0.0)
     with pytest.raises(ValueError, match="lane_width"):
-        base.for_lane_width(float("nan"))
+        NNPlanner(base.nn_x, base.nn_y, base.inputs, lane_width=float("nan"))
 
 
 @pytest.mark.parametrize("w_l", [3.2, 3.8])

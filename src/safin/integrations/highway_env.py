@@ -64,8 +64,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from dataclasses import dataclass
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -83,6 +83,7 @@ from safin.sim.idm import NOT_IDM, idm_accel
 from safin.sim.state import Observation, TrafficState
 
 __all__ = [
+    "BRAKING_TARGET_SPEEDS",
     "TASKS",
     "HighwayBridge",
     "LanePair",
@@ -134,6 +135,11 @@ def highway_physics(
         l_v=vehicle_length,
         p_m=vehicle_length + longitudinal_margin,
     )
+
+
+BRAKING_TARGET_SPEEDS = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
+"""``DiscreteMetaAction`` target speeds [m/s] with which SLOWER can brake the ego to a
+stop (highway-env's default 20, 25, 30 m/s cannot slow it below 20 m/s)."""
 
 
 def make_highway_env(
@@ -434,7 +440,8 @@ class SafinHighwayShield(
                     "its lane the shield may find no safe action (it then applies the "
                     "one with the largest margin, decision 2). Give the action "
                     "target speeds down to 0, e.g. make_highway_env(action='discrete', "
-                    "target_speeds=[0, 5, 10, 15, 20, 25, 30])",
+                    "target_speeds=BRAKING_TARGET_SPEEDS) "
+                    f"({', '.join(f'{v:g}' for v in BRAKING_TARGET_SPEEDS)} m/s)",
                     UserWarning,
                     stacklevel=2,
                 )

@@ -659,16 +659,6 @@ class NNPlanner:
         self.lane_scale = self.trained_lane_width / self.lane_width
         """s = trained_lane_width / lane_width (1: the trained world)."""
 
-    def for_lane_width(self, lane_width: float) -> NNPlanner:
-        """The same networks for a world with lane width ``lane_width`` [m]."""
-        return NNPlanner(
-            self.nn_x,
-            self.nn_y,
-            self.inputs,
-            lane_width=lane_width,
-            trained_lane_width=self.trained_lane_width,
-        )
-
     def plan_features(self, features: npt.ArrayLike) -> tuple[FloatB, FloatB]:
         """Accelerations from a (B, n_in) feature matrix (columns ``self.inputs``).
 

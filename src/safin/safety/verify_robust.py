@@ -30,7 +30,7 @@ import numpy as np
 
 from safin.config import Physics
 from safin.safety.oracle import oracle_safe_delayed
-from safin.safety.robust import box_corners, robust_safe_evasion
+from safin.safety.robust import robust_safe_evasion
 from safin.safety.verify import MODES, VerifyRow, VerifyTable, sample_states
 from safin.sim.state import TrafficState
 
@@ -76,20 +76,7 @@ def _truths(
     p_P, v_P) and uniform points in all six; speeds clipped at 0.
     """
     ex, ev = phys.err_x, phys.err_v
-    if s.xp is None:
-        out = box_corners(s, phys)
-        for _ in range(interior):
-            u = rng.uniform(-1.0, 1.0, (4, s.batch))
-            out.append(
-                s.replace(
-                    xl=s.xl + u[0] * ex,
-                    vxl=np.maximum(s.vxl + u[1] * ev, 0.0),
-                    xf=s.xf + u[2] * ex,
-                    vxf=np.maximum(s.vxf + u[3] * ev, 0.0),
-                )
-            )
-        return out
-    fields = ("xl", "vxl", "xf", "vxf", "xp", "vxp")
+    fields = ("xl", "vxl", "xf", "vxf") + (() if s.xp is None else ("xp", "vxp"))
     bound = {f: (ev if f.startswith("v") else ex) for f in fields}
 
     def moved(u: Sequence[np.ndarray | float]) -> TrafficState:
@@ -99,9 +86,10 @@ def _truths(
             new[f] = np.maximum(v, 0.0) if f.startswith("v") else v
         return s.replace(**new)
 
-    out = [moved(list(c)) for c in itertools.product((-1.0, 1.0), repeat=6)]
+    k = len(fields)
+    out = [moved(c) for c in itertools.product((-1.0, 1.0), repeat=k)]
     for _ in range(interior):
-        out.append(moved(list(rng.uniform(-1.0, 1.0, (6, s.batch)))))
+        out.append(moved(list(rng.uniform(-1.0, 1.0, (k, s.batch)))))
     return out
 
 

@@ -219,7 +219,6 @@ def test_safin_keeps_clear_of_a_vehicle_riding_into_the_target_lane():
         w.ego_x0,
         w.ego_vx0,
         np.zeros(1),
-        np.zeros(1),
     )
     want = 5.25 - 0.5 * s.traffic.width[six] - 0.5 * we - SIDE_CLEARANCE
     assert y0[0] == pytest.approx(want)

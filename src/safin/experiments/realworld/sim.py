@@ -302,14 +302,14 @@ def side_bound(
     k: int,
     ex: FloatN,
     evx: FloatN,
-    ey: FloatN,
     evy: FloatN,
 ) -> FloatN:
     """(B,) the bound Y on E's p_y for the supervisor's lateral cap (docs/method.md §6.7).
 
     Over the vehicles beyond the target lane (other than L and F, centre at least a
-    quarter lane above the target lane's centre, y >= 1.25 w_l) that could overlap E longitudinally within :data:`SIDE_HORIZON` (centre distance
-    below the half lengths + |Δv|·horizon + 2 m), the smallest of
+    quarter lane above the target lane's centre, y >= 1.25 w_l) that could overlap E
+    longitudinally within :data:`SIDE_HORIZON` (centre distance below the half
+    lengths + |Δv|·horizon + 2 m), the smallest of
 
         lower edge − drift − E's lateral half extent − :data:`SIDE_CLEARANCE`,
 
@@ -454,7 +454,7 @@ def simulate(
             al=acc[:, l_row],
             f_mode=w.f_mode,
             ap=np.where(has_p, acc[cols, p_row], 0.0),
-            side_ymax=side_bound(w, xs, vs, k, ex, evx, ey, evy),
+            side_ymax=side_bound(w, xs, vs, k, ex, evx, evy),
         )
         nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
