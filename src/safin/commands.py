@@ -8,6 +8,7 @@ and calls a library function, so everything is testable in-process via
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -707,7 +708,16 @@ def _cmd_falsify(a: argparse.Namespace) -> int:
         if out.exists() and not out.is_dir():
             raise UsageError(f"--out: {out} exists and is not a directory")
         return _falsify_realworld(a, out)
-    out = _out_dir(a.out, a.force)
+    from safin.experiments.falsify import CHECKPOINT
+
+    ckpt = Path(a.out) / CHECKPOINT
+    if a.force and ckpt.exists():
+        ckpt.unlink()
+    if ckpt.exists():  # a stopped run: resume it (falsify checks the config)
+        out = Path(a.out)
+        print(f"resuming the search in {out} from its checkpoint", file=sys.stderr)
+    else:
+        out = _out_dir(a.out, a.force)
     cfg = FalsifyConfig(
         planner=a.planner,
         assess=a.assess,

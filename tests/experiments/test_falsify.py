@@ -104,3 +104,50 @@ def test_with_p_searches_p_and_its_scenarios_replay(tmp_path: Path) -> None:
     need = ph.p_m + np.maximum(st.vx**2 - st.vxp**2, 0) / (2 * ph.a_x_d)
     assert (st.xp - st.x >= need).all()
     assert cfg.dim == 5 + 2 * 10 + 2 + 10
+
+
+def test_a_stopped_search_resumes_to_the_same_result(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Stopped after two generations, the search continues from its checkpoint and
+    ends exactly where an uninterrupted run ends; the checkpoint is then removed."""
+    import safin.experiments.falsify as fz
+
+    cfg = FalsifyConfig(planner="feedback", budget=640, population=64, seed=3)
+    whole = falsify(cfg, tmp_path / "whole", progress=False)
+    real = fz.margins
+    calls = {"n": 0}
+
+    def stop_at_third(*args: object, **kw: object) -> object:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(fz, "margins", stop_at_third)
+    with pytest.raises(KeyboardInterrupt):
+        falsify(cfg, tmp_path / "part", progress=False)
+    assert (tmp_path / "part" / fz.CHECKPOINT).exists()
+    monkeypatch.setattr(fz, "margins", real)
+    other = FalsifyConfig(planner="feedback", budget=640, population=64, seed=4)
+    with pytest.raises(ValueError, match="another configuration"):
+        falsify(other, tmp_path / "part", progress=False)
+    resumed = falsify(cfg, tmp_path / "part", progress=False)
+    assert not (tmp_path / "part" / fz.CHECKPOINT).exists()
+    for key in ("simulations", "generations", "restarts", "collisions_found",
+                "simulations_to_first_collision", "closest_geometric_margin_m",
+                "closest_occupancy_margin_m"):  # fmt: skip
+        assert resumed[key] == whole[key], key
+    assert [w["geometric_margin_m"] for w in resumed["worst"]] == [
+        w["geometric_margin_m"] for w in whole["worst"]
+    ]
+
+
+def test_search_reaches_the_faces_of_the_box() -> None:
+    """Points outside the unit box are evaluated clipped, and pay a penalty."""
+    from safin.experiments.falsify import _penalized
+
+    z = np.array([[0.5, 0.5], [1.2, -0.1], [1.0, 0.0]])
+    pen = _penalized(z, np.zeros(3))
+    assert pen[0] == 0.0 and pen[2] == 0.0
+    assert pen[1] == pytest.approx(0.2**2 + 0.1**2)

@@ -284,70 +284,132 @@ def margins(
     return geo.min(axis=0), occ.min(axis=0), res
 
 
+CHECKPOINT = "checkpoint.pkl"
+
+
+def _penalized(z: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    """CMA-ES objective of unbounded points: clipped margin plus a box penalty.
+
+    The margin is taken at the point clipped into the unit box; the penalty is
+    quadratic in the distance to the box (pycma's ``BoundPenalty`` idea). Clipping evaluates the box's faces and corners exactly, where an
+    adversary's errors sit (the worst case of a monotone gap is a corner), and the
+    penalty keeps the search mean from drifting off the box. Sampling stays
+    unconstrained: rejection sampling near a face of a 40-dimensional box
+    (``cmaes``'s own bound handling) spent more time than the simulations.
+    """
+    over = z - np.clip(z, 0.0, 1.0)
+    return obj + np.sum(over * over, axis=1)
+
+
 def falsify(
     cfg: FalsifyConfig, out: Path | None = None, progress: bool = True
 ) -> dict[str, Any]:
-    """Run the search; write the worst scenarios and ``summary.json`` into ``out``."""
+    """Run the search; write the worst scenarios and ``summary.json`` into ``out``.
+
+    Resumable: after every generation the search's whole state (optimizer, random
+    generator, counters, worst points) goes to ``out/checkpoint.pkl``; a later call
+    with the same configuration continues from it, so a stopped million-simulation
+    search loses at most one generation. The file is removed when the run ends.
+    """
+    import pickle
+
     from cmaes import CMA
 
     sim = cfg.sim_config()
     planner = make_planner(cfg.planner, sim.physics, assess=cfg.assess, dt=sim.dt)
-    rng = np.random.default_rng(cfg.seed)
-    spent, restarts, generations = 0, 0, 0
-    best: list[tuple[float, np.ndarray]] = []  # (objective, z)
-    n_coll = n_occ = 0
-    first_collision: int | None = None
-    closest_geo = closest_occ = math.inf
-    pop = cfg.population
+    st: dict[str, Any] = {
+        "config": dataclasses.asdict(cfg),
+        "rng": np.random.default_rng(cfg.seed),
+        "opt": None,
+        "spent": 0,
+        "restarts": 0,
+        "generations": 0,
+        "best": [],  # (objective, z in the box)
+        "n_coll": 0,
+        "n_occ": 0,
+        "first_collision": None,
+        "closest_geo": math.inf,
+        "closest_occ": math.inf,
+        "pop": cfg.population,
+        "wall_before": 0.0,
+    }
+    ckpt = out / CHECKPOINT if out is not None else None
+    if ckpt is not None and ckpt.exists():
+        with ckpt.open("rb") as fh:
+            saved = pickle.load(fh)
+        if saved.get("config") != st["config"]:
+            raise ValueError(
+                f"--out: {ckpt} is a checkpoint of another configuration; use "
+                "another --out, or delete it"
+            )
+        st = saved
+        if st["opt"] is not None:  # its raw attributes: see _save_checkpoint
+            opt = CMA.__new__(CMA)
+            opt.__dict__.update(st["opt"])
+            st["opt"] = opt
     t0 = time.perf_counter()
     bar: Any = None
     if progress:
         from safin.progress import progress_bar
 
         bar = progress_bar(total=cfg.budget, desc=f"falsify {cfg.planner}", unit="sim")
+        bar.update(st["spent"])
     try:
-        while spent < cfg.budget:
-            opt = CMA(
-                mean=rng.uniform(0.2, 0.8, cfg.dim),
-                sigma=cfg.sigma,
-                bounds=np.tile([0.0, 1.0], (cfg.dim, 1)),
-                seed=int(rng.integers(2**31)),
-                population_size=pop,
-            )
-            while spent < cfg.budget and not opt.should_stop():
-                n = min(opt.population_size, cfg.budget - spent)
-                zs = np.stack([opt.ask() for _ in range(opt.population_size)])
+        while st["spent"] < cfg.budget:
+            if st["opt"] is None:
+                rng = st["rng"]
+                st["opt"] = CMA(
+                    mean=rng.uniform(0.2, 0.8, cfg.dim),
+                    sigma=cfg.sigma,
+                    seed=int(rng.integers(2**31)),
+                    population_size=st["pop"],
+                )
+            opt = st["opt"]
+            while st["spent"] < cfg.budget and not opt.should_stop():
+                n = min(opt.population_size, cfg.budget - st["spent"])
+                zu = np.stack([opt.ask() for _ in range(opt.population_size)])
+                zs = np.clip(zu, 0.0, 1.0)
                 geo, occ, _ = margins(
                     decode(zs[:n], cfg, sim), planner, decode_errors(zs[:n], cfg, sim)
                 )
                 obj = geo if cfg.objective == "geometric" else occ
-                spent += n
-                generations += 1
-                if first_collision is None and np.any(geo < 0):
-                    first_collision = spent - n + int(np.argmax(geo < 0)) + 1
-                n_coll += int(np.sum(geo < 0))
-                n_occ += int(np.sum(occ < 0))
-                closest_geo = min(closest_geo, float(geo.min()))
-                closest_occ = min(closest_occ, float(occ.min()))
+                st["spent"] += n
+                st["generations"] += 1
+                if st["first_collision"] is None and np.any(geo < 0):
+                    st["first_collision"] = (
+                        st["spent"] - n + int(np.argmax(geo < 0)) + 1
+                    )
+                st["n_coll"] += int(np.sum(geo < 0))
+                st["n_occ"] += int(np.sum(occ < 0))
+                st["closest_geo"] = min(st["closest_geo"], float(geo.min()))
+                st["closest_occ"] = min(st["closest_occ"], float(occ.min()))
+                best = st["best"]
                 for i in np.argsort(obj)[: cfg.top_k]:
                     best.append((float(obj[i]), zs[i].copy()))
-                best = sorted(best, key=lambda e: e[0])[: 4 * cfg.top_k]
+                st["best"] = sorted(best, key=lambda e: e[0])[: 4 * cfg.top_k]
                 if bar is not None:
                     bar.update(n)
                     bar.set_postfix(
-                        closest=f"{min(closest_geo, closest_occ):.3f}",
-                        collisions=n_coll,
+                        closest=f"{min(st['closest_geo'], st['closest_occ']):.3f}",
+                        collisions=st["n_coll"],
                     )
                 if n < opt.population_size:
                     break
                 # CMA-ES needs the whole population told; values beyond n are not simulated.
-                opt.tell([(zs[i], float(obj[i])) for i in range(n)])
-            restarts += 1
-            pop = min(pop * 2, 8192)
+                pen = _penalized(zu[:n], obj)
+                opt.tell([(zu[i], float(pen[i])) for i in range(n)])
+                if ckpt is not None:
+                    _save_checkpoint(ckpt, st, time.perf_counter() - t0)
+            st["restarts"] += 1
+            if st["spent"] < cfg.budget:  # IPOP restart: doubled population
+                st["pop"] = min(st["pop"] * 2, 8192)
+                st["opt"] = None
     finally:
         if bar is not None:
             bar.close()
-    wall = time.perf_counter() - t0
+    wall = st["wall_before"] + time.perf_counter() - t0
+    spent, restarts, generations = st["spent"], st["restarts"], st["generations"]
+    best = st["best"]
     # Deduplicate the worst points and replay them as files.
     chosen: list[tuple[float, np.ndarray]] = []
     for v, z in best:
@@ -367,11 +429,11 @@ def falsify(
         "simulations": spent,
         "generations": generations,
         "restarts": restarts,
-        "collisions_found": n_coll,
-        "simulations_to_first_collision": first_collision,
-        "occupancy_violations_found": n_occ,
-        "closest_geometric_margin_m": closest_geo,
-        "closest_occupancy_margin_m": closest_occ,
+        "collisions_found": st["n_coll"],
+        "simulations_to_first_collision": st["first_collision"],
+        "occupancy_violations_found": st["n_occ"],
+        "closest_geometric_margin_m": st["closest_geo"],
+        "closest_occupancy_margin_m": st["closest_occ"],
         "params": dict(cfg.params),
         "noise": cfg.noise,
         "wall_s": round(wall, 1),
@@ -406,4 +468,24 @@ def falsify(
         summary["worst"] = files
         summary["run"] = run_metadata("falsify", dataclasses.asdict(cfg))
         write_json(out / "summary.json", summary)
+        if ckpt is not None and ckpt.exists():
+            ckpt.unlink()
     return summary
+
+
+def _save_checkpoint(path: Path, st: dict[str, Any], wall: float) -> None:
+    """Write the search state atomically (a stopped run never leaves half a file)."""
+    import os
+    import pickle
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    extra: dict[str, Any] = {"wall_before": st["wall_before"] + wall}
+    if st["opt"] is not None:
+        # The optimizer's raw attributes: cmaes's own pickling drops its random
+        # generator and rebuilds the covariance from one triangle, so a resumed
+        # search would not continue the stopped one exactly.
+        extra["opt"] = dict(st["opt"].__dict__)
+    with tmp.open("wb") as fh:
+        pickle.dump({**st, **extra}, fh)
+    os.replace(tmp, path)
