@@ -573,8 +573,7 @@ class RobustAssessment:
 
     def __call__(self, obs: Observation) -> BoolB:
         """True (aggressive) unless cautious over the whole box."""
-        inner, ea = self.inner, self.phys.err_a
-        cautious = ~np.asarray(inner(obs), dtype=bool)
+        cautious = ~np.asarray(self.inner(obs), dtype=bool)
         rows = np.flatnonzero(cautious)
         if rows.size == 0:
             return ~cautious
@@ -586,36 +585,62 @@ class RobustAssessment:
             f_mode=np.asarray(obs.f_mode)[rows],
         )
         corners = box_corners(sub.state, self.phys)
-        k, m = len(corners), rows.size
+        ok = np.ones(rows.size, dtype=bool)  # cautious at every corner checked so far
+        # A conjunction over the corners, so the order changes only the cost: the
+        # corners that most often refute "cautious" go first, on every row, and the
+        # rest only on the rows that survive them (exactly the same verdicts).
+        for stage in (_FIRST_CORNERS, _LATER_CORNERS):
+            live = np.flatnonzero(ok)
+            if live.size == 0:
+                break
+            ok[live] = self._cautious_at(
+                [corners[i].take(live) for i in stage], sub, live, obs.t
+            )
+        out = np.ones(obs.state.batch, dtype=bool)
+        out[rows] = ~ok
+        return out
+
+    def _cautious_at(
+        self, corners: list[TrafficState], sub: Observation, live: np.ndarray, t: Any
+    ) -> BoolB:
+        """Whether the rule says cautious at every given corner, for rows ``live``."""
+        inner, ea = self.inner, self.phys.err_a
+        k, m = len(corners), live.size
         big = TrafficState.from_arrays(
             **{
                 f: np.concatenate([getattr(c, f) for c in corners])
                 for f in STATE_FIELDS
             }
         )
+        af0 = np.asarray(sub.af)[live]
         a1, a0 = inner.predict(
             Observation(
                 state=big,
-                t=obs.t,
-                af=np.tile(sub.af, k),
-                al=np.tile(sub.al, k),
-                f_mode=np.tile(sub.f_mode, k),
+                t=t,
+                af=np.tile(af0, k),
+                al=np.tile(np.asarray(sub.al)[live], k),
+                f_mode=np.tile(np.asarray(sub.f_mode)[live], k),
             )
         )
         ok = np.ones(m, dtype=bool)
         for sign in (-1.0, 1.0):
-            af = np.tile(sub.af + sign * ea, k)
-            codes = classify(af, a1, a0, inner.a_th).reshape(k, m)
-            ok &= np.all(codes == 0, axis=0)
-        out = np.ones(obs.state.batch, dtype=bool)
-        out[rows] = ~ok
-        return out
+            codes = classify(np.tile(af0 + sign * ea, k), a1, a0, inner.a_th)
+            ok &= np.all(codes.reshape(k, m) == 0, axis=0)
+        return ok
 
     def reset(self, batch: int) -> None:
         """Forward ``reset`` to the wrapped assessment if it has one."""
         reset = getattr(self.inner, "reset", None)
         if callable(reset):
             reset(batch)
+
+
+# Corner order of RobustAssessment (indices into box_corners). Measured on class 4
+# at τ = 0.2 s, err_x = err_v = 0.5 with the shipped assessor (2,000 scenarios,
+# 36,941 refuted rows): corners 3, 0 and 12 refute 99.4 % of the rows that some
+# corner refutes, so they go first; the other 13 run on the survivors only.
+_FIRST_CORNERS = (3, 0, 12)
+_LATER_CORNERS = tuple(i for i in range(16) if i not in _FIRST_CORNERS)
 
 
 # ------------------------------------------------------------------ the supervisor
