@@ -42,6 +42,7 @@ schedules are in ``summary.json``.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -284,7 +285,7 @@ def margins(
     return geo.min(axis=0), occ.min(axis=0), res
 
 
-CHECKPOINT = "checkpoint.pkl"
+CHECKPOINT = "checkpoint.npz"
 
 
 def _penalized(z: np.ndarray, obj: np.ndarray) -> np.ndarray:
@@ -298,7 +299,7 @@ def _penalized(z: np.ndarray, obj: np.ndarray) -> np.ndarray:
     (``cmaes``'s own bound handling) spent more time than the simulations.
     """
     over = z - np.clip(z, 0.0, 1.0)
-    return obj + np.sum(over * over, axis=1)
+    return np.asarray(obj + np.sum(over * over, axis=1), dtype=np.float64)
 
 
 def falsify(
@@ -311,8 +312,6 @@ def falsify(
     with the same configuration continues from it, so a stopped million-simulation
     search loses at most one generation. The file is removed when the run ends.
     """
-    import pickle
-
     from cmaes import CMA
 
     sim = cfg.sim_config()
@@ -335,18 +334,13 @@ def falsify(
     }
     ckpt = out / CHECKPOINT if out is not None else None
     if ckpt is not None and ckpt.exists():
-        with ckpt.open("rb") as fh:
-            saved = pickle.load(fh)
-        if saved.get("config") != st["config"]:
+        saved = _load_checkpoint(ckpt)
+        if saved["config"] != _jsonable(st["config"]):
             raise ValueError(
                 f"--out: {ckpt} is a checkpoint of another configuration; use "
                 "another --out, or delete it"
             )
         st = saved
-        if st["opt"] is not None:  # its raw attributes: see _save_checkpoint
-            opt = CMA.__new__(CMA)
-            opt.__dict__.update(st["opt"])
-            st["opt"] = opt
     t0 = time.perf_counter()
     bar: Any = None
     if progress:
@@ -473,19 +467,84 @@ def falsify(
     return summary
 
 
-def _save_checkpoint(path: Path, st: dict[str, Any], wall: float) -> None:
-    """Write the search state atomically (a stopped run never leaves half a file)."""
-    import os
-    import pickle
+def _jsonable(obj: Any) -> Any:
+    """``obj`` as it reads back from JSON (tuples become lists)."""
+    return json.loads(json.dumps(obj))
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    extra: dict[str, Any] = {"wall_before": st["wall_before"] + wall}
+
+def _save_checkpoint(path: Path, st: dict[str, Any], wall: float) -> None:
+    """Write the search state atomically as one ``.npz`` (no pickle).
+
+    Arrays (and numpy scalars, with their dtype) are stored as arrays, everything
+    else as JSON, so the state reads back bit for bit. The optimizer is saved
+    attribute by attribute, its random generator included: ``cmaes``'s own
+    pickling drops the generator and rebuilds the covariance from one triangle, so
+    a search resumed from it would not continue the stopped one exactly.
+    """
+    import os
+
+    arrays: dict[str, np.ndarray] = {}
+    meta: dict[str, Any] = {}
+    for key in ("config", "spent", "restarts", "generations", "n_coll", "n_occ",
+                "first_collision", "closest_geo", "closest_occ", "pop"):  # fmt: skip
+        meta[key] = st[key]
+    meta["wall_before"] = st["wall_before"] + wall
+    meta["rng"] = st["rng"].bit_generator.state
+    arrays["best_obj"] = np.array([b[0] for b in st["best"]], dtype=np.float64)
+    arrays["best_z"] = np.array([b[1] for b in st["best"]], dtype=np.float64)
+    opt_meta: dict[str, Any] | None = None
     if st["opt"] is not None:
-        # The optimizer's raw attributes: cmaes's own pickling drops its random
-        # generator and rebuilds the covariance from one triangle, so a resumed
-        # search would not continue the stopped one exactly.
-        extra["opt"] = dict(st["opt"].__dict__)
+        opt_meta = {}
+        for name, value in st["opt"].__dict__.items():
+            if isinstance(value, np.random.RandomState):
+                kind, keys, pos, has_gauss, gauss = value.get_state()
+                arrays["rs_keys"] = np.asarray(keys)
+                opt_meta[name] = {"random_state": [kind, pos, has_gauss, gauss]}
+            elif isinstance(value, np.ndarray | np.generic):
+                arrays[f"opt.{name}"] = np.asarray(value)
+            else:
+                opt_meta[name] = value
+    meta["opt"] = opt_meta
+    arrays["meta"] = np.array(json.dumps(meta))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
     with tmp.open("wb") as fh:
-        pickle.dump({**st, **extra}, fh)
+        np.savez(fh, **arrays)  # type: ignore[arg-type]
     os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path) -> dict[str, Any]:
+    """The search state written by :func:`_save_checkpoint`."""
+    from cmaes import CMA
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays.pop("meta")))
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(
+            f"--out: {path}: unreadable checkpoint ({e}); delete it or use --force"
+        ) from e
+    st: dict[str, Any] = {k: v for k, v in meta.items() if k not in ("rng", "opt")}
+    rng = np.random.default_rng()
+    rng.bit_generator.state = meta["rng"]
+    st["rng"] = rng
+    st["best"] = [
+        (float(v), z.copy())
+        for v, z in zip(arrays["best_obj"], arrays["best_z"], strict=True)
+    ]
+    st["opt"] = None
+    if meta["opt"] is not None:
+        opt = CMA.__new__(CMA)
+        for name, value in meta["opt"].items():
+            if isinstance(value, dict) and "random_state" in value:
+                kind, pos, has_gauss, gauss = value["random_state"]
+                rs = np.random.RandomState()
+                rs.set_state((kind, arrays["rs_keys"], pos, has_gauss, gauss))
+                value = rs
+            setattr(opt, name, value)
+        for key, arr in arrays.items():
+            if key.startswith("opt."):
+                setattr(opt, key[4:], arr[()] if arr.ndim == 0 else arr)
+        st["opt"] = opt
+    return st
