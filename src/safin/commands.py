@@ -765,6 +765,7 @@ def _falsify_realworld(a: argparse.Namespace, out: Path) -> int:
         perturbation=a.perturbation,
         population=a.population,
         seed=a.seed,
+        others=a.others,
     )
     s = falsify_realworld(data, cfg, out, progress=not a.quiet)
     print(
@@ -823,6 +824,13 @@ def _add_falsify(sub: Any) -> None:
         type=float,
         default=2.0,
         help="--realworld: bound of the acceleration perturbations [m/s^2] (default 2)",
+    )
+    p.add_argument(
+        "--others",
+        choices=("replay", "reactive"),
+        default="replay",
+        help="--realworld: how the vehicles other than L and F drive: their "
+        "recordings (default; non-reactive) or their fitted IDM (reactive agents)",
     )
     p.add_argument(
         "--population",

@@ -145,9 +145,9 @@ def test_a_stopped_search_resumes_to_the_same_result(
 
 def test_search_reaches_the_faces_of_the_box() -> None:
     """Points outside the unit box are evaluated clipped, and pay a penalty."""
-    from safin.experiments.falsify import _penalized
+    from safin.experiments.falsify import penalized_objective
 
     z = np.array([[0.5, 0.5], [1.2, -0.1], [1.0, 0.0]])
-    pen = _penalized(z, np.zeros(3))
+    pen = penalized_objective(z, np.zeros(3))
     assert pen[0] == 0.0 and pen[2] == 0.0
     assert pen[1] == pytest.approx(0.2**2 + 0.1**2)

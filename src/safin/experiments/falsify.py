@@ -71,7 +71,14 @@ from safin.sim.scenario import (
 )
 from safin.sim.state import TrafficState
 
-__all__ = ["FalsifyConfig", "decode", "decode_errors", "falsify", "margins"]
+__all__ = [
+    "FalsifyConfig",
+    "decode",
+    "decode_errors",
+    "falsify",
+    "margins",
+    "penalized_objective",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -288,7 +295,7 @@ def margins(
 CHECKPOINT = "checkpoint.npz"
 
 
-def _penalized(z: np.ndarray, obj: np.ndarray) -> np.ndarray:
+def penalized_objective(z: np.ndarray, obj: np.ndarray) -> np.ndarray:
     """CMA-ES objective of unbounded points: clipped margin plus a box penalty.
 
     The margin is taken at the point clipped into the unit box; the penalty is
@@ -390,7 +397,7 @@ def falsify(
                 if n < opt.population_size:
                     break
                 # CMA-ES needs the whole population told; values beyond n are not simulated.
-                pen = _penalized(zu[:n], obj)
+                pen = penalized_objective(zu[:n], obj)
                 opt.tell([(zu[i], float(pen[i])) for i in range(n)])
                 if ckpt is not None:
                     _save_checkpoint(ckpt, st, time.perf_counter() - t0)

@@ -104,6 +104,19 @@ def test_falsify_realworld_finds_collisions_of_only_nn(
     )
 
 
+def test_falsify_realworld_with_reactive_others(data_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "fr"
+    rc = main([
+        "falsify", "--realworld", str(data_dir), "--planner", "nn", "--budget", "32",
+        "--population", "8", "--others", "reactive", "--out", str(out), "--quiet",
+    ])  # fmt: skip
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["others"] == "reactive" and s["run"]["config"]["others"] == "reactive"
+    assert sum(s["collision_types"].values()) == s["collisions_found"]
+    assert s["at_fault_collisions"] <= s["collisions_found"]
+
+
 def test_falsify_realworld_bad_dir(tmp_path: Path, capsys) -> None:
     rc = main(
         ["falsify", "--realworld", str(tmp_path / "nope"), "--out", str(tmp_path)]

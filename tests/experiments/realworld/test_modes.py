@@ -181,3 +181,17 @@ def test_perturbed_world_is_bounded_and_zero_is_the_log():
     np.testing.assert_allclose(
         tr.x[:, 0, s.leader], s.traffic.x[s.leader, :n], atol=1e-6
     )
+
+
+def test_perturbed_world_with_reactive_others():
+    """``others="reactive"``: L and F keep their schedules, every other vehicle
+    drives by its fitted IDM; a bad value is refused."""
+    s = event_setup(synthetic_event())
+    w = perturbed_world(s, np.zeros((3, 2, 5)), others="reactive")
+    rest = [i for i in range(s.traffic.n) if i not in (s.leader, s.follower)]
+    assert rest
+    assert (w.kind[:, [s.leader, s.follower]] == SCHEDULE).all()
+    assert (w.kind[:, rest] == IDM).all()
+    assert (perturbed_world(s, np.zeros((3, 2, 5))).kind[:, rest] == REPLAY).all()
+    with pytest.raises(ValueError, match="others"):
+        perturbed_world(s, np.zeros((1, 2, 5)), others="log")

@@ -229,3 +229,85 @@ def test_safin_keeps_clear_of_a_vehicle_riding_into_the_target_lane():
     assert not tr.collided[0]
     assert tr.ego["y"][-1, 0] >= s.phys.w_l / 2  # a completed lane change
     assert tr.ego["y"].max() <= want + 1e-6
+
+
+def _one_collision(
+    other: tuple[float, float, float, float], ego_v: float = 10.0, ego_y: float = 0.0
+) -> tuple[object, object]:
+    """A World/RunTrace pair holding one first collision: E (5 x 2 m, heading 0) at
+    (0, ego_y) against a 5 x 2 m vehicle at (x, y, heading, speed) ``other``."""
+    from types import SimpleNamespace
+
+    x, y, h, v = other
+    w = SimpleNamespace(
+        batch=1,
+        ego_size=(5.0, 2.0),
+        traffic=SimpleNamespace(length=np.array([5.0]), width=np.array([2.0])),
+        phys=SimpleNamespace(w_l=3.5),
+    )
+    tr = SimpleNamespace(
+        collision_step=np.array([0]),
+        collided_row=np.array([0]),
+        collided=np.array([True]),
+        ego={
+            "x": np.zeros((1, 1)),
+            "y": np.full((1, 1), ego_y),
+            "heading": np.zeros((1, 1)),
+            "vx": np.full((1, 1), ego_v),
+            "vy": np.zeros((1, 1)),
+        },
+        x=np.full((1, 1, 1), x),
+        y=np.full((1, 1), y),
+        heading=np.full((1, 1), h),
+        vx=np.full((1, 1, 1), v),
+    )
+    return w, tr
+
+
+@pytest.mark.parametrize(
+    ("other", "ego_v", "ego_y", "kind", "fault"),
+    [
+        ((-4.9, 0.0, 0.0, 12.0), 10.0, 0.0, "rear", False),  # hit from behind
+        ((-4.9, 0.3, 0.0, 12.0), 10.0, 1.5, "rear", False),  # ... changing lanes too
+        ((4.9, 0.0, 0.0, 8.0), 10.0, 0.0, "front", True),  # E drives into it
+        ((4.9, 0.0, 0.0, 0.0), 10.0, 0.0, "stopped_track", True),
+        ((-4.9, 0.0, 0.0, 12.0), 0.0, 0.0, "stopped_ego", False),
+        ((-0.5, 1.9, 0.1, 10.0), 10.0, 0.0, "lateral", False),  # swiped, E in lane
+        ((-0.5, 3.4, 0.0, 10.0), 10.0, 1.5, "lateral", True),  # E straddling
+    ],
+)
+def test_collision_types_and_fault_follow_nuplan(
+    other: tuple[float, float, float, float],
+    ego_v: float,
+    ego_y: float,
+    kind: str,
+    fault: bool,
+) -> None:
+    from safin.experiments.realworld.sim import COLLISION_TYPES, collision_type
+
+    w, tr = _one_collision(other, ego_v, ego_y)
+    assert COLLISION_TYPES[int(collision_type(w, tr)[0])] == kind  # type: ignore[arg-type]
+    assert bool(at_fault(w, tr)[0]) is fault  # type: ignore[arg-type]
+
+
+def test_segment_box_test_against_dense_sampling() -> None:
+    from safin.experiments.realworld.sim import _segment_hits_box
+
+    rng = np.random.default_rng(7)
+    n = 4000
+    a = rng.uniform(-6, 6, (2, n))
+    b = rng.uniform(-6, 6, (2, n))
+    hl, hw = rng.uniform(0.5, 3, n), rng.uniform(0.5, 2, n)
+    hit = _segment_hits_box(a[0], a[1], b[0], b[1], hl, hw)
+    t = np.linspace(0.0, 1.0, 4001)[:, None]
+    px, py = a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])
+    inside = ((np.abs(px) <= hl) & (np.abs(py) <= hw)).any(axis=0)
+    assert np.all(hit[inside])  # a sampled point inside: the test must say hit
+    # A hit that no sample saw grazes the box within one sample spacing.
+    miss = hit & ~inside
+    out_x = np.maximum(np.abs(px) - hl, 0.0)
+    out_y = np.maximum(np.abs(py) - hw, 0.0)
+    gap = np.hypot(out_x, out_y).min(axis=0)
+    seg = np.hypot(b[0] - a[0], b[1] - a[1])
+    assert np.all(gap[miss] <= seg[miss] / 4000 + 1e-12)
+    assert 0.2 < hit.mean() < 0.9

@@ -28,10 +28,18 @@ from typing import Any
 
 import numpy as np
 
+from safin.experiments.falsify import penalized_objective
 from safin.experiments.realworld.events import extract_events
 from safin.experiments.realworld.export import write_run
 from safin.experiments.realworld.modes import EventSetup, event_setup, perturbed_world
-from safin.experiments.realworld.sim import RunTrace, World, at_fault, simulate
+from safin.experiments.realworld.sim import (
+    COLLISION_TYPES,
+    RunTrace,
+    World,
+    at_fault,
+    collision_type,
+    simulate,
+)
 from safin.io import run_metadata, write_json
 from safin.planners.registry import make_planner
 
@@ -51,6 +59,9 @@ class RealworldFalsifyConfig:
         population: Initial CMA-ES population.
         sigma: Initial CMA-ES step size in the unit box.
         seed: Seed of the optimizer.
+        others: How the vehicles other than L and F drive: ``replay`` (their
+            recordings, non-reactive) or ``reactive`` (their fitted IDM, nuPlan's
+            reactive agents).
     """
 
     planner: str = "safin"
@@ -61,8 +72,13 @@ class RealworldFalsifyConfig:
     population: int = 128
     sigma: float = 0.3
     seed: int = 0
+    others: str = "replay"
 
     def __post_init__(self) -> None:
+        if self.others not in ("replay", "reactive"):
+            raise ValueError(
+                f"--others: expected replay or reactive, got {self.others!r}"
+            )
         if self.budget <= 0:
             raise ValueError(f"--budget: must be positive, got {self.budget}")
         if not 1 <= self.segments <= 100:
@@ -82,12 +98,19 @@ def _run(
 ) -> tuple[np.ndarray, World, RunTrace]:
     """Simulate the unit-box points ``zs`` (P, 2K); returns each run's margin [m]."""
     d = (2.0 * np.clip(zs, 0.0, 1.0) - 1.0) * cfg.perturbation
-    w = perturbed_world(s, d.reshape(zs.shape[0], 2, cfg.segments))
+    w = perturbed_world(s, d.reshape(zs.shape[0], 2, cfg.segments), cfg.others)
     tr = simulate(planner, w, record_info=False)
     # Steps up to and including the collision (alive before the step).
     was_alive = np.vstack([np.ones((1, w.batch), dtype=bool), tr.alive[:-1]])
     m = np.where(was_alive, tr.margin.min(axis=2), np.inf).min(axis=0)
     return m, w, tr
+
+
+def _count_kinds(kinds: dict[str, int], w: World, tr: RunTrace) -> None:
+    """Add the runs' collisions to ``kinds`` by collision type (nuPlan's names)."""
+    for c in collision_type(w, tr)[tr.collided]:
+        name = COLLISION_TYPES[int(c)]
+        kinds[name] = kinds.get(name, 0) + 1
 
 
 def falsify_realworld(
@@ -139,6 +162,7 @@ def falsify_realworld(
             run = functools.partial(_run, s, planner, cfg)
             spent, n_coll, n_fault, gens = 0, 0, 0, 0
             whom: dict[str, int] = {}
+            kinds: dict[str, int] = {}
             best_v, best_z = math.inf, np.full(dim, 0.5)
             first: int | None = None
             pop = cfg.population
@@ -147,6 +171,7 @@ def falsify_realworld(
             spent += 1
             n_coll += int(tr0.collided[0])
             n_fault += int(at_fault(w0, tr0)[0])
+            _count_kinds(kinds, w0, tr0)
             if tr0.collided[0]:
                 role0 = s.traffic.roles[int(tr0.collided_row[0])]
                 whom[role0] = whom.get(role0, 0) + 1
@@ -155,12 +180,13 @@ def falsify_realworld(
                 opt = CMA(
                     mean=rng.uniform(0.3, 0.7, dim),
                     sigma=cfg.sigma,
-                    bounds=np.tile([0.0, 1.0], (dim, 1)),
                     seed=int(rng.integers(2**31)),
                     population_size=pop,
                 )
                 while spent < budget and not opt.should_stop():
-                    zs = np.stack([opt.ask() for _ in range(opt.population_size)])
+                    # unbounded samples, evaluated clipped into the box (penalized_objective)
+                    zu = np.stack([opt.ask() for _ in range(opt.population_size)])
+                    zs = np.clip(zu, 0.0, 1.0)
                     n = min(zs.shape[0], budget - spent)
                     m, w_, tr = run(zs[:n])
                     if first is None and tr.collided.any():
@@ -170,6 +196,7 @@ def falsify_realworld(
                     n_coll += int(tr.collided.sum())
                     fault = at_fault(w_, tr)
                     n_fault += int(fault.sum())
+                    _count_kinds(kinds, w_, tr)
                     for r in tr.collided_row[tr.collided]:
                         role = s.traffic.roles[int(r)]
                         whom[role] = whom.get(role, 0) + 1
@@ -185,7 +212,8 @@ def falsify_realworld(
                         )
                     if n < zs.shape[0]:
                         break
-                    opt.tell([(zs[j], float(m[j])) for j in range(n)])
+                    pen = penalized_objective(zu[:n], m)
+                    opt.tell([(zu[j], float(pen[j])) for j in range(n)])
                 pop = min(2 * pop, 4096)
             entry: dict[str, Any] = {
                 "event": ev.name,
@@ -194,6 +222,7 @@ def falsify_realworld(
                 "collisions_found": n_coll,
                 "at_fault_collisions": n_fault,
                 "collided_with": whom,
+                "collision_types": kinds,
                 "recorded_collides": bool(tr0.collided[0]),
                 "simulations_to_first_collision": first,
                 "closest_margin_m": best_v,
@@ -218,6 +247,7 @@ def falsify_realworld(
     wall = time.perf_counter() - t0
     summary: dict[str, Any] = {
         "planner": cfg.planner,
+        "others": cfg.others,
         "assess": cfg.assess if cfg.planner.startswith("safin") else None,
         "budget": cfg.budget,
         "simulations": sum(r["simulations"] for r in results),
@@ -226,6 +256,11 @@ def falsify_realworld(
         "collided_with": {
             k: sum(r["collided_with"].get(k, 0) for r in results)
             for k in sorted({k for r in results for k in r["collided_with"]})
+        },
+        "collision_types": {
+            k: sum(r.get("collision_types", {}).get(k, 0) for r in results)
+            for k in COLLISION_TYPES
+            if any(k in r.get("collision_types", {}) for r in results)
         },
         "events_with_collisions": sum(r["collisions_found"] > 0 for r in results),
         "closest_margin_m": min(r["closest_margin_m"] for r in results),

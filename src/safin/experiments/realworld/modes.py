@@ -23,7 +23,8 @@
     merges into is tighter.
 
 - falsifier perturbations (:func:`perturbed_world`): L and F drive their recorded
-  accelerations plus a bounded piecewise-constant perturbation; the others replay.
+  accelerations plus a bounded piecewise-constant perturbation; the others replay
+  (or, with ``others="reactive"``, drive by their fitted IDM).
 """
 
 from __future__ import annotations
@@ -260,7 +261,7 @@ def challenging_world(
     return World(**base), params
 
 
-def perturbed_world(s: EventSetup, dacc: FloatN) -> World:
+def perturbed_world(s: EventSetup, dacc: FloatN, others: str = "replay") -> World:
     """Falsifier runs: L and F at their recorded accelerations plus ``dacc``.
 
     Args:
@@ -268,9 +269,15 @@ def perturbed_world(s: EventSetup, dacc: FloatN) -> World:
         dacc: (P, 2, K) piecewise-constant perturbations of L's and F's
             accelerations on K equal segments of the window [m/s²]; the sum is
             clipped to [−a_{x,d}, a_{x,a}].
+        others: How every other vehicle drives: ``replay`` (its recording) or
+            ``reactive`` (its fitted IDM from the recorded start, as in the
+            ``reactive`` mode).
     """
+    if others not in ("replay", "reactive"):
+        raise ValueError(f"others: expected replay or reactive, got {others!r}")
     p, _, k = dacc.shape
-    base = _base(s, p, REPLAY, tuple(f"z{i}" for i in range(p)), -1)
+    kind = REPLAY if others == "replay" else IDM
+    base = _base(s, p, kind, tuple(f"z{i}" for i in range(p)), -1)
     n = s.n_steps
     seg = np.minimum((np.arange(n) * k) // n, k - 1)  # (T,) segment of each step
     slope = _slope(s.traffic.vx, s.dt)[:, :n]

@@ -35,6 +35,7 @@ the run is frozen from then on, as in the three-vehicle rollout.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, cast
@@ -50,13 +51,21 @@ from safin.sim.state import Observation, TrafficState
 from safin.types import PlanStep
 
 __all__ = [
+    "ACTIVE_FRONT",
+    "ACTIVE_LATERAL",
+    "ACTIVE_REAR",
+    "COLLISION_TYPES",
     "IDM",
     "IDM_IGNORE_EGO",
     "REPLAY",
     "SCHEDULE",
+    "STOPPED_EGO",
+    "STOPPED_TRACK",
     "RunTrace",
     "World",
     "at_fault",
+    "collision_type",
+    "ego_in_one_lane",
     "obb_margin",
     "obb_margin_reference",
     "own_leader_rows",
@@ -495,27 +504,115 @@ def simulate(
     )
 
 
-def at_fault(w: World, tr: RunTrace) -> np.ndarray:
-    """(B,) whether each run's first collision is E's fault (nuPlan's convention).
+STOPPED_EGO, STOPPED_TRACK, ACTIVE_FRONT, ACTIVE_REAR, ACTIVE_LATERAL = range(5)
+"""Collision types of :func:`collision_type` (nuPlan's ``CollisionType`` names)."""
 
-    nuPlan does not count an "active rear collision" against the ego: a vehicle
-    that hits E from behind while E is inside one lane (not changing lanes). Here
-    a collision is *not* at fault when the vehicle hit is in E's lane with its
-    centre behind E's and E's body lies inside that lane (|y_E − j·w_l| ≤
-    (w_l − w_E)/2 for lane j). A non-reactive replayed vehicle cannot brake for E, so in the
-    ``replay`` mode and the falsifier such rear-end collisions are artefacts of the
-    log replay. Every other collision (E's front or side, or E straddling two
-    lanes) is at fault. Runs without a collision give False.
+COLLISION_TYPES = ("stopped_ego", "stopped_track", "front", "rear", "lateral")
+"""Names of the collision types, by code."""
+
+STOPPED_SPEED = 0.05
+"""Speed at or below which a vehicle counts as stopped [m/s] (nuPlan's threshold)."""
+
+REAR_AXLE = 0.28
+"""E's rear axle behind its centre, as a fraction of its length (nuPlan's 5.18 m
+reference car has it 1.46 m behind the centre)."""
+
+
+def _segment_hits_box(
+    ax: FloatN, ay: FloatN, bx: FloatN, by: FloatN, hl: FloatN, hw: FloatN
+) -> np.ndarray:
+    """Whether segments a-b meet the boxes [−hl, hl] × [−hw, hw] (Liang-Barsky)."""
+    dx, dy = bx - ax, by - ay
+    t0 = np.zeros(np.shape(ax))
+    t1 = np.ones(np.shape(ax))
+    ok = np.ones(np.shape(ax), dtype=bool)
+    for pk, qk in ((-dx, ax + hl), (dx, hl - ax), (-dy, ay + hw), (dy, hw - ay)):
+        par = pk == 0.0
+        ok &= ~(par & (qk < 0.0))  # parallel to this edge and outside it
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(par, 0.0, qk / np.where(par, 1.0, pk))
+        t0 = np.where(~par & (pk < 0.0), np.maximum(t0, r), t0)
+        t1 = np.where(~par & (pk > 0.0), np.minimum(t1, r), t1)
+    return np.asarray(ok & (t0 <= t1))
+
+
+def collision_type(w: World, tr: RunTrace) -> np.ndarray:
+    """(B,) type of each run's first collision, nuPlan's classification (-1: none).
+
+    nuPlan's ``no_ego_at_fault_collisions`` metric decides, in this order: E
+    stopped (speed <= 0.05 m/s): ``stopped_ego``; the other vehicle stopped:
+    ``stopped_track``; the other's centre seen from E's rear axle more than 150°
+    from E's heading: ``rear``; E's front bumper (the segment between its front
+    corners) meets the other's box: ``front``; else ``lateral``. E's rear axle is
+    :data:`REAR_AXLE` of its length behind its centre. This is a re-implementation
+    of the rule, not nuPlan's code.
     """
     b = np.arange(w.batch)
     k = np.maximum(tr.collision_step, 0)
     row = np.maximum(tr.collided_row, 0)
-    ye = tr.ego["y"][k, b]
-    xe = tr.ego["x"][k, b]
-    xo = tr.x[k, b, row]
+    le, we = w.ego_size
+    xe, ye = tr.ego["x"][k, b], tr.ego["y"][k, b]
+    he = tr.ego["heading"][k, b]
+    ve = np.hypot(tr.ego["vx"][k, b], tr.ego["vy"][k, b])
+    xo, yo = tr.x[k, b, row], tr.y[k, row]
+    ho = np.nan_to_num(tr.heading[k, row])
+    vo = tr.vx[k, b, row]
+    ce, se = np.cos(he), np.sin(he)
+    # rear: the angle between E's heading and (rear axle -> other's centre) > 150°
+    rx, ry = xe - REAR_AXLE * le * ce, ye - REAR_AXLE * le * se
+    ux, uy = xo - rx, yo - ry
+    norm = np.hypot(ux, uy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos_ang = np.where(norm > 0, (ux * ce + uy * se) / norm, 1.0)
+    rear = cos_ang < math.cos(math.radians(150.0))
+    # front: E's front bumper segment against the other's box, in the box's frame
+    fx, fy = xe + 0.5 * le * ce, ye + 0.5 * le * se
+    px, py = -0.5 * we * se, 0.5 * we * ce  # half the bumper, across E
+    co, so = np.cos(ho), np.sin(ho)
+
+    def local(x: FloatN, y: FloatN) -> tuple[FloatN, FloatN]:
+        dx, dy = x - xo, y - yo
+        return dx * co + dy * so, -dx * so + dy * co
+
+    (ax, ay), (bx, by) = local(fx + px, fy + py), local(fx - px, fy - py)
+    lo, wo = w.traffic.length[row], w.traffic.width[row]
+    front = _segment_hits_box(ax, ay, bx, by, 0.5 * lo, 0.5 * wo)
+    out = np.full(w.batch, ACTIVE_LATERAL, dtype=np.int64)
+    out[front] = ACTIVE_FRONT
+    out[rear] = ACTIVE_REAR
+    out[vo <= STOPPED_SPEED] = STOPPED_TRACK
+    out[ve <= STOPPED_SPEED] = STOPPED_EGO
+    out[~tr.collided] = -1
+    return out
+
+
+def ego_in_one_lane(w: World, tr: RunTrace) -> np.ndarray:
+    """(B,) whether E's body lay inside one lane at its first collision (step 0 if none).
+
+    E's lateral half-extent at heading ψ is (w/2)|cos ψ| + (l/2)|sin ψ|; its body is
+    inside lane j iff |y − j·w_l| plus that half-extent is at most w_l/2.
+    """
+    b = np.arange(w.batch)
+    k = np.maximum(tr.collision_step, 0)
+    le, we = w.ego_size
+    ye, he = tr.ego["y"][k, b], tr.ego["heading"][k, b]
+    half = 0.5 * we * np.abs(np.cos(he)) + 0.5 * le * np.abs(np.sin(he))
     w_l = w.phys.w_l
     j = np.floor(ye / w_l + 0.5)
-    in_lane = np.abs(ye - j * w_l) <= 0.5 * (w_l - w.ego_size[1])
-    same_lane = _lane_of(tr.y[k, row], w_l) == j
-    rear = (xo < xe) & in_lane & same_lane
-    return np.asarray(tr.collided & ~rear)
+    return np.asarray(np.abs(ye - j * w_l) + half <= 0.5 * w_l)
+
+
+def at_fault(w: World, tr: RunTrace) -> np.ndarray:
+    """(B,) whether each run's first collision is E's fault (nuPlan's convention).
+
+    nuPlan counts a collision against the ego when it is ``front`` or
+    ``stopped_track`` (:func:`collision_type`), or ``lateral`` while the ego is in
+    more than one lane (:func:`ego_in_one_lane` false: changing lanes). Rear
+    collisions, collisions with a stopped E, and side collisions with E inside its
+    lane are the other vehicle's doing: a replayed (non-reactive) vehicle cannot
+    brake or steer for E, so in the ``replay`` mode and the falsifier many of them
+    are artefacts of the log replay. Runs without a collision give False.
+    """
+    ct = collision_type(w, tr)
+    lateral_fault = (ct == ACTIVE_LATERAL) & ~ego_in_one_lane(w, tr)
+    return np.asarray((ct == ACTIVE_FRONT) | (ct == STOPPED_TRACK) | lateral_fault)
