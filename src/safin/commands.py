@@ -8,6 +8,7 @@ and calls a library function, so everything is testable in-process via
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -916,7 +917,9 @@ def _cmd_verify(a: argparse.Namespace) -> int:
     else:
         from safin.safety.verify_robust import verify_robust
 
-        table = verify_robust(a.n, a.seed, phys, with_p=a.with_p)
+        table = verify_robust(
+            a.n, a.seed, phys, with_p=a.with_p, jobs=a.jobs, progress=not a.quiet
+        )
     print(format_table(table))
     bad = sum(r.false_safe for r in table.rows if r.analysis in ("exact", "robust"))
     return 1 if bad else 0
@@ -936,6 +939,13 @@ def _add_verify(sub: Any) -> None:
         "--with-p",
         action="store_true",
         help="every state also has an own-lane leader P ahead of E in its lane",
+    )
+    p.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=os.cpu_count() or 1,
+        help="worker processes of the brute force with latency or errors (default: "
+        "one per core; the result does not depend on it)",
     )
     p.set_defaults(handler=_cmd_verify)
 

@@ -414,3 +414,13 @@ def test_closed_loop_robust_safin_with_p_never_collides(noise: str) -> None:
                   perception=make_perception(noise, WORLD, 0)).outcome  # fmt: skip
     assert not out.collided.any()
     assert not out.occupancy_violation.any()
+
+
+def test_verify_robust_does_not_depend_on_jobs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The brute force runs in fixed blocks of rows, so processes change nothing."""
+    import safin.safety.verify_robust as vr
+
+    monkeypatch.setattr(vr, "BLOCK", 64)  # three blocks of 150 rows
+    one = verify_robust(150, 4, WORLD, interior=1, dt_max=0.005, n_t2=10, jobs=1)
+    two = verify_robust(150, 4, WORLD, interior=1, dt_max=0.005, n_t2=10, jobs=2)
+    assert one.rows == two.rows

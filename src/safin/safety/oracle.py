@@ -137,6 +137,7 @@ def oracle_safe(
     extra_t2: Sequence[FloatB] = (),
     chunk: int = 128,
     progress: Callable[[int], None] | None = None,
+    cautious_f: tuple[FloatB, FloatB] | None = None,
 ) -> OracleResult:
     """Brute-force safety of each state for both F modes (docs/method.md §9).
 
@@ -148,6 +149,9 @@ def oracle_safe(
         extra_t2: Further (B,) t_2 candidates [s]; nan entries are ignored.
         chunk: Rows per vectorized block (memory ~ chunk x t_end/dt_max x 8 B x 12).
         progress: Called with the number of rows after each block.
+        cautious_f: F's (position, speed), each (B,), for the cautious mode where
+            it differs from ``state``'s (both modes then share the ego's motion
+            and L's: :func:`oracle_safe_delayed`).
 
     Returns:
         The :class:`OracleResult`.
@@ -157,7 +161,8 @@ def oracle_safe(
     for start in range(0, b, chunk):
         sl = slice(start, min(start + chunk, b))
         extras = [np.asarray(e, dtype=np.float64)[sl] for e in extra_t2]
-        ma, mc, ta, tc = _oracle_chunk(state.take(sl), phys, dt_max, n_t2, extras)
+        fc = None if cautious_f is None else (cautious_f[0][sl], cautious_f[1][sl])
+        ma, mc, ta, tc = _oracle_chunk(state.take(sl), phys, dt_max, n_t2, extras, fc)
         out["ma"][sl], out["mc"][sl], out["ta"][sl], out["tc"][sl] = ma, mc, ta, tc
         if progress is not None:
             progress(sl.stop - sl.start)
@@ -284,7 +289,12 @@ def _col(v: FloatB) -> FloatB:
 
 
 def _oracle_chunk(
-    s: TrafficState, phys: Physics, dt_max: float, n_t2: int, extras: list[FloatB]
+    s: TrafficState,
+    phys: Physics,
+    dt_max: float,
+    n_t2: int,
+    extras: list[FloatB],
+    cautious_f: tuple[FloatB, FloatB] | None = None,
 ) -> tuple[FloatB, FloatB, FloatB, FloatB]:
     aa, d = phys.a_x_a, phys.a_x_d
     afa, afd = phys.a_x_f_a, phys.a_x_f_d
@@ -305,10 +315,11 @@ def _oracle_chunk(
         _col(s.xl + s.vxl * s.vxl / (2 * d)),
     )
     p_fa = _col(s.xf) + _col(s.vxf) * t + 0.5 * afa * tt
+    xfc, vxfc = (s.xf, s.vxf) if cautious_f is None else cautious_f
     p_fc = np.where(
-        t < _col(s.vxf / afd),
-        _col(s.xf) + _col(s.vxf) * t - 0.5 * afd * tt,
-        _col(s.xf + s.vxf * s.vxf / (2 * afd)),
+        t < _col(vxfc / afd),
+        _col(xfc) + _col(vxfc) * t - 0.5 * afd * tt,
+        _col(xfc + vxfc * vxfc / (2 * afd)),
     )
     p_acc = _col(s.x) + _col(s.vx) * t + 0.5 * aa * tt  # ego while accelerating
     cands = [t_end * f for f in np.linspace(0.0, 1.0, n_t2)]
@@ -448,29 +459,24 @@ def oracle_safe_delayed(
                 xp, vxp = _substep(xp, vxp, -phys.a_x_d, h)
             check()
     end_a = TrafficState(x, y, vx, vy, xl, vxl, fa, vfa)
-    end_c = TrafficState(x, y, vx, vy, xl, vxl, fc, vfc)
     if with_p:
         end_a = end_a.with_own_leader(xp, vxp, hp)
-        end_c = end_c.with_own_leader(xp, vxp, hp)
-    ra = oracle_safe(
+    # One brute force for both modes: they share the ego's and L's (and P's)
+    # motion; the cautious mode reads F's own end state (fc, vfc).
+    r = oracle_safe(
         end_a,
         phys,
         dt_max=dt_max,
+        cautious_f=(fc, vfc),
         **kwargs,  # type: ignore[arg-type]
     )
-    rc = oracle_safe(
-        end_c,
-        phys,
-        dt_max=dt_max,
-        **kwargs,  # type: ignore[arg-type]
-    )
-    ma = np.where(ok_a, ra.margin_aggressive, -np.inf)
-    mc = np.where(ok_c, rc.margin_cautious, -np.inf)
+    ma = np.where(ok_a, r.margin_aggressive, -np.inf)
+    mc = np.where(ok_c, r.margin_cautious, -np.inf)
     return OracleResult(
         safe_aggressive=ma >= 0.0,
         safe_cautious=mc >= 0.0,
         margin_aggressive=ma,
         margin_cautious=mc,
-        t2_aggressive=ra.t2_aggressive,
-        t2_cautious=rc.t2_cautious,
+        t2_aggressive=r.t2_aggressive,
+        t2_cautious=r.t2_cautious,
     )

@@ -93,6 +93,52 @@ def _truths(
     return out
 
 
+BLOCK = 512
+"""Rows per unit of brute-force work."""
+
+
+def _judge_block(
+    truths: list[TrafficState],
+    cax: np.ndarray,
+    cay: np.ndarray,
+    extra: np.ndarray,
+    phys: Physics,
+    dt: float,
+    dt_max: float,
+    n_t2: int,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per mode, (safe at every truth, smallest margin) of one block of rows.
+
+    Rows already unsafe in both modes are not judged at the later truths.
+    """
+    n = truths[0].batch
+    o_safe = {m: np.ones(n, dtype=bool) for m in MODES}
+    worst = {m: np.full(n, np.inf) for m in MODES}
+    for truth in truths:
+        rows = np.flatnonzero(o_safe["aggressive"] | o_safe["cautious"])
+        if rows.size == 0:
+            break
+        orc = oracle_safe_delayed(
+            truth.take(rows), phys, cax[rows], cay[rows], dt,
+            dt_max=dt_max, n_t2=n_t2, extra_t2=[extra[rows]],
+        )  # fmt: skip
+        for m in MODES:
+            agg = m == "aggressive"
+            o_safe[m][rows] &= orc.safe(agg)
+            worst[m][rows] = np.minimum(worst[m][rows], orc.margin(agg))
+    return {m: (o_safe[m], worst[m]) for m in MODES}
+
+
+def _store(
+    o_safe: dict[str, np.ndarray],
+    worst: dict[str, np.ndarray],
+    rows: np.ndarray,
+    res: dict[str, tuple[np.ndarray, np.ndarray]],
+) -> None:
+    for m in MODES:
+        o_safe[m][rows], worst[m][rows] = res[m]
+
+
 def verify_robust(
     n: int,
     seed: int,
@@ -105,6 +151,8 @@ def verify_robust(
     dt_max: float = 0.002,
     n_t2: int = 25,
     with_p: bool = False,
+    jobs: int = 1,
+    progress: bool = False,
 ) -> VerifyTable:
     """The robust verdict against the brute force over the perception box.
 
@@ -122,6 +170,9 @@ def verify_robust(
         with_p: Every state has an own-lane leader P, measured with the same error
             bounds as L (module docstring); the near-boundary states then cycle
             through the L gap, the F gap and the P gap.
+        jobs: Worker processes for the brute force (the result does not depend
+            on it).
+        progress: Show a progress bar.
 
     Returns:
         A :class:`~safin.safety.verify.VerifyTable` with rows ``robust`` per mode.
@@ -173,23 +224,44 @@ def verify_robust(
         )
         for m in MODES
     }
-    # The brute force: safe only if safe at every sampled true state; rows already
-    # unsafe in both modes are not judged again.
+    # The brute force: safe only if safe at every sampled true state, judged in
+    # fixed blocks of rows (the same blocks whatever ``jobs``, so the result does
+    # not depend on it), over ``jobs`` processes.
+    extra = verdict["aggressive"].evasion.t2_best  # t_2 depends on L (and P) only
+    truths = _truths(s, phys, interior, rng)
+    blocks = [np.arange(i, min(i + BLOCK, n)) for i in range(0, n, BLOCK)]
+    args = [
+        ([t.take(r) for t in truths], cax[r], cay[r], extra[r], phys, dt, dt_max, n_t2)
+        for r in blocks
+    ]
     o_safe = {m: np.ones(n, dtype=bool) for m in MODES}
     worst = {m: np.full(n, np.inf) for m in MODES}
-    extra = verdict["aggressive"].evasion.t2_best  # t_2 depends on L (and P) only
-    for truth in _truths(s, phys, interior, rng):
-        rows = np.flatnonzero(o_safe["aggressive"] | o_safe["cautious"])
-        if rows.size == 0:
-            break
-        orc = oracle_safe_delayed(
-            truth.take(rows), phys, cax[rows], cay[rows], dt,
-            dt_max=dt_max, n_t2=n_t2, extra_t2=[extra[rows]],
-        )  # fmt: skip
-        for m in MODES:
-            agg = m == "aggressive"
-            o_safe[m][rows] &= orc.safe(agg)
-            worst[m][rows] = np.minimum(worst[m][rows], orc.margin(agg))
+    bar = None
+    if progress:
+        from safin.progress import progress_bar
+
+        bar = progress_bar(total=n, desc="verify (brute force)", unit="state")
+    try:
+        if jobs <= 1 or len(blocks) == 1:
+            results = (_judge_block(*a) for a in args)
+            for r, res in zip(blocks, results, strict=True):
+                _store(o_safe, worst, r, res)
+                if bar is not None:
+                    bar.update(r.size)
+        else:
+            from safin.experiments.backends import make_executor
+
+            pool = make_executor("local", jobs)
+            assert pool is not None
+            with pool:
+                futs = [pool.submit(_judge_block, *a) for a in args]
+                for r, f in zip(blocks, futs, strict=True):
+                    _store(o_safe, worst, r, f.result())
+                    if bar is not None:
+                        bar.update(r.size)
+    finally:
+        if bar is not None:
+            bar.close()
     out = []
     for m in MODES:
         says = verdict[m].safe
