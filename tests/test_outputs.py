@@ -7,6 +7,7 @@ import io
 import json
 import os
 import stat
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -612,3 +613,34 @@ def test_check_parquet_with_own_leader_columns(tmp_path: Path) -> None:
     args = ["check", str(tmp_path / "s.parquet"), "--mode", "aggressive"]
     assert main([*args, "--out", str(out)]) == 0
     assert pq.read_table(out).column("safe").to_pylist() == [False, True, True]
+
+
+def test_run_metadata_marks_a_dirty_tree(tmp_path: Path) -> None:
+    """A checkout with uncommitted changes to the package says so in its commit."""
+    import shutil
+    import subprocess
+
+    if shutil.which("git") is None:
+        pytest.skip("no git")
+    repo = tmp_path / "repo"
+    pkg = repo / "pkg"
+    pkg.mkdir(parents=True)
+    src = Path(__file__).resolve().parents[1] / "src" / "safin" / "io.py"
+    (pkg / "io.py").write_text(src.read_text())
+    env = {"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
+           "GIT_COMMITTER_EMAIL": "t@t", "PATH": os.environ["PATH"]}  # fmt: skip
+    for cmd in (["init", "-q"], ["add", "."], ["commit", "-qm", "x"]):
+        subprocess.run(["git", "-C", str(repo), *cmd], check=True, env=env)
+    probe = (
+        "import importlib.util, sys\n"
+        f"spec = importlib.util.spec_from_file_location('m', {str(pkg / 'io.py')!r})\n"
+        "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)\n"
+        "print(m.git_commit())\n"
+    )
+    clean = subprocess.run([sys.executable, "-c", probe], capture_output=True,
+                           text=True, check=True).stdout.strip()  # fmt: skip
+    assert len(clean) == 40 and "+" not in clean
+    (pkg / "io.py").write_text(src.read_text() + "\n# changed\n")
+    dirty = subprocess.run([sys.executable, "-c", probe], capture_output=True,
+                           text=True, check=True).stdout.strip()  # fmt: skip
+    assert dirty == clean + "+dirty"

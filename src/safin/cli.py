@@ -92,6 +92,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if handler is None:
             parser.print_help()
             return 2
+        from safin.io import git_commit
+
+        git_commit()  # the commit this run starts from, before any long work
         weights = getattr(args, "weights", None)
         if weights:
             from safin.planners.neural import use_weights

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -207,8 +208,15 @@ def result_to_dict(
     return out
 
 
+@functools.cache
 def git_commit() -> str | None:
-    """The commit of the source tree safin runs from, if it is a git checkout."""
+    """The commit of the source tree safin runs from, if it is a git checkout.
+
+    Read once per process, at the first call (the CLI calls it at start-up), so a
+    long run records the code it started with even if commits land meanwhile. A
+    tree with uncommitted changes to tracked files under the package gets the
+    suffix ``+dirty``.
+    """
     here = Path(__file__).resolve().parent
     try:
         r = subprocess.run(
@@ -218,9 +226,20 @@ def git_commit() -> str | None:
             timeout=5,
             check=False,
         )
+        if r.returncode != 0 or not r.stdout.strip():
+            return None
+        d = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no",
+             "--", "."],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )  # fmt: skip
     except (OSError, subprocess.SubprocessError):
         return None
-    return r.stdout.strip() or None if r.returncode == 0 else None
+    dirty = d.returncode == 0 and bool(d.stdout.strip())
+    return r.stdout.strip() + ("+dirty" if dirty else "")
 
 
 def run_metadata(command: str, config: Mapping[str, Any]) -> dict[str, Any]:
