@@ -413,3 +413,50 @@ def test_small_batch_scalar_path_equals_the_vectorized_one(
         own_lane_entry_time_scalar(a, b, PHYS) for a, b in zip(s.y, s.vy, strict=True)
     ]
     np.testing.assert_allclose(t, ts, atol=1e-12)
+
+
+def _brake_min_gap(g: float, v: float, vp: float, tau: float, d: float) -> float:
+    """Brute force: E coasts for tau then brakes at d, P brakes at d; min gap."""
+    t = np.linspace(0.0, tau + v / d + 1.0, 200_001)
+    te = np.clip(t - tau, 0.0, v / d)
+    xe = v * np.minimum(t, tau) + v * te - 0.5 * d * te * te
+    tp = np.minimum(t, vp / d)
+    xp = g + vp * tp - 0.5 * d * tp * tp
+    return float(np.min(xp - xe))
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.1, 0.3])
+def test_p_safe_gap_is_the_tight_braking_bound(tau: float) -> None:
+    import dataclasses
+
+    from safin.safety.own_leader import p_safe_gap, p_safe_gap_reference
+
+    phys = dataclasses.replace(Physics(), latency=tau)
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        v, vp = rng.uniform(0.0, 40.0, 2)
+        g = float(p_safe_gap(np.array([v]), np.array([vp]), phys)[0])
+        assert g == pytest.approx(p_safe_gap_reference(v, vp, phys), abs=1e-12)
+        d = phys.a_x_d
+        assert _brake_min_gap(g, v, vp, tau, d) >= phys.p_m - 1e-6  # P-safe
+        if v * tau + (v * v - vp * vp) / (2 * d) > 0.05:  # tight where it binds
+            assert _brake_min_gap(g - 0.05, v, vp, tau, d) < phys.p_m
+
+
+def test_p_safe_gap_covers_the_error_box() -> None:
+    """Every measured state within the box of a P-safe truth is P-safe again."""
+    import dataclasses
+
+    from safin.safety.own_leader import p_safe_gap
+
+    phys = dataclasses.replace(Physics(), latency=0.2, err_x=0.5, err_v=0.5)
+    exact = dataclasses.replace(phys, err_x=0.0, err_v=0.0)
+    rng = np.random.default_rng(12)
+    v = rng.uniform(0, 40, 5000)
+    vp = rng.uniform(0, 40, 5000)
+    g = p_safe_gap(v, vp, phys)
+    # Any state 2 err away (the box around a measurement around the truth)
+    ex, ev = rng.uniform(-2, 2, (2, 5000)) * 0.5
+    moved_g = g + ex
+    moved_vp = np.maximum(vp + ev, 0.0)
+    assert np.all(moved_g >= p_safe_gap(v, moved_vp, exact) - 1e-9)

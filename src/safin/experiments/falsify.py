@@ -18,7 +18,9 @@ minimizing a continuous *safety margin*: over all steps, the smaller of
 With ``with_p`` an own-lane leader P joins the search: its initial speed (in the speed
 range), its initial gap above the smallest P-safe one, p_m + max(0, v² − v_P²)/(2 a_x_d)
 (+ 2 tol; so that braking at once can keep the guarantee, as in Table 1's class 5), by
-up to ``p_gap`` metres, and its own ``segments`` accelerations in [−6, 4] m/s²; the
+up to ``p_gap`` metres (with a latency or error bounds the smallest gap is
+:func:`~safin.safety.own_leader.p_safe_gap`: E coasts through the latency, and the
+gap covers the error box), and its own ``segments`` accelerations in [−6, 4] m/s²; the
 margins add P (in the original lane, y = 0):
 
     geometric:  max(|p_P − p_x| − l_v, |p_y| − w_v)
@@ -54,6 +56,7 @@ import numpy as np
 from safin.config import SimConfig
 from safin.io import run_metadata, write_json
 from safin.planners.registry import make_planner
+from safin.safety.own_leader import p_safe_gap
 from safin.sim.behavior import Behavior
 from safin.sim.perception import (
     CHANNELS,
@@ -239,7 +242,7 @@ def decode(z: np.ndarray, cfg: FalsifyConfig, sim: SimConfig) -> ScenarioBatch:
     if cfg.with_p:
         j = 5 + 2 * k
         vxp = lin(z[:, j], v0, v1)
-        g0 = phys.p_m + np.maximum(state.vx**2 - vxp**2, 0.0) / (2.0 * phys.a_x_d)
+        g0 = p_safe_gap(state.vx, vxp, phys)  # P-safe under the world's τ, errors
         xp = state.x + g0 + 2.0 * phys.tol + lin(z[:, j + 1], 0.0, cfg.p_gap)
         state = state.with_own_leader(xp, vxp)
         # P's segments end where the searched errors begin (error_offset)

@@ -62,6 +62,8 @@ __all__ = [
     "own_leader_step_min_gap",
     "own_leader_t2",
     "own_leader_window_end",
+    "p_safe_gap",
+    "p_safe_gap_reference",
 ]
 
 P_LATERAL_GUARD = 1e-6  # [m]
@@ -242,3 +244,40 @@ def own_leader_step_min_gap(
     for t in cands:
         g = np.minimum(g, pos(xp, vxp, -d, t) - pos(s.x, s.vx, ax, t))
     return np.asarray(np.where(s.p_mask(), g - phys.p_m, _INF), dtype=np.float64)
+
+
+def p_safe_gap(v: FloatB, vp: FloatB, phys: Physics) -> FloatB:
+    """The smallest initial centre gap x_P − x to P from which braking keeps p_m [m].
+
+    E starts in its lane at speed v with the world's latency τ: the commands already
+    committed at t = 0 are zero (the simulator's start), so E holds a_x = 0 for τ and
+    then brakes at a_{x,d} = D; P brakes at D from t = 0 (its worst case). With both
+    at D the relative speed is non-decreasing until P stops and then falls, so the
+    gap is smallest at the start or when E stops, which gives
+
+        g_0 = p_m + max(0, v τ + v²/(2D) − v_P²/(2D)),
+
+    class 5's formula (README, "Class 5") at τ = 0 and no errors. With perception-error
+    bounds the truth must be P-safe over the whole box the robust supervisor
+    considers, which lies within ±2 err of the truth: v_P is lowered by 2 err_v
+    (clipped at 0) and 2 err_x is added. Used to start falsifier and class-5 runs
+    P-safe in any world (:func:`p_safe_gap_reference` is its scalar reference).
+
+    Args:
+        v: (B,) E's speed [m/s].
+        vp: (B,) P's speed [m/s].
+        phys: Constants (p_m, a_x_d, latency, err_x, err_v).
+    """
+    d = phys.a_x_d
+    vpl = np.maximum(np.asarray(vp) - 2.0 * phys.err_v, 0.0)
+    need = np.asarray(v) * phys.latency + (np.asarray(v) ** 2 - vpl * vpl) / (2.0 * d)
+    return np.asarray(phys.p_m + np.maximum(need, 0.0) + 2.0 * phys.err_x)
+
+
+def p_safe_gap_reference(v: float, vp: float, phys: Physics) -> float:
+    """Scalar :func:`p_safe_gap`, written out case by case."""
+    d = phys.a_x_d
+    vpl = max(vp - 2.0 * phys.err_v, 0.0)
+    e_travel = v * phys.latency + v * v / (2.0 * d)  # E: coast τ, then brake to 0
+    p_travel = vpl * vpl / (2.0 * d)  # P: brake to 0 from t = 0
+    return phys.p_m + 2.0 * phys.err_x + max(e_travel - p_travel, 0.0)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from safin.config import IDMConfig, Physics, SimConfig, physics_from_overrides
+from safin.safety.own_leader import p_safe_gap
 from safin.sim.behavior import Behavior, Kind
 from safin.sim.idm import AGGRESSIVE, CAUTIOUS, min_standstill_gap
 from safin.sim.state import STATE_FIELDS, TrafficState
@@ -97,7 +98,9 @@ class OwnLeaderSpec:
     P starts ahead of E in E's lane at speed v_P = v + dv (clipped at 0) and the
     initial gap g_0 + extra, where g_0 = p_m + max(0, v² − v_P²)/(2 a_x_d) is the
     smallest gap from which E, braking at once, keeps p_m to a P that brakes at
-    a_x_d at once (every run starts P-safe). P drives at constant speed, then brakes
+    a_x_d at once (every run starts P-safe; with a latency or error bounds g_0 is
+    :func:`~safin.safety.own_leader.p_safe_gap`, which is this at τ = 0 and no
+    errors). P drives at constant speed, then brakes
     at ``decel`` from ``onset`` for ``duration`` seconds (a schedule; speed clipped
     at 0), then holds its speed. Why these ranges: README, "Class 5".
 
@@ -352,7 +355,7 @@ def _sample_own_leader_class(
     }
     s = base.state0
     vxp = np.maximum(s.vx + cols["dv"], 0.0)
-    g0 = phys.p_m + np.maximum(s.vx * s.vx - vxp * vxp, 0.0) / (2.0 * phys.a_x_d)
+    g0 = p_safe_gap(s.vx, vxp, phys)  # P-safe in this world (latency, errors)
     xp = s.x + g0 + cols["extra"]
     times = np.stack([cols["onset"], cols["onset"] + cols["duration"]], axis=1)
     # P brakes within the limit the supervisor assumes of it (the same as L's).
