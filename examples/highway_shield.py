@@ -40,6 +40,7 @@ import numpy as np
 from safin.integrations.highway_env import (
     BRAKING_TARGET_SPEEDS,
     SafinHighwayShield,
+    highway_physics,
     make_highway_env,
 )
 
@@ -78,8 +79,16 @@ def run_arm(
     duration: float,
     action: str = "continuous",
     first: int = 0,
+    model: str = "derived",
 ) -> dict[str, Any]:
     """Run episodes ``first`` .. ``first + episodes - 1``; return the counts."""
+    phys = None  # the shield's default: the measured model mismatch as error bounds
+    if model == "margins":  # the earlier hand-tuned margins (+1 m on p_m)
+        from highway_env.vehicle.kinematics import Vehicle
+
+        phys = highway_physics(
+            vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH
+        )
     env = SafinHighwayShield(
         # The agents read safin's state from ``info``, so the observation is unused:
         # a coarse Lidar (8 sectors, 30 m), highway-env's cheapest real observation,
@@ -97,6 +106,7 @@ def run_arm(
         shield=shield,
         task="lane-change",
         action_mode="safin" if action == "continuous" else "highway",
+        phys=phys,
     )
     c = {
         "episodes": 0,
@@ -152,6 +162,13 @@ def main() -> None:
         choices=["continuous", "discrete"],
         help="highway-env's ContinuousAction or its DiscreteMetaAction",
     )
+    ap.add_argument(
+        "--model",
+        default="derived",
+        choices=["derived", "margins"],
+        help="continuous shield: the measured model mismatch as error bounds (the "
+        "default) or the earlier hand-tuned +1 m on the minimum gap",
+    )
     ap.add_argument("--json", default=None, help="also write the results here")
     ap.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes"
@@ -183,6 +200,7 @@ def main() -> None:
                 args.duration,
                 args.action,
                 first,
+                args.model,
             ): (agent, shield)
             for (agent, shield), first, count in tasks
         }
@@ -197,7 +215,7 @@ def main() -> None:
     rows = []
     for agent, shield in arms:
         c = totals[(agent, shield)]
-        c.update(agent=agent, shield=shield, action=args.action)
+        c.update(agent=agent, shield=shield, action=args.action, model=args.model)
         rows.append(c)
         print(json.dumps(c), flush=True)
     print()

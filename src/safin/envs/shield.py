@@ -74,7 +74,9 @@ class Shield:
     """The SafIn supervisor over externally given actions.
 
     Args:
-        phys: Constants the supervisor assumes (the worst cases, the vehicle size).
+        phys: Constants the supervisor assumes (the worst cases, the vehicle size);
+            with a latency or error bounds the robust supervisor
+            (:class:`~safin.safety.robust.RobustSupervisor`) runs.
         assess: An assessment name (:data:`ASSESSMENTS`) or an assessment callable.
         dt: Step [s].
         **supervisor_kw: Passed to :class:`~safin.safety.supervisor.Supervisor`
@@ -88,19 +90,32 @@ class Shield:
         dt: float = 0.1,
         **supervisor_kw: Any,
     ) -> None:
+        from safin.safety.robust import RobustSupervisor
         from safin.safety.supervisor import Supervisor
 
         self.agent = AgentAction()
         a = make_assessment(assess, phys) if isinstance(assess, str) else assess
-        self.supervisor = Supervisor(self.agent, phys, a, dt=dt, **supervisor_kw)
+        # Error bounds get the robust supervisor. The environments that use the
+        # shield apply a command within its step, so a latency is refused.
+        if phys.latency > 0:
+            raise ValueError(
+                f"latency: the shield's environments apply each command at once, "
+                f"so it must be 0, got {phys.latency:g} s"
+            )
+        self._robust = not phys.exact_world
+        cls = RobustSupervisor if self._robust else Supervisor
+        self.supervisor = cls(self.agent, phys, a, dt=dt, **supervisor_kw)
 
     def reset_rows(self, rows: np.ndarray, batch: int) -> None:
         """New episodes start in ``rows`` of a batch of ``batch``.
 
         The supervisor keeps no per-episode memory (each step is decided from the
-        current state), so only a full reset is forwarded.
+        current state), so only a full reset is forwarded. The robust supervisor's
+        interval observer does remember the last bounds: it is reset for every row
+        (without a latency that only forgets how much the bounds had tightened,
+        which is sound).
         """
-        if rows.size == batch:
+        if rows.size == batch or self._robust:
             self.supervisor.reset(batch)
 
     def __call__(self, obs: Observation, ax: FloatB, ay: FloatB) -> PlanStep:

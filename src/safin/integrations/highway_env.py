@@ -84,6 +84,7 @@ from safin.sim.state import Observation, TrafficState
 
 __all__ = [
     "BRAKING_TARGET_SPEEDS",
+    "MODEL_MISMATCH",
     "TASKS",
     "HighwayBridge",
     "LanePair",
@@ -99,6 +100,20 @@ SAFIN_DT = 0.1
 _FAR = 1000.0  # [m] position of a phantom L / F when the target lane is empty there
 
 
+MODEL_MISMATCH = {"err_x": 0.1, "err_v": 0.1}
+"""Perception-error bounds that cover the continuous shield's one-step model mismatch.
+
+``examples/highway_mismatch.py`` measured, over 40 shielded episodes of the example's
+two agents (2,696 steps), the ego's state one step after an action against safin's
+point mass from the step before: at most 0.060 m in p_x and 0.042 m/s in v_x (the
+bicycle's heading coupling and the centre leading the slip-free rear axle). In the
+gaps that the analysis checks an error of E's own prediction is an error of L's and
+F's relative positions and speeds, so the robust supervisor's ``err_x`` and ``err_v``
+cover it; the bounds are about twice the measured largest values. highway-env
+applies a continuous action at once and holds it for the policy period (0.1 s at
+``policy_frequency`` 10), so the latency is 0."""
+
+
 def highway_physics(
     lane_width: float = 4.0,
     vehicle_length: float = 5.0,
@@ -106,6 +121,8 @@ def highway_physics(
     *,
     lateral_margin: float = 0.5,
     longitudinal_margin: float = 1.0,
+    err_x: float = 0.0,
+    err_v: float = 0.0,
     base: Physics | None = None,
 ) -> Physics:
     """Constants the supervisor assumes on highway-env (module docstring).
@@ -116,12 +133,15 @@ def highway_physics(
         vehicle_width: ``Vehicle.WIDTH`` [m].
         lateral_margin: Added to each side of the ego's width [m].
         longitudinal_margin: Added to the minimum centre gap p_m = length [m].
+        err_x: Perception-error bound on L's and F's positions [m]; with it (or
+            ``err_v``) the shield runs the robust supervisor (docs/method.md §5.9).
+        err_v: The same on their speeds [m/s].
         base: The other constants (accelerations, a_y limits); the defaults of docs/method.md §1 if None.
 
     Raises:
         ValueError: Inflated width not below the lane width, or negative margins.
     """
-    if lateral_margin < 0 or longitudinal_margin < 0:
+    if lateral_margin < 0 or longitudinal_margin < 0 or err_x < 0 or err_v < 0:
         raise ValueError("margins: must be >= 0")
     w_v = vehicle_width + 2 * lateral_margin
     if w_v >= lane_width:
@@ -134,6 +154,8 @@ def highway_physics(
         w_v=w_v,
         l_v=vehicle_length,
         p_m=vehicle_length + longitudinal_margin,
+        err_x=err_x,
+        err_v=err_v,
     )
 
 
@@ -453,8 +475,18 @@ class SafinHighwayShield(
             )
         self._veh_w = float(Vehicle.WIDTH)
         self._phys_given = phys
-        self.phys = phys or highway_physics(
-            vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH
+        # Continuous actions: the measured model mismatch as error bounds (robust
+        # supervisor) instead of the +1 m on p_m; the discrete vetting predicts with
+        # the exact analysis, so it keeps the longitudinal margin.
+        self.phys = phys or (
+            highway_physics(vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH)
+            if self.discrete
+            else highway_physics(
+                vehicle_length=Vehicle.LENGTH,
+                vehicle_width=Vehicle.WIDTH,
+                longitudinal_margin=0.0,
+                **MODEL_MISMATCH,
+            )
         )
         self.shield_on = shield
         self.assess = assess

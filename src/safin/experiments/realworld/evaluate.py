@@ -398,9 +398,13 @@ def write_md(
             "Collision shares with Wilson 95 % intervals. Collided with: L leader, F "
             "follower, P own-lane leader, B own-lane follower, O other. TTC, THW: "
             "smallest over all runs [s]; DRAC: largest deceleration a vehicle behind E "
-            "needed [m/s²]. At fault: collisions other than a vehicle hitting E from "
-            "behind while E is inside one lane (nuPlan's convention). Checker: runs on which the CommonRoad drivability checker "
-            "agrees with safin (verdict, first step and vehicle) / runs checked."
+            "needed [m/s²]. At fault (nuPlan's rule): E's front bumper hits the "
+            "other vehicle, or E hits a stopped one, or a side collision while E "
+            "straddles two lanes; not at fault: a vehicle hitting E from behind (its "
+            "centre behind E's rear axle), a stopped E, and a side collision with E "
+            "inside one lane. Checker: runs on which the CommonRoad drivability "
+            "checker agrees with safin (verdict, first step and vehicle) / runs "
+            "checked."
         ),
     ]
     short = {
