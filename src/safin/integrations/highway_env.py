@@ -42,16 +42,23 @@ from the point mass, and how the wrapper covers it:
   covered by inflating the vehicle width the supervisor assumes
   (``lateral_margin`` per side, default 0.5 m);
 * speed and the a cos ψ coupling, step-mean (not exact in-step) execution of the
-  abort profile, and highway-env's collision check on rotated rectangles: covered by a
-  larger minimum gap p_m = l + ``longitudinal_margin`` (default 1 m);
+  abort profile and the centre leading the rear axle: measured, not tuned
+  (``examples/highway_mismatch.py``: one step after an action the ego is at most
+  0.060 m and 0.042 m/s from safin's point mass, over 2,696 shielded steps), and
+  covered by the robust supervisor (docs/method.md §5.9) with the error bounds
+  :data:`MODEL_MISMATCH` err_x = err_v = 0.1 (an error of the ego's own prediction
+  is, in the gaps, an error of L's and F's relative state; the latency is 0 because
+  highway-env applies a continuous action at once and holds it for the step), with
+  p_m = l. The discrete vetting predicts with the exact analysis and keeps the
+  earlier hand-tuned p_m = l + ``longitudinal_margin`` (1 m);
 * the worst cases: highway-env's IDM brakes at most at ``IDMVehicle.ACC_MAX`` = 6
   m/s² (= a_x_d) and accelerates at most at its COMFORT_ACC_MAX = 3 m/s² (≤ a_x_f_a =
   4), so the worst-case bounds hold for L and F as long as they are not crashed;
 * F's mode: highway-env's F ignores the ego until the ego's centre is in its lane, so
   the default assessment is ``aggressive`` (the learned assessor is trained on docs/method.md §2.3's IDM, not on highway-env's).
 
-What this does to the guarantee: it is no longer a proof. It holds up to the margins
-above and only for the situations SafIn models: it does not cover vehicles that
+What this does to the guarantee: it is no longer a proof. It holds up to the bounds
+and margins above (measured on the example's agents, not proven for every agent) and only for the situations SafIn models: it does not cover vehicles that
 change lanes into the gap (MOBIL cut-ins become a new, closer L with no history),
 crashed vehicles (which stop at rates beyond a_x_d), traffic in the original lane
 (SafIn assumes it empty: ``own_lane_guard`` adds a separate IDM cap on a_x towards
