@@ -39,6 +39,7 @@ import numpy as np
 
 from safin.integrations.highway_env import (
     BRAKING_TARGET_SPEEDS,
+    MODEL_MISMATCH,
     SafinHighwayShield,
     highway_physics,
     make_highway_env,
@@ -82,13 +83,23 @@ def run_arm(
     model: str = "derived",
 ) -> dict[str, Any]:
     """Run episodes ``first`` .. ``first + episodes - 1``; return the counts."""
-    phys = None  # the shield's default: the measured model mismatch as error bounds
-    if model == "margins":  # the earlier hand-tuned margins (+1 m on p_m)
+    phys = None  # the shield's default: shield_physics (measured model mismatch)
+    if model != "derived":
         from highway_env.vehicle.kinematics import Vehicle
 
-        phys = highway_physics(
-            vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH
-        )
+        if model == "margins":  # the earlier hand-tuned margins (+1 m on p_m)
+            phys = highway_physics(
+                vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH
+            )
+        else:  # "errors": the error bounds alone, p_m = l (not enough: README)
+            m = MODEL_MISMATCH
+            phys = highway_physics(
+                vehicle_length=Vehicle.LENGTH,
+                vehicle_width=Vehicle.WIDTH,
+                longitudinal_margin=0.0,
+                err_x=m["err_x"],
+                err_v=m["err_v"],
+            )
     env = SafinHighwayShield(
         # The agents read safin's state from ``info``, so the observation is unused:
         # a coarse Lidar (8 sectors, 30 m), highway-env's cheapest real observation,
@@ -108,7 +119,7 @@ def run_arm(
         action_mode="safin" if action == "continuous" else "highway",
         phys=phys,
     )
-    c = {
+    c: dict[str, Any] = {
         "episodes": 0,
         "crashed": 0,
         "crash_target": 0,
@@ -165,9 +176,10 @@ def main() -> None:
     ap.add_argument(
         "--model",
         default="derived",
-        choices=["derived", "margins"],
-        help="continuous shield: the measured model mismatch as error bounds (the "
-        "default) or the earlier hand-tuned +1 m on the minimum gap",
+        choices=["derived", "margins", "errors"],
+        help="continuous shield: the measured model mismatch (error bounds and the "
+        "rotated-box p_m; the default), the earlier hand-tuned +1 m on p_m, or the "
+        "error bounds alone",
     )
     ap.add_argument("--json", default=None, help="also write the results here")
     ap.add_argument(

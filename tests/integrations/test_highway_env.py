@@ -50,6 +50,33 @@ def test_physics_margins():
         highway_physics(lateral_margin=1.0)
 
 
+def test_shield_physics_from_the_measured_mismatch():
+    import math
+
+    from safin.integrations.highway_env import MODEL_MISMATCH, shield_physics
+
+    p = shield_physics(5.0, 2.0)
+    assert p.p_m == pytest.approx(5.0 + 2.0 * math.sin(MODEL_MISMATCH["heading"]))
+    assert (p.err_x, p.err_v, p.latency) == (0.1, 0.1, 0.0)
+    assert not p.exact_world
+    with pytest.raises(ValueError, match="margins"):
+        highway_physics(err_x=-0.1)
+
+
+def test_continuous_shield_runs_the_robust_supervisor():
+    from safin.safety.robust import RobustSupervisor
+
+    env = SafinHighwayShield(
+        make_highway_env(density=1.0, duration=2.0), task="lane-change",
+        action_mode="safin",
+    )  # fmt: skip
+    env.reset(seed=0)
+    env.step(np.array([0.0, 1.0]))
+    (sh,) = env._shields.values()
+    assert isinstance(sh.supervisor, RobustSupervisor)
+    env.close()
+
+
 def test_rejects_other_action_types():
     env = gym.make(
         "highway-v0",

@@ -48,9 +48,11 @@ from the point mass, and how the wrapper covers it:
   covered by the robust supervisor (docs/method.md §5.9) with the error bounds
   :data:`MODEL_MISMATCH` err_x = err_v = 0.1 (an error of the ego's own prediction
   is, in the gaps, an error of L's and F's relative state; the latency is 0 because
-  highway-env applies a continuous action at once and holds it for the step), with
-  p_m = l. The discrete vetting predicts with the exact analysis and keeps the
-  earlier hand-tuned p_m = l + ``longitudinal_margin`` (1 m);
+  highway-env applies a continuous action at once and holds it for the step);
+  highway-env's collision check on rotated rectangles: p_m = l + w·sin(ψ_max) with
+  the measured largest heading (:func:`shield_physics`). The discrete vetting
+  predicts with the exact analysis and keeps the earlier p_m = l +
+  ``longitudinal_margin`` (1 m);
 * the worst cases: highway-env's IDM brakes at most at ``IDMVehicle.ACC_MAX`` = 6
   m/s² (= a_x_d) and accelerates at most at its COMFORT_ACC_MAX = 3 m/s² (≤ a_x_f_a =
   4), so the worst-case bounds hold for L and F as long as they are not crashed;
@@ -99,6 +101,7 @@ __all__ = [
     "highway_physics",
     "lane_pair",
     "make_highway_env",
+    "shield_physics",
 ]
 
 SAFIN_DT = 0.1
@@ -107,18 +110,25 @@ SAFIN_DT = 0.1
 _FAR = 1000.0  # [m] position of a phantom L / F when the target lane is empty there
 
 
-MODEL_MISMATCH = {"err_x": 0.1, "err_v": 0.1}
-"""Perception-error bounds that cover the continuous shield's one-step model mismatch.
+MODEL_MISMATCH = {"err_x": 0.1, "err_v": 0.1, "heading": 0.51}
+"""The continuous shield's model mismatch, measured (``examples/highway_mismatch.py``).
 
-``examples/highway_mismatch.py`` measured, over 40 shielded episodes of the example's
-two agents (2,696 steps), the ego's state one step after an action against safin's
-point mass from the step before: at most 0.060 m in p_x and 0.042 m/s in v_x (the
-bicycle's heading coupling and the centre leading the slip-free rear axle). In the
-gaps that the analysis checks an error of E's own prediction is an error of L's and
-F's relative positions and speeds, so the robust supervisor's ``err_x`` and ``err_v``
-cover it; the bounds are about twice the measured largest values. highway-env
-applies a continuous action at once and holds it for the policy period (0.1 s at
-``policy_frequency`` 10), so the latency is 0."""
+Over 40 shielded episodes of the example's two agents (2,696 steps), one step after an
+action the ego's state was at most 0.060 m (p_x) and 0.042 m/s (v_x) from safin's
+point mass integrated from the step before (the bicycle's heading coupling and the
+centre leading the slip-free rear axle), and its heading reached 0.51 rad (the random
+agent; 0.26 rad the aggressive one). They enter the supervisor as:
+
+* ``err_x``, ``err_v`` (about twice the largest measured): in the gaps that the
+  analysis checks, an error of E's own predicted state is an error of L's and F's
+  relative position and speed, which the robust supervisor's error bounds cover
+  (docs/method.md §5.9). The latency is 0: highway-env applies a continuous action at
+  once and holds it for the policy period (0.1 s at ``policy_frequency`` 10);
+* ``heading``: highway-env collides rotated rectangles, and a box turned by ψ reaches
+  (w/2)|sin ψ| further along the road, so two vehicles need
+  p_m = l + w·sin(ψ_max) (:func:`shield_physics`: 0.98 m for w = 2 m; the earlier
+  hand-tuned +1 m was this, unexplained). Without it (err bounds alone, p_m = l)
+  the example's shielded agents crashed in 7 and 6 of 300 episodes."""
 
 
 def highway_physics(
@@ -163,6 +173,25 @@ def highway_physics(
         p_m=vehicle_length + longitudinal_margin,
         err_x=err_x,
         err_v=err_v,
+    )
+
+
+def shield_physics(
+    vehicle_length: float = 5.0, vehicle_width: float = 2.0, lane_width: float = 4.0
+) -> Physics:
+    """The continuous shield's constants from the measured :data:`MODEL_MISMATCH`.
+
+    p_m = l + w·sin(ψ_max) (rotated boxes), err_x, err_v from the one-step mismatch,
+    and the lateral margin of :func:`highway_physics` (0.5 m a side).
+    """
+    m = MODEL_MISMATCH
+    return highway_physics(
+        lane_width,
+        vehicle_length,
+        vehicle_width,
+        longitudinal_margin=vehicle_width * math.sin(m["heading"]),
+        err_x=m["err_x"],
+        err_v=m["err_v"],
     )
 
 
@@ -386,13 +415,7 @@ class SafinHighwayShield(
         self.phys = phys or (
             highway_physics(vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH)
             if self.discrete
-            else highway_physics(
-                vehicle_length=Vehicle.LENGTH,
-                vehicle_width=Vehicle.WIDTH,
-                longitudinal_margin=0.0,
-                err_x=MODEL_MISMATCH["err_x"],
-                err_v=MODEL_MISMATCH["err_v"],
-            )
+            else shield_physics(Vehicle.LENGTH, Vehicle.WIDTH)
         )
         self.shield_on = shield
         self.assess = assess
