@@ -74,6 +74,16 @@ def test_continuous_shield_runs_the_robust_supervisor():
     env.step(np.array([0.0, 1.0]))
     (sh,) = env._shields.values()
     assert isinstance(sh.supervisor, RobustSupervisor)
+    # A new L or F resets the interval observer (its bounds belong to one vehicle).
+    resets = []
+    sh.supervisor.observer.reset = lambda: resets.append(1)
+    pair, phys = env._pair, env.phys
+    a, b = object(), object()
+    env._track_identities(phys, pair, a, b)
+    env._track_identities(phys, pair, a, b)
+    assert len(resets) == 1
+    env._track_identities(phys, pair, a, object())
+    assert len(resets) == 2
     env.close()
 
 

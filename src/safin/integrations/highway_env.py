@@ -446,6 +446,7 @@ class SafinHighwayShield(
         self._home: tuple[Any, Any, int] | None = None
         self._pair: LanePair | None = None
         self._cache: dict[Any, Any] = {}
+        self._lf_key: tuple[Any, ...] | None = None
 
     @property
     def lane_pair(self) -> LanePair | None:
@@ -605,6 +606,7 @@ class SafinHighwayShield(
             info["safin_state"] = state.to_matrix()[0]
         for sh in self._shields.values():
             sh.reset_rows(np.arange(1), 1)
+        self._lf_key = None
         return obs, info
 
     def _insert_ego(self, u: Any) -> None:
@@ -775,8 +777,9 @@ class SafinHighwayShield(
                 "applied_action": np.array([ax_h, ay_h]),
             }  # fmt: skip
         phys = self._phys_for(pair.w_l)
-        state, al, af, *_ = self._measure_now(pair)
+        state, al, af, front, rear = self._measure_now(pair)
         psi = float(math.atan2(state.vy[0], max(state.vx[0], 1e-9)))
+        self._track_identities(phys, pair, front, rear)
         if self.action_mode == "highway":
             acc, delta = self.bridge.denormalize(a)
             ax, ay = self.bridge.from_highway(acc, pair.sign * delta, v, psi)
@@ -803,6 +806,24 @@ class SafinHighwayShield(
         if self.action_mode == "highway" and (ax, ay) == agent:
             return a.astype(np.float32), extra  # unchanged: the agent's own action
         return self._native(ax, ay, v, psi, pair.sign), extra
+
+    def _track_identities(
+        self, phys: Physics, pair: LanePair, front: Any, rear: Any
+    ) -> None:
+        """Reset the robust supervisor's interval observer when L or F changes.
+
+        The observer carries L's and F's bounds from step to step, which is sound only
+        for the same two vehicles; on highway-env the target lane's leader and follower
+        change (a cut-in, an overtaking F, a lane change of the ego's pair), and a new
+        vehicle must not be bounded by its predecessor's propagated bounds.
+        """
+        key = (pair.origin, pair.target, id(front), id(rear))
+        if key != self._lf_key:
+            sh = self._shield_for(phys)
+            observer = getattr(sh.supervisor, "observer", None)
+            if observer is not None:
+                observer.reset()
+            self._lf_key = key
 
     def _native(
         self, ax: float, ay: float, v: float, psi: float, sign: float
