@@ -127,8 +127,9 @@ agent; 0.26 rad the aggressive one). They enter the supervisor as:
 * ``heading``: highway-env collides rotated rectangles, and a box turned by ψ reaches
   (w/2)|sin ψ| further along the road, so two vehicles need
   p_m = l + w·sin(ψ_max) (:func:`shield_physics`: 0.98 m for w = 2 m; the earlier
-  hand-tuned +1 m was this, unexplained). Without it (err bounds alone, p_m = l)
-  the example's shielded agents crashed in 7 and 6 of 300 episodes."""
+  hand-tuned +1 m was this, unexplained). In the example's 300 episodes per agent
+  the error bounds alone (p_m = l) were collision-free too; the term stays because
+  the geometry needs it, not because those episodes showed it."""
 
 
 def highway_physics(
