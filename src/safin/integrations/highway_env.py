@@ -81,7 +81,14 @@ import numpy as np
 from gymnasium import spaces
 
 from safin.config import IDMConfig, Physics
-from safin.integrations.highway_frame import HighwayBridge, LanePair, lane_pair
+from safin.integrations.highway_frame import (
+    MODEL_MISMATCH,
+    HighwayBridge,
+    LanePair,
+    highway_physics,
+    lane_pair,
+    shield_physics,
+)
 from safin.integrations.highway_meta import (
     nearest_safe,
     own_lane_safe,
@@ -108,92 +115,6 @@ SAFIN_DT = 0.1
 """[s] The step safin's analysis and networks are built for (the paper's δt)."""
 
 _FAR = 1000.0  # [m] position of a phantom L / F when the target lane is empty there
-
-
-MODEL_MISMATCH = {"err_x": 0.1, "err_v": 0.1, "heading": 0.51}
-"""The continuous shield's model mismatch, measured (``examples/highway_mismatch.py``).
-
-Over 40 shielded episodes of the example's two agents (2,696 steps), one step after an
-action the ego's state was at most 0.060 m (p_x) and 0.042 m/s (v_x) from safin's
-point mass integrated from the step before (the bicycle's heading coupling and the
-centre leading the slip-free rear axle), and its heading reached 0.51 rad (the random
-agent; 0.26 rad the aggressive one). They enter the supervisor as:
-
-* ``err_x``, ``err_v`` (about twice the largest measured): in the gaps that the
-  analysis checks, an error of E's own predicted state is an error of L's and F's
-  relative position and speed, which the robust supervisor's error bounds cover
-  (docs/method.md §5.9). The latency is 0: highway-env applies a continuous action at
-  once and holds it for the policy period (0.1 s at ``policy_frequency`` 10);
-* ``heading``: highway-env collides rotated rectangles, and a box turned by ψ reaches
-  (w/2)|sin ψ| further along the road, so two vehicles need
-  p_m = l + w·sin(ψ_max) (:func:`shield_physics`: 0.98 m for w = 2 m; the earlier
-  hand-tuned +1 m was this, unexplained). In the example's 300 episodes per agent
-  the error bounds alone (p_m = l) were collision-free too; the term stays because
-  the geometry needs it, not because those episodes showed it."""
-
-
-def highway_physics(
-    lane_width: float = 4.0,
-    vehicle_length: float = 5.0,
-    vehicle_width: float = 2.0,
-    *,
-    lateral_margin: float = 0.5,
-    longitudinal_margin: float = 1.0,
-    err_x: float = 0.0,
-    err_v: float = 0.0,
-    base: Physics | None = None,
-) -> Physics:
-    """Constants the supervisor assumes on highway-env (module docstring).
-
-    Args:
-        lane_width: highway-env's lane width (``StraightLane.DEFAULT_WIDTH`` = 4 m).
-        vehicle_length: ``Vehicle.LENGTH`` [m].
-        vehicle_width: ``Vehicle.WIDTH`` [m].
-        lateral_margin: Added to each side of the ego's width [m].
-        longitudinal_margin: Added to the minimum centre gap p_m = length [m].
-        err_x: Perception-error bound on L's and F's positions [m]; with it (or
-            ``err_v``) the shield runs the robust supervisor (docs/method.md §5.9).
-        err_v: The same on their speeds [m/s].
-        base: The other constants (accelerations, a_y limits); the defaults of docs/method.md §1 if None.
-
-    Raises:
-        ValueError: Inflated width not below the lane width, or negative margins.
-    """
-    if lateral_margin < 0 or longitudinal_margin < 0 or err_x < 0 or err_v < 0:
-        raise ValueError("margins: must be >= 0")
-    w_v = vehicle_width + 2 * lateral_margin
-    if w_v >= lane_width:
-        raise ValueError(
-            f"lateral_margin: inflated width {w_v:g} m must be below the lane width {lane_width:g} m"
-        )
-    return dataclasses.replace(
-        base or Physics(),
-        w_l=lane_width,
-        w_v=w_v,
-        l_v=vehicle_length,
-        p_m=vehicle_length + longitudinal_margin,
-        err_x=err_x,
-        err_v=err_v,
-    )
-
-
-def shield_physics(
-    vehicle_length: float = 5.0, vehicle_width: float = 2.0, lane_width: float = 4.0
-) -> Physics:
-    """The continuous shield's constants from the measured :data:`MODEL_MISMATCH`.
-
-    p_m = l + w·sin(ψ_max) (rotated boxes), err_x, err_v from the one-step mismatch,
-    and the lateral margin of :func:`highway_physics` (0.5 m a side).
-    """
-    m = MODEL_MISMATCH
-    return highway_physics(
-        lane_width,
-        vehicle_length,
-        vehicle_width,
-        longitudinal_margin=vehicle_width * math.sin(m["heading"]),
-        err_x=m["err_x"],
-        err_v=m["err_v"],
-    )
 
 
 BRAKING_TARGET_SPEEDS = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
