@@ -23,8 +23,9 @@ if every sampled true state is safe, so
 
 from __future__ import annotations
 
+import contextlib
 import itertools
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -129,16 +130,6 @@ def _judge_block(
     return {m: (o_safe[m], worst[m]) for m in MODES}
 
 
-def _store(
-    o_safe: dict[str, np.ndarray],
-    worst: dict[str, np.ndarray],
-    rows: np.ndarray,
-    res: dict[str, tuple[np.ndarray, np.ndarray]],
-) -> None:
-    for m in MODES:
-        o_safe[m][rows], worst[m][rows] = res[m]
-
-
 def verify_robust(
     n: int,
     seed: int,
@@ -230,10 +221,10 @@ def verify_robust(
     extra = verdict["aggressive"].evasion.t2_best  # t_2 depends on L (and P) only
     truths = _truths(s, phys, interior, rng)
     blocks = [np.arange(i, min(i + BLOCK, n)) for i in range(0, n, BLOCK)]
-    args = [
+    args = (
         ([t.take(r) for t in truths], cax[r], cay[r], extra[r], phys, dt, dt_max, n_t2)
         for r in blocks
-    ]
+    )
     o_safe = {m: np.ones(n, dtype=bool) for m in MODES}
     worst = {m: np.full(n, np.inf) for m in MODES}
     bar = None
@@ -241,24 +232,22 @@ def verify_robust(
         from safin.progress import progress_bar
 
         bar = progress_bar(total=n, desc="verify (brute force)", unit="state")
+    from safin.experiments.backends import make_executor
+
+    # No pool for one job or one block: the blocks run here, one after another.
+    pool = make_executor("local", jobs) if jobs > 1 and len(blocks) > 1 else None
     try:
-        if jobs <= 1 or len(blocks) == 1:
-            results = (_judge_block(*a) for a in args)
+        with pool or contextlib.nullcontext():
+            results: Iterable[dict[str, tuple[np.ndarray, np.ndarray]]] = (
+                (f.result() for f in [pool.submit(_judge_block, *a) for a in args])
+                if pool is not None
+                else (_judge_block(*a) for a in args)
+            )
             for r, res in zip(blocks, results, strict=True):
-                _store(o_safe, worst, r, res)
+                for m in MODES:
+                    o_safe[m][r], worst[m][r] = res[m]
                 if bar is not None:
                     bar.update(r.size)
-        else:
-            from safin.experiments.backends import make_executor
-
-            pool = make_executor("local", jobs)
-            assert pool is not None
-            with pool:
-                futs = [pool.submit(_judge_block, *a) for a in args]
-                for r, f in zip(blocks, futs, strict=True):
-                    _store(o_safe, worst, r, f.result())
-                    if bar is not None:
-                        bar.update(r.size)
     finally:
         if bar is not None:
             bar.close()
