@@ -106,11 +106,13 @@ def _run(
     return m, w, tr
 
 
-def _count_kinds(kinds: dict[str, int], w: World, tr: RunTrace) -> None:
-    """Add the runs' collisions to ``kinds`` by collision type (nuPlan's names)."""
-    for c in collision_type(w, tr)[tr.collided]:
+def _count_collisions(kinds: dict[str, int], w: World, tr: RunTrace) -> int:
+    """Add the runs' collisions to ``kinds`` by type (nuPlan's names); the at-fault count."""
+    types = collision_type(w, tr)
+    for c in types[tr.collided]:
         name = COLLISION_TYPES[int(c)]
         kinds[name] = kinds.get(name, 0) + 1
+    return int(at_fault(w, tr, types).sum())
 
 
 def falsify_realworld(
@@ -170,8 +172,7 @@ def falsify_realworld(
             m0, w0, tr0 = run(np.full((1, dim), 0.5))
             spent += 1
             n_coll += int(tr0.collided[0])
-            n_fault += int(at_fault(w0, tr0)[0])
-            _count_kinds(kinds, w0, tr0)
+            n_fault += _count_collisions(kinds, w0, tr0)
             if tr0.collided[0]:
                 role0 = s.traffic.roles[int(tr0.collided_row[0])]
                 whom[role0] = whom.get(role0, 0) + 1
@@ -194,9 +195,7 @@ def falsify_realworld(
                     spent += n
                     gens += 1
                     n_coll += int(tr.collided.sum())
-                    fault = at_fault(w_, tr)
-                    n_fault += int(fault.sum())
-                    _count_kinds(kinds, w_, tr)
+                    n_fault += _count_collisions(kinds, w_, tr)
                     for r in tr.collided_row[tr.collided]:
                         role = s.traffic.roles[int(r)]
                         whom[role] = whom.get(role, 0) + 1

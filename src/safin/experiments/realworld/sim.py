@@ -602,7 +602,7 @@ def ego_in_one_lane(w: World, tr: RunTrace) -> np.ndarray:
     return np.asarray(np.abs(ye - j * w_l) + half <= 0.5 * w_l)
 
 
-def at_fault(w: World, tr: RunTrace) -> np.ndarray:
+def at_fault(w: World, tr: RunTrace, types: np.ndarray | None = None) -> np.ndarray:
     """(B,) whether each run's first collision is E's fault (nuPlan's convention).
 
     nuPlan counts a collision against the ego when it is ``front`` or
@@ -612,7 +612,8 @@ def at_fault(w: World, tr: RunTrace) -> np.ndarray:
     lane are the other vehicle's doing: a replayed (non-reactive) vehicle cannot
     brake or steer for E, so in the ``replay`` mode and the falsifier many of them
     are artefacts of the log replay. Runs without a collision give False.
+    ``types``: the runs' :func:`collision_type`, where the caller has them.
     """
-    ct = collision_type(w, tr)
+    ct = collision_type(w, tr) if types is None else types
     lateral_fault = (ct == ACTIVE_LATERAL) & ~ego_in_one_lane(w, tr)
     return np.asarray((ct == ACTIVE_FRONT) | (ct == STOPPED_TRACK) | lateral_fault)
