@@ -302,8 +302,8 @@ def penalized_objective(z: np.ndarray, obj: np.ndarray) -> np.ndarray:
     """CMA-ES objective of unbounded points: clipped margin plus a box penalty.
 
     The margin is taken at the point clipped into the unit box; the penalty is
-    quadratic in the distance to the box (pycma's ``BoundPenalty`` idea). Clipping evaluates the box's faces and corners exactly, where an
-    adversary's errors sit (the worst case of a monotone gap is a corner), and the
+    quadratic in the distance to the box (pycma's ``BoundPenalty`` idea). Clipping
+    evaluates the box's faces and corners exactly, where an adversary's errors sit (the worst case of a monotone gap is a corner), and the
     penalty keeps the search mean from drifting off the box. Sampling stays
     unconstrained: rejection sampling near a face of a 40-dimensional box
     (``cmaes``'s own bound handling) spent more time than the simulations.
@@ -318,7 +318,7 @@ def falsify(
     """Run the search; write the worst scenarios and ``summary.json`` into ``out``.
 
     Resumable: after every generation the search's whole state (optimizer, random
-    generator, counters, worst points) goes to ``out/checkpoint.pkl``; a later call
+    generator, counters, worst points) goes to ``out/checkpoint.npz``; a later call
     with the same configuration continues from it, so a stopped million-simulation
     search loses at most one generation. The file is removed when the run ends.
     """
