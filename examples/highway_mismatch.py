@@ -30,24 +30,11 @@ import math
 from typing import Any
 
 import numpy as np
+from highway_shield import agent_action  # the same agents, examples/highway_shield.py
 
 from safin.integrations.highway_env import SafinHighwayShield, make_highway_env
 
 AGENTS = ("aggressive", "random")
-
-
-def _agent(
-    kind: str, s: np.ndarray, w_l: float, rng: np.random.Generator
-) -> np.ndarray:
-    """The agents of ``examples/highway_shield.py`` (safin's (a_x, a_y) frame)."""
-    _x, y, vx, vy, _xl, vxl, _xf, _vxf = s
-    if kind == "random":
-        return np.array([rng.uniform(-3.0, 3.0), rng.uniform(-1.0, 2.0)])
-    rem = w_l - y
-    stop = vy * abs(vy) / 2.0
-    return np.array(
-        [np.clip(0.5 * (vxl - vx), -3.0, 3.0), 1.0 if rem - stop > 1e-3 else -1.0]
-    )
 
 
 def measure(
@@ -71,7 +58,9 @@ def measure(
         _, info = env.reset(seed=seed + ep)
         while True:
             s0 = np.asarray(info["safin_state"], dtype=np.float64)
-            _, _, term, trunc, info = env.step(_agent(agent, s0, env.phys.w_l, rng))
+            _, _, term, trunc, info = env.step(
+                agent_action(agent, info, env.phys.w_l, rng)
+            )
             if info.get("crashed"):
                 break
             s1 = np.asarray(info["safin_state"], dtype=np.float64)

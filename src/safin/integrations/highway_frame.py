@@ -36,7 +36,9 @@ Over 40 shielded episodes of the example's two agents (2,696 steps), one step af
 action the ego's state was at most 0.060 m (p_x) and 0.042 m/s (v_x) from safin's
 point mass integrated from the step before (the bicycle's heading coupling and the
 centre leading the slip-free rear axle), and its heading reached 0.51 rad (the random
-agent; 0.26 rad the aggressive one). They enter the supervisor as:
+agent; 0.26 rad the aggressive one). That was under the earlier shield (p_m + 1 m, the
+plain supervisor); under this one the same command gives 2,702 steps, at most 0.060 m,
+0.038 m/s and 0.48 rad. They enter the supervisor as:
 
 * ``err_x``, ``err_v`` (about twice the largest measured): in the gaps that the
   analysis checks, an error of E's own predicted state is an error of L's and F's
