@@ -103,3 +103,24 @@ def test_lateral_motion_is_the_mpcs() -> None:
     np.testing.assert_allclose(
         y_mobil.states["y"][:, 0], y_mpc.states["y"][:, 0], atol=1e-9
     )
+
+
+def test_follows_the_own_lane_leader_while_in_the_original_lane() -> None:
+    """P ahead in the original lane brakes the ego by highway-env's IDM behind P,
+    until the ego's centre has crossed into the target lane."""
+    c = MobilConfig()
+    one = np.ones(1)
+
+    def obs_p(y: float, xp: float, vxp: float) -> Observation:
+        o = _obs(y=y)
+        s = o.state.with_own_leader(xp * one, vxp * one, np.ones(1, bool))
+        return Observation(s, 0.0, np.zeros(1), np.zeros(1), np.zeros(1, np.int8))
+
+    want = highway_idm(30.0 * one, 30.0 * one, 30.0 * one, 20.0 * one, c)
+    assert want[0] < -3.0
+    out = MobilPlanner(PHYS)(obs_p(0.0, 30.0, 20.0))
+    assert out.ax[0] == pytest.approx(max(want[0], -PHYS.a_x_d))
+    # with E's centre past the lane border P no longer counts
+    past = MobilPlanner(PHYS)(obs_p(0.6 * PHYS.w_l, 30.0, 20.0))
+    no_p = MobilPlanner(PHYS)(_obs(y=0.6 * PHYS.w_l))
+    assert past.ax[0] == no_p.ax[0] > -1.0

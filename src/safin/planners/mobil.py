@@ -19,6 +19,11 @@ b = 5 m/s², desired centre distance s_0 = 5 m + the vehicle length, T = 1.5 s, 
 |a| ≤ 6 m/s², the desired speed = the ego's initial speed. Once decided, the change is
 not aborted (highway-env aborts only when another vehicle changes into the same lane).
 
+Longitudinally the ego follows, by that IDM, the own-lane leader P (where the state
+has one) while its centre is in the original lane (y < w_l/2, highway-env's lane
+assignment by the nearest lane centre), and while changing also the target lane's
+nearest vehicle ahead (the smaller of the two accelerations).
+
 Lateral motion: exactly the MPC's (:class:`~safin.planners.mpc.MPCPlanner`'s lateral
 QP, closed loop). That QP depends on the lateral state only, so from lane-keeping rest
 (y = 0, v_y = 0, previous a_y = 0) its closed-loop profile is computed once and
@@ -181,10 +186,16 @@ class MobilPlanner:
                     self._rest,
                 )
                 changing = self._start >= 0
-        # longitudinal: free IDM in the own lane, min with the target lane's while
-        # changing (highway-env's IDMVehicle)
+        # longitudinal: IDM in the own lane (behind the own-lane leader P where there
+        # is one and the ego's centre is still in the original lane), min with the
+        # target lane's while changing (highway-env's IDMVehicle)
         inf = np.full(s.batch, np.inf)
-        a_free = highway_idm(s.vx, self._v0, inf, s.vx, c)
+        d_p, v_p = inf, s.vx
+        if s.xp is not None and s.vxp is not None:
+            in_own = s.p_mask() & (s.y < 0.5 * p.w_l) & (s.xp > s.x)
+            d_p = np.where(in_own, s.xp - s.x, inf)
+            v_p = np.where(in_own, s.vxp, s.vx)
+        a_free = highway_idm(s.vx, self._v0, d_p, v_p, c)
         a_tgt = highway_idm(s.vx, self._v0, d_a, v_a, c)
         ax = np.where(changing, np.minimum(a_free, a_tgt), a_free)
         ax = np.clip(ax, -p.a_x_d, p.a_x_a)
