@@ -33,6 +33,16 @@ braking at a_y_evasion >= a_y_plan, then back towards the original lane) both st
 at or below the peak of the cap. Where E is already beyond Y, a* is negative and the
 cap steers back (the supervisor keeps it within −a_y_evasion).
 
+**Lateral floor (Eq. 'side floor', the mirror image).** Traffic *below* E (in the
+original lane, beside or coming up from behind once E has left it) gives a lower
+bound Y_min (:attr:`~safin.sim.state.Observation.side_ymin`). Reflecting
+p_y -> −p_y turns it into a cap: the smallest a_y whose lowest point, one step at
+a_y and then lateral braking at b until v_y = 0, stays >= Y_min is
+a_* = −side_cap(−p_y, −v_y, −Y_min, b, δt) (+inf where E is already below Y_min).
+The supervisor raises the planner's a_y to a_* before vetting it, raises the
+hesitation to it, and, where the abort's return towards the original lane would
+fall below it, keeps E in its lane instead (:class:`~safin.safety.supervisor.Supervisor`).
+
 What this is and is not: the bound Y is taken as given for the step; the
 environment extrapolates the other vehicle's lateral drift (see
 :func:`safin.experiments.realworld.sim.side_bound`). It is not part of the worst-case
@@ -48,7 +58,13 @@ import numpy as np
 
 from safin.types import FloatB
 
-__all__ = ["side_cap", "side_cap_scalar", "side_peak_scalar"]
+__all__ = [
+    "side_cap",
+    "side_cap_scalar",
+    "side_floor",
+    "side_floor_scalar",
+    "side_peak_scalar",
+]
 
 
 def side_cap(y: FloatB, vy: FloatB, y_max: FloatB, b: float, dt: float) -> FloatB:
@@ -107,3 +123,29 @@ def side_cap_scalar(y: float, vy: float, y_max: float, b: float, dt: float) -> f
     if vy > 0.0 and y_max > y:
         return -(vy * vy) / (2.0 * (y_max - y))
     return -math.inf
+
+
+def side_floor(y: FloatB, vy: FloatB, y_min: FloatB, b: float, dt: float) -> FloatB:
+    """Smallest lateral acceleration [m/s^2] whose lowest point stays >= ``y_min``.
+
+    Eq. 'side floor': the mirror image of :func:`side_cap`,
+    a_* = −side_cap(−p_y, −v_y, −Y_min, b, δt); −inf where ``y_min`` is −inf (no
+    bound), +inf where E is already below it. :func:`side_floor_scalar` is the
+    scalar reference.
+
+    Args:
+        y: (B,) lateral positions p_y [m].
+        vy: (B,) lateral speeds v_y [m/s].
+        y_min: (B,) bounds Y_min on p_y [m] (−inf: none).
+        b: Lateral braking of a downward motion after the step [m/s^2], > 0.
+        dt: Step δt [s], > 0.
+    """
+    y = np.asarray(y, dtype=np.float64)
+    vy = np.asarray(vy, dtype=np.float64)
+    y_min = np.asarray(y_min, dtype=np.float64)
+    return np.asarray(-side_cap(-y, -vy, -y_min, b, dt))
+
+
+def side_floor_scalar(y: float, vy: float, y_min: float, b: float, dt: float) -> float:
+    """Scalar reference of :func:`side_floor` (the mirrored :func:`side_cap_scalar`)."""
+    return -side_cap_scalar(-y, -vy, -y_min, b, dt)

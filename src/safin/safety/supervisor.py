@@ -63,9 +63,10 @@ from safin.safety.frame import ego_frame
 from safin.safety.own_leader import (
     own_leader_step_check_needed,
     own_leader_step_min_gap,
+    p_safe_gap,
 )
-from safin.safety.side import side_cap
-from safin.sim.dynamics import integrate_command
+from safin.safety.side import side_cap, side_floor
+from safin.sim.dynamics import integrate_clipped, integrate_command
 from safin.sim.state import Observation, TrafficState
 from safin.types import BoolB, EgoCommand, FloatB, PlanStep
 
@@ -344,10 +345,23 @@ class Supervisor:
             if capped.any():
                 ay_nn = np.where(capped, cap, ay_nn)
             info["side_capped"] = capped
+        floor: FloatB | None = None
+        if obs.side_ymin is not None:
+            # Lateral clearance to original-lane traffic beside or behind E
+            # (docs/method.md §6.8): raise a_y before vetting; it wins over the cap.
+            # never more than stopping the lateral motion: raising E further would
+            # tilt its body (heading atan2(v_y, v_x)) at low speed, and with it the floor
+            stop = np.clip(-s.vy / self.dt, -phys.a_y_evasion, phys.a_y_evasion)
+            floor = side_floor(s.y, s.vy, obs.side_ymin, self.hesitate_a_y, self.dt)
+            floor = np.minimum(floor, stop)
+            raised = ay_nn < floor
+            if raised.any():
+                ay_nn = np.where(raised, floor, ay_nn)
+            info["side_raised"] = raised
         assessed = aggressive_mask(self.assess(obs), b)
         worst_first = self.assessment_use == "to-avoid-abort"
         aggr = np.ones(b, dtype=bool) if worst_first else assessed.copy()
-        ax, ay, decision, adjusted = self._candidates(s, ax_nn, ay_nn, aggr)
+        ax, ay, decision, adjusted = self._candidates(s, ax_nn, ay_nn, aggr, floor)
         if worst_first:
             # Rely on a cautious assessment only where the worst case leaves nothing
             # but an abort: re-run the candidates there under the assessed mode.
@@ -355,7 +369,11 @@ class Supervisor:
             if redo.size:
                 sub = s.take(redo)
                 ax2, ay2, d2, adj2 = self._candidates(
-                    sub, ax_nn[redo], ay_nn[redo], assessed[redo]
+                    sub,
+                    ax_nn[redo],
+                    ay_nn[redo],
+                    assessed[redo],
+                    None if floor is None else floor[redo],
                 )
                 ax[redo], ay[redo], decision[redo] = ax2, ay2, d2
                 adjusted[redo] = adj2
@@ -372,6 +390,9 @@ class Supervisor:
             ax[abort] = ax_nn[abort]
             adjusted[abort] = False
             command = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
+            if floor is not None and obs.side_ymin is not None:
+                kept = self._keep_lane(s, ax, ay, abort, obs.side_ymin, floor, command)
+                info["side_kept"] = kept
         if self.ax_search:
             info["ax_adjusted"] = adjusted
         info["decision"] = decision
@@ -379,9 +400,17 @@ class Supervisor:
         return PlanStep(ax=ax, ay=ay, command=command, info=info)
 
     def _candidates(
-        self, s: TrafficState, ax_nn: FloatB, ay_nn: FloatB, aggr: BoolB
+        self,
+        s: TrafficState,
+        ax_nn: FloatB,
+        ay_nn: FloatB,
+        aggr: BoolB,
+        floor: FloatB | None = None,
     ) -> tuple[FloatB, FloatB, np.ndarray, BoolB]:
         """Steps 3 of docs/method.md §6 (with the a_x search) under the F modes ``aggr``.
+
+        ``floor``: the lateral floor of :func:`~safin.safety.side.side_floor` per
+        row (None: none); the hesitation is raised to it.
 
         Returns:
             (a_x, a_y, decision, adjusted), each (B,): the first safe candidate of
@@ -407,6 +436,8 @@ class Supervisor:
             sub = s.take(rest)
             a_h = self.hesitate_a_y
             ay_h = np.clip(-sub.vy / dt, -a_h, a_h)  # paper Eq. 'evasion'
+            if floor is not None:
+                ay_h = np.maximum(ay_h, floor[rest])
             ok_h = candidate_safe(
                 sub,
                 ax_nn[rest],
@@ -496,3 +527,50 @@ class Supervisor:
         cax[abort], ctx[abort] = cmd_a.ax, cmd_a.tx
         cay[abort], cty[abort] = cmd_a.ay, cmd_a.ty
         return EgoCommand(ax=cax, tx=ctx, ay=cay, ty=cty)
+
+    def _keep_lane(
+        self,
+        s: TrafficState,
+        ax: FloatB,
+        ay: FloatB,
+        abort: np.ndarray,
+        y_min: FloatB,
+        floor: FloatB,
+        command: EgoCommand,
+    ) -> BoolB:
+        """Stay in the target lane where the abort's return would cut below Y_min (§6.8).
+
+        The evasion ends at p_y = y_s; on the aborting rows whose floor Y_min lies
+        above it (traffic beside or behind E in the original lane blocks the return)
+        E instead commits to the target lane: laterally towards its centre w_l,
+        a_y = clip(4 (w_l − p_y) − 4 v_y, ±a_y_evasion) (critically damped, 2 rad/s),
+        at least the floor; longitudinally the abort's a_x if, staying behind L, the
+        gap after the step (E at that a_x, L braking at D) is at least
+        :func:`~safin.safety.own_leader.p_safe_gap` (braking at D then keeps p_m
+        from L for ever), else −D. ``ax``, ``ay`` and ``command`` are updated in
+        place. Returns the (B,) rows so kept. A guard, not part of the proof: F
+        behind E in the target lane is then its own driver's business, as under
+        the responsibility rule of RSS and nuPlan's at-fault convention.
+        """
+        phys, dt = self.phys, self.dt
+        kept = np.zeros(s.batch, dtype=bool)
+        rows = abort[y_min[abort] > phys.y_s]
+        if rows.size == 0:
+            return kept
+        sub = s.take(rows)
+        a_e = phys.a_y_evasion
+        ay_k = np.clip(4.0 * (phys.w_l - sub.y) - 4.0 * sub.vy, -a_e, a_e)
+        ay_k = np.maximum(ay_k, floor[rows])
+        ax_a = ax[rows]
+        x1, vx1 = integrate_clipped(sub.x, sub.vx, ax_a, dt)
+        xl1, vl1 = integrate_clipped(
+            sub.xl, sub.vxl, np.full(rows.size, -phys.a_x_d), dt
+        )
+        ahead = sub.xl > sub.x
+        ok = ~ahead | (xl1 - x1 >= p_safe_gap(vx1, vl1, phys))
+        ax_k = np.where(ok, ax_a, -phys.a_x_d)
+        ax[rows], ay[rows] = ax_k, ay_k
+        command.ax[rows] = ax_k[:, None]
+        command.ay[rows] = ay_k[:, None]
+        kept[rows] = True
+        return kept

@@ -260,6 +260,10 @@ class Observation:
             target lane (+inf on rows with none); None in the paper's world. The
             supervisor caps a_y so that E stays below it
             (:mod:`safin.safety.side`).
+        side_ymin: The smallest p_y [m] that keeps E clear of traffic beside or
+            behind it in the original lane once E has left that traffic's lateral
+            extent (−inf on rows with none); None in the paper's world. The
+            supervisor keeps E above it (:mod:`safin.safety.side`).
     """
 
     state: TrafficState
@@ -269,6 +273,7 @@ class Observation:
     f_mode: np.ndarray
     ap: FloatB | None = None
     side_ymax: FloatB | None = None
+    side_ymin: FloatB | None = None
 
     def features(self) -> np.ndarray:
         """The 7 independent NN inputs of docs/method.md §3.1 (see :meth:`TrafficState.features`)."""

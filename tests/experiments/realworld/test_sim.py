@@ -196,7 +196,7 @@ def test_safin_keeps_off_a_stopped_own_lane_leader():
 
 
 def test_safin_keeps_clear_of_a_vehicle_riding_into_the_target_lane():
-    """A vehicle beyond the target lane, beside E and 0.45 m into the target lane.
+    """A vehicle beyond the target lane, beside E and 0.4 m into the target lane.
 
     MPC and only NN, steering to the target-lane centre, side-swipe it; SafIn's
     lateral cap (safin.safety.side) keeps E below it and still completes the change.
@@ -204,7 +204,8 @@ def test_safin_keeps_clear_of_a_vehicle_riding_into_the_target_lane():
     from safin.experiments.realworld.sim import SIDE_CLEARANCE, side_bound
     from safin.planners.registry import make_planner
 
-    road = road_with([(6, 48.0, 15.0, 2 * 3.5 - 1.75)])
+    # its centre just inside lane 2 (on the border it would count as F)
+    road = road_with([(6, 48.0, 15.0, 2 * 3.5 - 1.7)])
     road.n_lanes = 3
     s = event_setup(synthetic_event(road))
     six = int(np.flatnonzero(s.traffic.ids == 6)[0])
@@ -220,7 +221,7 @@ def test_safin_keeps_clear_of_a_vehicle_riding_into_the_target_lane():
         w.ego_vx0,
         np.zeros(1),
     )
-    want = 5.25 - 0.5 * s.traffic.width[six] - 0.5 * we - SIDE_CLEARANCE
+    want = 5.3 - 0.5 * s.traffic.width[six] - 0.5 * we - SIDE_CLEARANCE
     assert y0[0] == pytest.approx(want)
     for m in ("mpc", "nn"):
         tr = simulate(make_planner(m, s.phys, dt=s.dt), w)

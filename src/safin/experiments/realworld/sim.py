@@ -70,7 +70,9 @@ __all__ = [
     "obb_margin_reference",
     "own_leader_rows",
     "side_bound",
+    "side_floor_bound",
     "simulate",
+    "target_lane_rows",
 ]
 
 SIDE_HORIZON = 3.0
@@ -80,6 +82,15 @@ SIDE_DRIFT_TIME = 1.0
 """Time [s] over which :func:`side_bound` extrapolates that vehicle's drift towards E."""
 SIDE_CLEARANCE = 0.2
 """Lateral clearance [m] :func:`side_bound` keeps between the bodies."""
+
+HEADING_SPEED_FLOOR = 1.0
+"""Longitudinal speed [m/s] below which E's heading is taken at this speed instead.
+
+E is the paper's point mass with independent a_x and a_y; its box is drawn along its
+velocity, ψ = atan2(v_y, v_x). Near standstill that is not a car's heading (a car
+cannot move sideways while stopped: with the former floor of 1e-3 m/s a stopped E
+with v_y = 0.09 m/s lay across the road at −1.56 rad and reached the next lane), so
+ψ = atan2(v_y, max(v_x, 1 m/s)): exactly the velocity's direction at 1 m/s and above."""
 
 REPLAY = 0
 """Kind: follows its recording."""
@@ -289,6 +300,18 @@ def _idm_accels(
     )
 
 
+def _lateral_edges(w: World, k: int) -> tuple[FloatN, FloatN]:
+    """(V,) lower and upper body edges [m] of the vehicles at step k (NaN: absent).
+
+    Edge = y ∓ ((w/2)|cos ψ| + (l/2)|sin ψ|) at the recorded heading ψ.
+    """
+    tr = w.traffic
+    h = np.nan_to_num(tr.heading[:, k])
+    half = 0.5 * tr.width * np.abs(np.cos(h)) + 0.5 * tr.length * np.abs(np.sin(h))
+    y = tr.y[:, k]
+    return np.asarray(y - half), np.asarray(y + half)
+
+
 def own_leader_rows(
     w: World, xs: FloatN, y: FloatN, present: np.ndarray, ego_x: FloatN
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -302,6 +325,80 @@ def own_leader_rows(
     d = np.where(ahead, xs - ego_x[:, None], np.inf)
     row = np.argmin(d, axis=1)
     return row, np.asarray(ahead.any(axis=1))
+
+
+def target_lane_rows(
+    w: World, xs: FloatN, y: FloatN, present: np.ndarray, ego_x: FloatN
+) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) rows of L and F as E sees them now: the nearest vehicles ahead and behind.
+
+    L (F) is the nearest vehicle ahead of (behind, or level with) E whose centre is
+    nearest the target lane's centre w_l, looked up at every step: a vehicle that cuts
+    in between E and L becomes L, an F that overtakes E becomes L and the vehicle
+    behind it F. Where the target lane holds none, the event's recorded L (F) row
+    is returned (-1 if it is absent too).
+    """
+    lane1 = present & (_lane_of(np.nan_to_num(y, nan=1e9), w.phys.w_l) == 1)  # (V,)
+    ok = lane1[None, :] & np.isfinite(xs)
+    d = xs - ego_x[:, None]
+    ahead = np.where(ok & (d > 0.0), d, np.inf)
+    behind = np.where(ok & (d <= 0.0), -d, np.inf)
+    rows = []
+    for dist, recorded in ((ahead, w.leader), (behind, w.follower)):
+        r = np.argmin(dist, axis=1)
+        fallback = recorded if (present[recorded]) else -1
+        rows.append(np.where(np.isfinite(dist.min(axis=1)), r, fallback))
+    return rows[0], rows[1]
+
+
+def side_floor_bound(
+    w: World,
+    xs: FloatN,
+    vs: FloatN,
+    k: int,
+    ex: FloatN,
+    ey: FloatN,
+    evx: FloatN,
+    evy: FloatN,
+) -> FloatN:
+    """(B,) the floor Y_min on E's p_y for the supervisor (docs/method.md §6.8).
+
+    The mirror image of :func:`side_bound` for the traffic *below* E: over the
+    vehicles whose upper body edge lies below E's lower body edge (E has left their
+    lateral extent: a vehicle in the original lane once E has moved out, or in the
+    lane beyond it) and that could overlap E longitudinally within
+    :data:`SIDE_HORIZON` (as in :func:`side_bound`), the largest of
+
+        upper edge + drift + E's lateral half extent + :data:`SIDE_CLEARANCE`,
+
+    with the drift max(0, v_y)·:data:`SIDE_DRIFT_TIME` at its recorded lateral
+    speed. −inf where no vehicle counts. A vehicle E still overlaps laterally (the
+    follower behind E in its lane, before E moves out) sets no floor.
+    """
+    tr = w.traffic
+    le, _ = w.ego_size
+    _, upper = _lateral_edges(w, k)
+    half_e = _ego_half_extent(w, evx, evy)
+    below = tr.present[:, k][None, :] & (
+        np.nan_to_num(upper, nan=np.inf)[None, :] <= (ey - half_e)[:, None]
+    )
+    reach = (
+        0.5 * (tr.length[None, :] + le)
+        + np.abs(np.nan_to_num(vs) - evx[:, None]) * SIDE_HORIZON
+        + 2.0
+    )
+    near = below & np.isfinite(xs) & (np.abs(xs - ex[:, None]) < reach)
+    if not near.any():
+        return np.full(ex.shape[0], -np.inf)
+    top = upper + np.maximum(np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
+    bound = np.where(near, np.nan_to_num(top, nan=-np.inf)[None, :], -np.inf)
+    return np.asarray(bound.max(axis=1) + half_e + SIDE_CLEARANCE)
+
+
+def _ego_half_extent(w: World, evx: FloatN, evy: FloatN) -> FloatN:
+    """(B,) E's lateral half extent (w_E/2) + (l_E/2)|sin ψ_E| [m]."""
+    le, we = w.ego_size
+    return np.asarray(0.5 * we + 0.5 * le * np.abs(np.sin(_ego_heading(evx, evy))))
 
 
 def side_bound(
@@ -345,7 +442,7 @@ def side_bound(
         - 0.5 * tr.length * np.abs(np.sin(h))
         - np.maximum(-np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
     )
-    half_e = 0.5 * we + 0.5 * le * np.abs(np.sin(_ego_heading(evx, evy)))
+    half_e = _ego_half_extent(w, evx, evy)
     bound = np.where(near, np.nan_to_num(edge, nan=np.inf)[None, :], np.inf).min(axis=1)
     return np.asarray(bound - half_e - SIDE_CLEARANCE)
 
@@ -374,8 +471,26 @@ def _ego_step(
     return x2, y2, vx2, vy2, {}
 
 
+def _pick(
+    xs: FloatN, vs: FloatN, acc: FloatN, rows: np.ndarray, x_none: FloatN, v_none: FloatN
+) -> tuple[FloatN, FloatN, FloatN]:
+    """(B,) position, speed (>= 0) and acceleration of each run's vehicle ``rows``.
+
+    Rows -1 (no such vehicle) give a virtual vehicle at ``x_none`` driving at
+    ``v_none`` with no acceleration.
+    """
+    cols = np.arange(xs.shape[0])
+    r = np.maximum(rows, 0)
+    have = (rows >= 0) & np.isfinite(xs[cols, r])
+    x = np.where(have, xs[cols, r], x_none)
+    v = np.where(have, np.maximum(np.nan_to_num(vs[cols, r]), 0.0), v_none)
+    a = np.where(have, acc[cols, r], 0.0)
+    return np.asarray(x), np.asarray(v), np.asarray(a)
+
+
 def _ego_heading(vx: FloatN, vy: FloatN) -> FloatN:
-    return np.asarray(np.arctan2(vy, np.maximum(vx, 1e-3)))
+    """(B,) E's heading ψ = atan2(v_y, max(v_x, :data:`HEADING_SPEED_FLOOR`)) [rad]."""
+    return np.asarray(np.arctan2(vy, np.maximum(vx, HEADING_SPEED_FLOOR)))
 
 
 def simulate(
@@ -436,7 +551,6 @@ def simulate(
     store(0)
     alive = check(0, np.ones(b, dtype=bool))
     alive_rec[0] = alive
-    l_row, f_row = w.leader, w.follower
     for k in range(n):
         pres = tr.present[:, k]
         model = k >= w.switch  # (B, V)
@@ -448,22 +562,24 @@ def simulate(
         sched = model & (w.kind == SCHEDULE)
         if sched.any():
             acc = np.where(sched, w.plan[:, :, k], acc)
-        state = TrafficState(
-            ex, ey, evx, evy, xs[:, l_row], vs[:, l_row], xs[:, f_row], vs[:, f_row]
-        )
-        p_row, has_p = own_leader_rows(w, xs, tr.y[:, k], pres, ex)
         cols = np.arange(b)
+        l_rows, f_rows = target_lane_rows(w, xs, tr.y[:, k], pres, ex)
+        xl, vl, al = _pick(xs, vs, acc, l_rows, ex + 1e3, evx)
+        xf, vf, af = _pick(xs, vs, acc, f_rows, ex - 1e3, np.zeros(b))
+        state = TrafficState(ex, ey, evx, evy, xl, vl, xf, vf)
+        p_row, has_p = own_leader_rows(w, xs, tr.y[:, k], pres, ex)
         xp = np.where(has_p, xs[cols, p_row], ex + 1e3)
         vxp = np.where(has_p, vs[cols, p_row], 0.0)
         state = state.with_own_leader(xp, np.maximum(vxp, 0.0), has_p)
         obs = Observation(
             state=state,
             t=k * dt,
-            af=acc[:, f_row],
-            al=acc[:, l_row],
+            af=af,
+            al=al,
             f_mode=w.f_mode,
             ap=np.where(has_p, acc[cols, p_row], 0.0),
             side_ymax=side_bound(w, xs, vs, k, ex, evx, evy),
+            side_ymin=side_floor_bound(w, xs, vs, k, ex, ey, evx, evy),
         )
         nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
