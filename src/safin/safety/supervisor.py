@@ -280,9 +280,11 @@ class Supervisor:
                 f"got {assessment_use!r}"
             )
         self.assessment_use = assessment_use
+        self._kept = np.zeros(0, dtype=bool)  # rows committed to the target lane (§6.8)
 
     def reset(self, batch: int) -> None:
         """Forward ``reset`` to the wrapped planner (and assessment) if they have one."""
+        self._kept = np.zeros(batch, dtype=bool)
         for obj in (self.planner, self.assess):
             reset = getattr(obj, "reset", None)
             if callable(reset):
@@ -391,8 +393,14 @@ class Supervisor:
             adjusted[abort] = False
             command = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
             if floor is not None and obs.side_ymin is not None:
-                kept = self._keep_lane(s, ax, ay, abort, obs.side_ymin, floor, command)
+                sticky = self._kept if self._kept.shape == (b,) else None
+                kept = self._keep_lane(
+                    s, ax, ay, abort, obs.side_ymin, floor, command, sticky
+                )
                 info["side_kept"] = kept
+        if floor is not None and self._kept.shape == (b,):
+            # a row stays committed to the target lane until a candidate is safe again
+            self._kept = info.get("side_kept", np.zeros(b, dtype=bool)).copy()
         if self.ax_search:
             info["ax_adjusted"] = adjusted
         info["decision"] = decision
@@ -537,12 +545,16 @@ class Supervisor:
         y_min: FloatB,
         floor: FloatB,
         command: EgoCommand,
+        sticky: BoolB | None = None,
     ) -> BoolB:
         """Stay in the target lane where the abort's return would cut below Y_min (§6.8).
 
         The evasion ends at p_y = y_s; on the aborting rows whose floor Y_min lies
-        above it (traffic beside or behind E in the original lane blocks the return)
-        E instead commits to the target lane: laterally towards its centre w_l,
+        above it (traffic beside or behind E in the original lane blocks the return),
+        and on the aborting rows of ``sticky`` (kept at the previous step: once
+        committed, E does not swing back into the original lane while no candidate
+        is safe, whether or not that traffic has passed), E instead commits to the
+        target lane: laterally towards its centre w_l,
         a_y = clip(4 (w_l − p_y) − 4 v_y, ±a_y_evasion) (critically damped, 2 rad/s),
         at least the floor; longitudinally the abort's a_x if, staying behind L, the
         gap after the step (E at that a_x, L braking at D) is at least
@@ -554,7 +566,10 @@ class Supervisor:
         """
         phys, dt = self.phys, self.dt
         kept = np.zeros(s.batch, dtype=bool)
-        rows = abort[y_min[abort] > phys.y_s]
+        block = y_min[abort] > phys.y_s
+        if sticky is not None:
+            block |= sticky[abort]
+        rows = abort[block]
         if rows.size == 0:
             return kept
         sub = s.take(rows)

@@ -364,9 +364,11 @@ def side_floor_bound(
     """(B,) the floor Y_min on E's p_y for the supervisor (docs/method.md §6.8).
 
     The mirror image of :func:`side_bound` for the traffic *below* E: over the
-    vehicles whose upper body edge lies below E's lower body edge (E has left their
-    lateral extent: a vehicle in the original lane once E has moved out, or in the
-    lane beyond it) and that could overlap E longitudinally within
+    vehicles whose upper body edge lies below p_y − w_E/2 (E has left their lateral
+    extent: a vehicle in the original lane once E has moved out, or in the lane
+    beyond it; E's width without its heading's tilt, which at low speed would
+    otherwise lift the floor off a vehicle right below E) and that could overlap E
+    longitudinally within
     :data:`SIDE_HORIZON` (as in :func:`side_bound`), the largest of
 
         upper edge + drift + E's lateral half extent + :data:`SIDE_CLEARANCE`,
@@ -376,11 +378,11 @@ def side_floor_bound(
     follower behind E in its lane, before E moves out) sets no floor.
     """
     tr = w.traffic
-    le, _ = w.ego_size
+    le, we = w.ego_size
     _, upper = _lateral_edges(w, k)
     half_e = _ego_half_extent(w, evx, evy)
     below = tr.present[:, k][None, :] & (
-        np.nan_to_num(upper, nan=np.inf)[None, :] <= (ey - half_e)[:, None]
+        np.nan_to_num(upper, nan=np.inf)[None, :] <= (ey - 0.5 * we)[:, None]
     )
     reach = (
         0.5 * (tr.length[None, :] + le)
