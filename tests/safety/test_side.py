@@ -7,7 +7,13 @@ import pytest
 
 from safin.config import Physics
 from safin.planners.basic import LaneKeep
-from safin.safety.side import side_cap, side_cap_scalar, side_peak_scalar
+from safin.safety.side import (
+    side_cap,
+    side_cap_scalar,
+    side_floor,
+    side_floor_scalar,
+    side_peak_scalar,
+)
 from safin.safety.supervisor import Supervisor
 from safin.sim.state import Observation, TrafficState
 
@@ -107,3 +113,97 @@ def test_supervisor_caps_a_y_below_the_side_bound(rng):
         if cap[i] > -phys.a_y_evasion:
             peak = _peak_brute(s.y[i], s.vy[i], capped.ay[i], phys.a_y_plan, 0.1)
             assert peak <= y_max[i] + 1e-6
+
+
+def _low_brute(y: float, vy: float, a: float, b: float, dt: float) -> float:
+    """Lowest p_y of one step at ``a`` then braking (upwards) at ``b``, by time stepping."""
+    return -_peak_brute(-y, -vy, -a, b, dt)
+
+
+def test_side_floor_is_the_mirrored_cap_and_matches_brute_force(rng):
+    for _ in range(40):
+        y = rng.uniform(0.0, 4.0)
+        vy = rng.uniform(-2.0, 2.0)
+        y_min = rng.uniform(0.0, 4.0)
+        b = rng.uniform(0.5, 3.0)
+        a = side_floor_scalar(y, vy, y_min, b, 0.1)
+        if y < y_min:  # already below: no action keeps the lowest point above
+            assert a == np.inf
+            continue
+        # the smallest a whose lowest point stays >= y_min, by bisection on brute force
+        lo, hi = -1e4, 1e4
+        for _ in range(45):
+            mid = 0.5 * (lo + hi)
+            if _low_brute(y, vy, mid, b, 0.1) >= y_min:
+                hi = mid
+            else:
+                lo = mid
+        assert a == pytest.approx(hi, abs=2e-3)
+    n = 3000
+    y, vy = rng.uniform(0, 4, n), rng.uniform(-2, 2, n)
+    y_min = np.where(rng.random(n) < 0.2, -np.inf, rng.uniform(0, 4, n))
+    got = side_floor(y, vy, y_min, 1.0, 0.1)
+    want = [side_floor_scalar(*t, 1.0, 0.1) for t in zip(y, vy, y_min, strict=True)]
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+    assert np.all(np.isneginf(got) == np.isneginf(y_min))
+
+
+def _in_target_lane(rng, b: int, phys: Physics) -> TrafficState:
+    """E in the target lane, moving down; F close behind and much faster (abort)."""
+    x = np.zeros(b)
+    return TrafficState(
+        x,
+        np.full(b, phys.w_l) - rng.uniform(0.0, 0.6, b),
+        np.full(b, 20.0),
+        -rng.uniform(0.0, 1.0, b),
+        x + rng.uniform(30, 60, b),
+        np.full(b, 20.0),
+        x - rng.uniform(6.0, 9.0, b),
+        np.full(b, 30.0),
+    )
+
+
+def test_supervisor_floor_and_kept_abort(rng):
+    """Traffic below E: a_y is raised to the floor, and an abort whose return would cut
+    below it keeps E in the target lane (towards its centre), braking if L is close."""
+    b = 300
+    phys = Physics()
+    s = _in_target_lane(rng, b, phys)
+    zeros = np.zeros(b)
+
+    def obs(y_min):
+        return Observation(s, 0.0, zeros, zeros, np.ones(b, np.int8), side_ymin=y_min)
+
+    down = np.full(b, -2.0)  # a planner that heads back to the original lane
+    free = Supervisor(LaneKeep(), phys).filter(obs(None), zeros, down)
+    same = Supervisor(LaneKeep(), phys).filter(obs(np.full(b, -np.inf)), zeros, down)
+    np.testing.assert_array_equal(free.ay, same.ay)
+    np.testing.assert_array_equal(free.info["decision"], same.info["decision"])
+    abort = free.info["decision"] == 2
+    assert abort.sum() > 100  # F 6-9 m behind at +10 m/s: nothing but an abort
+    assert np.all(free.ay[abort] < 0.0)  # ... which heads back down
+    y_min = s.y - rng.uniform(0.05, 0.5, b)
+    assert np.all(y_min > phys.y_s)
+    sup = Supervisor(LaneKeep(), phys)
+    sup.reset(b)
+    out = sup.filter(obs(y_min), zeros, down)
+    kept = out.info["side_kept"]
+    np.testing.assert_array_equal(kept, out.info["decision"] == 2)
+    assert kept.sum() > 100
+    stop = np.clip(-s.vy / 0.1, -phys.a_y_evasion, phys.a_y_evasion)
+    floor = np.minimum(side_floor(s.y, s.vy, y_min, phys.a_y_plan, 0.1), stop)
+    assert np.all(out.ay >= np.minimum(floor, phys.a_y_evasion) - 1e-12)
+    # kept rows head for the target-lane centre and never below the floor's path
+    for i in np.flatnonzero(kept)[:40]:
+        low = _low_brute(s.y[i], s.vy[i], out.ay[i], phys.a_y_plan, 0.1)
+        if floor[i] < phys.a_y_evasion:
+            assert low >= y_min[i] - 1e-6
+    # the command applies those accelerations for the whole step
+    cmd = out.command
+    assert cmd is not None
+    np.testing.assert_allclose(
+        cmd.ay[kept], out.ay[kept][:, None] * np.ones_like(cmd.ay[kept])
+    )
+    # a kept row stays kept at the next step even once the traffic below has gone
+    again = sup.filter(obs(np.full(b, -np.inf)), zeros, down)
+    assert np.all(again.info["side_kept"][kept & (again.info["decision"] == 2)])

@@ -490,7 +490,7 @@ class SafinHighwayShield(
             if abs(target[2] - home[2]) > 1:  # two lanes over: from the lane before it
                 step = 1 if target[2] > home[2] else -1
                 home = (home[0], home[1], target[2] - step)
-            return lane_pair(net, home, tuple(target))
+            return lane_pair(net, home, (target[0], target[1], int(target[2])))
         ego = u.vehicle
         r = float(net.get_lane(home).local_coordinates(ego.position)[1])
         if abs(r) > (net.get_lane(home).width_at(0.0) - self._veh_w) / 2:

@@ -216,4 +216,6 @@ def lane_pair(
     """The :class:`LanePair` of a change from ``origin`` to ``target`` on ``net``."""
     lo, lt = net.get_lane(origin), net.get_lane(target)
     r = float(lo.local_coordinates(lt.position(0.0, 0.0))[1])
-    return LanePair(tuple(origin), tuple(target), lo, 1.0 if r > 0 else -1.0, abs(r))
+    o = (origin[0], origin[1], int(origin[2]))
+    g = (target[0], target[1], int(target[2]))
+    return LanePair(o, g, lo, 1.0 if r > 0 else -1.0, abs(r))

@@ -27,6 +27,13 @@ inside the step while the ego overlaps the original lane; the abort uses the t_2
 keeps both L and P gaps, and where t_yf = 0 it brakes at D instead of keeping a_x^NN
 (braking at once is the P-safe evasion there).
 
+Lateral guards outside the proof (docs/method.md §6.7, §6.8): where the observation
+carries a cap ``side_ymax`` (traffic beyond the target lane) the planner's a_y is
+capped before vetting; where it carries a floor ``side_ymin`` (original-lane traffic
+beside or behind E) the planner's and the hesitation's a_y are raised to it, and an
+abort whose return would cut below it keeps E in the target lane instead
+(:meth:`Supervisor._keep_lane`; such a row stays kept while no candidate is safe).
+
 Choices: the hesitate limit a_ym is ``phys.a_y_plan`` (it is planned, comfortable
 motion; docs/method.md §10.1 keeps a_y_evasion for the evasion and the abort); the abort uses the
 largest t_2 that keeps the L gap where one exists (the best one for F as well) and

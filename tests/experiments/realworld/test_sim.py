@@ -312,3 +312,74 @@ def test_segment_box_test_against_dense_sampling() -> None:
     seg = np.hypot(b[0] - a[0], b[1] - a[1])
     assert np.all(gap[miss] <= seg[miss] / 4000 + 1e-12)
     assert 0.2 < hit.mean() < 0.9
+
+
+def _step0(w):
+    tr = w.traffic
+    return tr.x[None, :, 0], tr.vx[None, :, 0]
+
+
+def test_floor_bound_from_original_lane_traffic():
+    """A vehicle B behind E in the original lane sets no floor while E overlaps it
+    laterally, and once E has moved out, the floor keeps E's body clear above it."""
+    from safin.experiments.realworld.sim import (
+        SIDE_CLEARANCE,
+        _ego_half_extent,
+        side_floor_bound,
+    )
+
+    road = road_with([(6, 40.0, 20.0, 0.0)])
+    s = event_setup(synthetic_event(road))
+    six = int(np.flatnonzero(s.traffic.ids == 6)[0])
+    w = replay_world(s)
+    xs, vs = _step0(w)
+    ex, evx, zero = w.ego_x0, w.ego_vx0, np.zeros(1)
+    assert np.isneginf(side_floor_bound(w, xs, vs, 0, ex, zero, evx, zero))[0]
+    ey = np.full(1, s.phys.w_l)
+    got = side_floor_bound(w, xs, vs, 0, ex, ey, evx, zero)
+    want = (
+        0.5 * s.traffic.width[six] + _ego_half_extent(w, evx, zero)[0] + SIDE_CLEARANCE
+    )
+    assert got[0] == pytest.approx(want)
+    # far behind and slower: it cannot come alongside within the horizon
+    far = xs.copy()
+    far[0, six] = ex[0] - 200.0
+    assert np.isneginf(side_floor_bound(w, far, vs, 0, ex, ey, evx, zero))[0]
+
+
+def test_l_and_f_are_looked_up_every_step():
+    """A vehicle that cuts in between E and L becomes L; an E past L has L as its F."""
+    from safin.experiments.realworld.sim import target_lane_rows
+
+    w_l = 3.5
+    road = road_with([(7, 60.0, 15.0, w_l)])
+    s = event_setup(synthetic_event(road))
+    w = replay_world(s)
+    xs, _ = _step0(w)
+    tr = s.traffic
+    seven = int(np.flatnonzero(tr.ids == 7)[0])
+    lr, fr = target_lane_rows(w, xs, tr.y[:, 0], tr.present[:, 0], w.ego_x0)
+    assert (lr[0], fr[0]) == (seven, w.follower)
+    ahead = np.array([xs[0, w.leader] + 5.0])
+    lr, fr = target_lane_rows(w, xs, tr.y[:, 0], tr.present[:, 0], ahead)
+    assert fr[0] == w.leader and lr[0] not in (w.leader, w.follower, seven)
+    # no vehicle in the target lane: the recorded rows
+    gone = np.zeros_like(tr.present[:, 0])
+    lr, fr = target_lane_rows(w, xs, tr.y[:, 0], gone, w.ego_x0)
+    assert (lr[0], fr[0]) == (-1, -1)
+
+
+def test_ego_heading_near_standstill():
+    """Below 1 m/s E's box heading is taken at 1 m/s: a stopped E with a little
+    lateral speed does not lie across the road."""
+    from safin.experiments.realworld.sim import HEADING_SPEED_FLOOR, _ego_heading
+
+    h = _ego_heading(np.array([0.0, 0.5, 10.0]), np.array([0.09, 0.09, 1.0]))
+    np.testing.assert_allclose(
+        h,
+        [
+            math.atan2(0.09, HEADING_SPEED_FLOOR),
+            math.atan2(0.09, 1.0),
+            math.atan2(1.0, 10.0),
+        ],
+    )

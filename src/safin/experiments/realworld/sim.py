@@ -426,7 +426,7 @@ def side_bound(
     E's half extent (w_E/2) + (l_E/2)|sin ψ_E|. +inf where no vehicle counts.
     """
     tr = w.traffic
-    le, we = w.ego_size
+    le, _ = w.ego_size
     y, h = tr.y[:, k], np.nan_to_num(tr.heading[:, k])
     beyond = tr.present[:, k] & (np.nan_to_num(y, nan=-1e9) >= 1.25 * w.phys.w_l)
     beyond[[w.leader, w.follower]] = False
@@ -474,7 +474,12 @@ def _ego_step(
 
 
 def _pick(
-    xs: FloatN, vs: FloatN, acc: FloatN, rows: np.ndarray, x_none: FloatN, v_none: FloatN
+    xs: FloatN,
+    vs: FloatN,
+    acc: FloatN,
+    rows: np.ndarray,
+    x_none: FloatN,
+    v_none: FloatN,
 ) -> tuple[FloatN, FloatN, FloatN]:
     """(B,) position, speed (>= 0) and acceleration of each run's vehicle ``rows``.
 
