@@ -124,3 +124,111 @@ def test_make_assessment_by_name() -> None:
     assert isinstance(cli_assessment("learned", phys), a.Learned)
     with pytest.raises(ValueError, match="--assess: expected one of"):
         cli_assessment("cautious", phys)
+
+
+def _random_states(rng: np.random.Generator, n: int) -> Observation:
+    """States of the paper's ranges and beyond (braking leaders, close F)."""
+    x = np.zeros(n)
+    s = TrafficState(
+        x,
+        np.zeros(n),
+        rng.uniform(0, 40, n),
+        np.zeros(n),
+        x + rng.uniform(5, 60, n),
+        rng.uniform(0, 40, n),
+        x - rng.uniform(5, 60, n),
+        rng.uniform(0, 40, n),
+    )
+    return Observation(s, 0.0, np.zeros(n), np.zeros(n), np.ones(n, np.int8))
+
+
+def test_aggressive_envelope_is_the_range_over_the_parameter_box(rng) -> None:
+    """Two corner evaluations give exactly the min and max of the aggressive F's IDM
+    acceleration over a fine (h_s, t_g) grid (the monotonicity of docs/method.md §6.1)."""
+    from safin.config import SimConfig
+    from safin.safety.assessment import AggressiveEnvelope
+    from safin.sim.idm import follower_idm_accel
+
+    cfg = SimConfig()
+    env = AggressiveEnvelope(cfg.idm_follower, cfg.physics.l_v)
+    obs = _random_states(rng, 400)
+    lo, hi = env(obs)
+    s = obs.state
+    grid = []
+    for h in np.linspace(5.0, 8.0, 13):
+        for tg in np.linspace(1.0, 2.0, 11):
+            grid.append(
+                follower_idm_accel(
+                    s.x,
+                    s.vx,
+                    s.xl,
+                    s.vxl,
+                    s.xf,
+                    s.vxf,
+                    np.ones(400, np.int8),
+                    h,
+                    tg,
+                    cfg.physics.l_v,
+                    cfg.idm_follower,
+                )
+            )
+    g = np.stack(grid)
+    np.testing.assert_allclose(lo, g.min(axis=0), atol=1e-12)
+    np.testing.assert_allclose(hi, g.max(axis=0), atol=1e-12)
+    assert np.all(lo <= hi)
+
+
+def test_envelope_only_removes_cautious_verdicts(rng) -> None:
+    """With the envelope the learned assessment never calls cautious where the paper's
+    rule does not, and never calls an aggressive F of the model cautious."""
+    from safin.config import Physics, SimConfig
+    from safin.safety import assessment as a
+    from safin.sim.idm import follower_idm_accel
+
+    phys = Physics()
+    guarded = a.make_assessment("learned", phys)
+    paper = a.make_assessment("learned", phys, paper=True)
+    assert isinstance(guarded, a.Learned) and guarded.envelope is not None
+    assert isinstance(paper, a.Learned) and paper.envelope is None
+    n = 4000
+    base = _random_states(rng, n)
+    s = base.state
+    h_s, t_g = rng.uniform(5, 8, n), rng.uniform(1, 2, n)
+    idm = SimConfig().idm_follower
+    af_aggr = follower_idm_accel(
+        s.x,
+        s.vx,
+        s.xl,
+        s.vxl,
+        s.xf,
+        s.vxf,
+        np.ones(n, np.int8),
+        h_s,
+        t_g,
+        phys.l_v,
+        idm,
+    )
+    for af in (af_aggr, rng.uniform(-6, 4, n)):
+        obs = Observation(s, 0.0, af, np.zeros(n), np.ones(n, np.int8))
+        g, p = guarded.codes(obs), paper.codes(obs)
+        assert not np.any((g == Assessed.CAUTIOUS) & (p != Assessed.CAUTIOUS))
+    obs = Observation(s, 0.0, af_aggr, np.zeros(n), np.ones(n, np.int8))
+    assert (paper.codes(obs) == Assessed.CAUTIOUS).any()  # the paper's rule errs here
+    assert not (guarded.codes(obs) == Assessed.CAUTIOUS).any()  # the envelope does not
+
+
+def test_class5_scenario_where_the_paper_rule_called_an_aggressive_f_cautious() -> None:
+    """Class 5, scenario 17,899: F aggressive, braking at −6 m/s² at first; the network's
+    mean prediction for an aggressive F (−5.1 to −1.7 m/s²) made the rule call it
+    cautious for 0.6 s, SafIn proceeded, and F hit E. With the envelope it does not."""
+    from safin.config import SimConfig
+    from safin.planners.registry import make_planner
+    from safin.sim.rollout import rollout
+    from safin.sim.scenario import sample_class
+
+    cfg = SimConfig()
+    sc = sample_class(5, 1, 0, cfg, start=17_899)
+    assert sc.follower.mode[0] == 1
+    res = rollout(make_planner("safin", cfg.physics, dt=cfg.dt), sc)
+    assert not res.outcome.collided[0]
+    assert not res.outcome.occupancy_violation[0]

@@ -58,11 +58,12 @@ ASSESS_CHOICES = ("learned", "aggressive", "oracle")
 """Assessment of F used by the SafIn supervisor."""
 
 
-def make_assessment(name: str, phys: Physics) -> Assessment:
+def make_assessment(name: str, phys: Physics, *, paper: bool = False) -> Assessment:
     """The supervisor's assessment of F for the command line's ``--assess``.
 
     :func:`safin.safety.assessment.make_assessment` restricted to
-    :data:`ASSESS_CHOICES` (``aggressive``, ``oracle``, ``learned``).
+    :data:`ASSESS_CHOICES` (``aggressive``, ``oracle``, ``learned``); ``paper``: the
+    paper's threshold rule as written (for the ``safin-paper`` planners).
     """
     from safin.safety.assessment import make_assessment as build
 
@@ -70,7 +71,7 @@ def make_assessment(name: str, phys: Physics) -> Assessment:
         raise ValueError(
             f"--assess: expected one of {', '.join(ASSESS_CHOICES)}, got {name!r}"
         )
-    return build(name, phys)
+    return build(name, phys, paper=paper)
 
 
 def supervisor_class(phys: Physics) -> type[Supervisor]:
@@ -150,7 +151,7 @@ def make_planner(
         return supervisor_class(told)(
             shipped_planner(lane_width=phys.w_l),
             told,
-            make_assessment(assess, told),
+            make_assessment(assess, told, paper=paper),
             dt=dt,
             ax_search=() if paper else ax_search_grid(phys),
             assessment_use="always" if paper else "to-avoid-abort",
@@ -180,7 +181,7 @@ def make_planner(
         return supervisor_class(phys)(
             inner,
             phys,
-            make_assessment(assess, phys),
+            make_assessment(assess, phys, paper=paper),
             dt=dt,
             ax_search=() if paper else ax_search_grid(phys),
             assessment_use="always" if paper else "to-avoid-abort",

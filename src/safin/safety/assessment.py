@@ -19,13 +19,14 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from safin.config import Physics
-from safin.sim.idm import CAUTIOUS
+from safin.config import IDMConfig, Physics
+from safin.sim.idm import CAUTIOUS, idm_accel
 from safin.sim.state import Observation
 from safin.types import BoolB, FloatB, IntB
 
 __all__ = [
     "ASSESSMENT_NAMES",
+    "AggressiveEnvelope",
     "AlwaysAggressive",
     "AlwaysCautious",
     "Assessed",
@@ -123,16 +124,62 @@ Predictor = Callable[[FloatB], "FloatB | tuple[FloatB, FloatB]"]
 
 
 @dataclass(frozen=True, slots=True)
+class AggressiveEnvelope:
+    """The accelerations F could have if it were aggressive (docs/method.md §6.1).
+
+    An aggressive F is an IDM driver following L (v_m = v_{x,l}) with h_s and t_g
+    somewhere in their ranges. IDM's acceleration is non-increasing in both (the
+    desired gap s* = h_s + max(0, v t_g + v Δv / (2√(ab))) grows with each, v >= 0),
+    so over the parameter box it lies in [a(h_s max, t_g max), a(h_s min, t_g min)]:
+    two evaluations of :func:`~safin.sim.idm.idm_accel`, exact for every F of the
+    model.
+
+    Attributes:
+        idm: F's IDM constants (:meth:`safin.config.SimConfig.idm_follower`).
+        l_v: Vehicle length [m] (the bumper gap is the centre gap less l_v).
+        h_s: Range of F's standstill gap [m].
+        t_g: Range of F's time gap [s].
+    """
+
+    idm: IDMConfig
+    l_v: float
+    h_s: tuple[float, float] = (5.0, 8.0)
+    t_g: tuple[float, float] = (1.0, 2.0)
+
+    def __call__(self, obs: Observation) -> tuple[FloatB, FloatB]:
+        """(lo, hi), each (B,): the aggressive F's acceleration range [m/s^2]."""
+        s = obs.state
+        gap = s.xl - s.xf - self.l_v
+        lo = idm_accel(gap, s.vxf, s.vxl, s.vxl, self.h_s[1], self.t_g[1], self.idm)
+        hi = idm_accel(gap, s.vxf, s.vxl, s.vxl, self.h_s[0], self.t_g[0], self.idm)
+        return lo, hi
+
+
+@dataclass(frozen=True, slots=True)
 class Learned:
     """The paper's assessment: a predictor of (a_1, a_0) and the threshold rule.
 
     Attributes:
         predictor: (B, 5) features -> (a_1, a_0), as a (B, 2) array or a pair of (B,).
         a_th: Threshold of Eq. 'behavior' [m/s^2] (paper 4.3: 0.5).
+        bounds: F's acceleration range (lo, hi) [m/s^2], or None. Where given, the
+            predictions are clipped into it before the rule, as F's model clips its
+            acceleration: a measured a* at a bound cannot tell apart predictions
+            beyond that bound (docs/method.md §6.1). None: the paper's rule as is.
+        envelope: Where given, a *cautious* verdict also needs the measured a* to lie
+            outside the aggressive F's acceleration range (:class:`AggressiveEnvelope`)
+            by more than ``envelope_tol``; elsewhere the verdict becomes uncertain.
+            The network predicts the mean over F's IDM parameters (§10.9), and a
+            particular aggressive F can differ from that mean by more than a_th.
+        envelope_tol: Margin of the envelope test [m/s^2] (the bound on the error
+            of the measured acceleration, err_a, in a world with perception error).
     """
 
     predictor: Predictor
     a_th: float = 0.5  # [m/s^2]
+    bounds: tuple[float, float] | None = None
+    envelope: AggressiveEnvelope | None = None
+    envelope_tol: float = 1e-9  # [m/s^2]
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.a_th) and self.a_th >= 0):
@@ -153,7 +200,19 @@ class Learned:
     def codes(self, obs: Observation) -> IntB:
         """(B,) :class:`Assessed` codes of the threshold rule."""
         a1, a0 = self.predict(obs)
-        return classify(obs.af, a1, a0, self.a_th)
+        if self.bounds is not None:
+            lo, hi = self.bounds
+            a1, a0 = np.clip(a1, lo, hi), np.clip(a0, lo, hi)
+        codes = classify(obs.af, a1, a0, self.a_th)
+        if self.envelope is not None:
+            lo_a, hi_a = self.envelope(obs)
+            af = np.asarray(obs.af, dtype=np.float64)
+            tol = self.envelope_tol
+            could = (af >= lo_a - tol) & (af <= hi_a + tol)
+            codes = np.where(
+                (codes == Assessed.CAUTIOUS) & could, Assessed.UNCERTAIN, codes
+            ).astype(np.int8)
+        return codes
 
     def __call__(self, obs: Observation) -> BoolB:
         """Aggressive unless classified cautious (uncertain -> aggressive)."""
@@ -165,7 +224,11 @@ ASSESSMENT_NAMES = ("aggressive", "oracle", "cautious", "learned")
 
 
 def make_assessment(
-    name: str, phys: Physics, predictor: Predictor | None = None
+    name: str,
+    phys: Physics,
+    predictor: Predictor | None = None,
+    *,
+    paper: bool = False,
 ) -> Assessment:
     """F's assessment by name (docs/method.md §3.2, 6): the one constructor every layer uses.
 
@@ -176,7 +239,10 @@ def make_assessment(
     default the shipped wide-range assessor (``assessor_wide``, trained on Δp in
     [0, 120] m and speeds in [0, 50] m/s: the paper-range one extrapolates with errors
     of several m/s² at the low speeds that braking leaders produce in classes 2 and 4;
-    README, 'Choices').
+    README, 'Choices'), with the predictions clipped to F's acceleration range and a
+    cautious verdict only where F's measured acceleration lies outside the aggressive
+    envelope (:class:`AggressiveEnvelope`; docs/method.md §6.1). ``paper=True``:
+    the paper's rule as written (the ``safin-paper`` planners).
 
     Raises:
         ValueError: Unknown name, or the shipped assessor is missing.
@@ -192,7 +258,19 @@ def make_assessment(
             from safin.planners.neural import ASSESSOR_WIDE_FILE, shipped_assessor
 
             predictor = shipped_assessor(ASSESSOR_WIDE_FILE)
-        return Learned(predictor, a_th=phys.a_th)
+        if paper:  # the paper's rule as written
+            return Learned(predictor, a_th=phys.a_th)
+        from safin.config import SimConfig
+        from safin.sim.scenario import follower_accel_bounds
+
+        envelope = AggressiveEnvelope(SimConfig(physics=phys).idm_follower, phys.l_v)
+        return Learned(
+            predictor,
+            a_th=phys.a_th,
+            bounds=follower_accel_bounds(phys),
+            envelope=envelope,
+            envelope_tol=max(float(phys.err_a), 1e-9),
+        )
     raise ValueError(
         f"assess: expected one of {', '.join(ASSESSMENT_NAMES)}, got {name!r}"
     )
