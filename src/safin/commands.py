@@ -1020,6 +1020,8 @@ def _add_cosim(sub: Any) -> None:
     )
     q = inner.add_parser("sumo", help="episodes in Eclipse SUMO traffic")
     add_cosim_arguments(q)
+    _params_arg(q)
+    _noise_arg(q)
     _force_arg(q)
     _weights_arg(q)
     q.set_defaults(handler=_cmd_cosim)

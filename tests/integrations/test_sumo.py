@@ -409,3 +409,79 @@ def test_run_cosim_summary_and_main(
     assert len(lines) == 2 and json.loads(lines[0])["planner"] == "feedback"
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert [r["planner"] for r in summary] == ["feedback", "lane-keep"]
+
+
+class _Seen:
+    """Feedback lane change that records what it is shown (L's and F's measured state)."""
+
+    def __init__(self) -> None:
+        self.inner = FeedbackLaneChange(PHYS)
+        self.seen: list[tuple[float, float, float, float, float, float]] = []
+
+    def reset(self, batch: int) -> None:
+        self.seen.clear()
+
+    def __call__(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        s = obs.state
+        self.seen.append((s.xl[0], s.vxl[0], s.xf[0], s.vxf[0], obs.al[0], obs.af[0]))
+        return self.inner(obs)
+
+
+def _open_loop(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+    """a_y = +1 for 1 s, −1 for 1 s, then 0: a lane change that ignores the state."""
+    ay = 1.0 if obs.t < 0.95 else (-1.0 if obs.t < 1.95 else 0.0)
+    return np.zeros(1), np.full(1, ay)
+
+
+@needs_sumo
+def test_latency_delays_the_ego_and_noise_stays_in_its_bounds() -> None:
+    """--params/--noise in SUMO: with τ = 0.2 s the ego's lateral path is the τ = 0 one
+    two steps later; uniform errors reach what the planner sees, within the bounds,
+    and never the simulation's own record (the true states)."""
+    from safin.integrations.sumo import SumoCosim
+
+    lay = _layout_with(
+        [("o00", ORIGINAL_LANE, 250.0, 28.0), ("t00", TARGET_LANE, 330.0, 28.0)]
+    )
+    runs = {}
+    for lat in (0.0, 0.2):
+        cfg = dataclasses.replace(
+            SHORT, physics=dataclasses.replace(PHYS, latency=lat), noise="none"
+        )
+        with SumoCosim(cfg) as s:
+            runs[lat] = s.run_episode(_open_loop, 0, layout=lay, record=True)
+    y0, y2 = np.asarray(runs[0.0]["series"]["y"]), np.asarray(runs[0.2]["series"]["y"])
+    np.testing.assert_allclose(y2[2:], y0[:-2], atol=1e-9)
+    assert y2[0] == y2[1] == y2[2] == 0.0 and y0[1] > 0.0
+    bounds = dict(err_x=0.5, err_v=0.3, err_a=0.2)
+    cfg = dataclasses.replace(
+        SHORT, physics=dataclasses.replace(PHYS, **bounds), noise="uniform"
+    )
+    seen = _Seen()
+    with SumoCosim(cfg) as s:
+        rec = s.run_episode(seen, 0, layout=lay, record=True)
+    got = np.asarray(seen.seen)
+    ser = rec["series"]
+    n = len(got)
+    true = np.stack([ser[k][:n] for k in ("xl", "vxl", "xf", "vxf", "al", "af")], 1)
+    err = np.abs(got - true)
+    lim = np.array([0.5, 0.3, 0.5, 0.3, 0.2, 0.2])
+    assert np.all(err <= lim + 1e-9)
+    assert np.all(err.max(axis=0) > 0.3 * lim)  # every channel is perturbed
+
+
+def test_cosim_params_are_validated() -> None:
+    from safin.experiments.cosim import config_from_args
+
+    def args(**kw: object) -> argparse.Namespace:
+        base = dict(backend="traci", gui=False, net=None, sumocfg=None, edge=None)
+        base.update(kw)
+        return argparse.Namespace(**base)
+
+    cfg = config_from_args(args(params='{"latency": 0.2, "err_x": 0.5}', noise="bias"))
+    assert cfg.physics.latency == 0.2 and cfg.physics.err_x == 0.5
+    assert cfg.noise == "bias"
+    with pytest.raises(ValueError, match="latency"):
+        config_from_args(args(params='{"latency": 0.15}', noise="none"))
+    with pytest.raises(ValueError, match="params"):
+        config_from_args(args(params='{"nope": 1}', noise="none"))

@@ -22,6 +22,7 @@ Library::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -365,10 +366,14 @@ def cosim_main(args: argparse.Namespace) -> int:
     where = ""
     if cfg.net or cfg.sumocfg:
         where = f", {cfg.net or cfg.sumocfg}"
+    world = ""
+    params = getattr(args, "params", None)
+    if params:
+        world = f", params {params}, noise={cfg.noise}"
     header = (
         f"SUMO co-simulation ({sumo_version()}{where}), {args.n} episodes per "
         f"planner, seeds {args.seed}..{args.seed + args.n - 1}, "
-        f"assess={args.assess}, {wall:.1f} s"
+        f"assess={args.assess}{world}, {wall:.1f} s"
     )
     print(header)
     print(table)
@@ -383,6 +388,26 @@ def cosim_main(args: argparse.Namespace) -> int:
             encoding="utf-8",
         )
         (out / "cosim.md").write_text(header + "\n\n" + table + "\n", encoding="utf-8")
+        from safin.io import run_metadata, write_json
+
+        write_json(
+            out / "run.json",
+            run_metadata(
+                "cosim sumo",
+                {
+                    "planners": names,
+                    "n": args.n,
+                    "seed": args.seed,
+                    "assess": args.assess,
+                    "noise": cfg.noise,
+                    "physics": cfg.physics.to_dict(),
+                    "net": cfg.net,
+                    "sumocfg": cfg.sumocfg,
+                    "edge": cfg.edge,
+                    "wall_s": round(wall, 1),
+                },
+            ),
+        )
     return 0
 
 
@@ -390,13 +415,16 @@ def config_from_args(args: argparse.Namespace) -> SumoCosimConfig:
     """The co-simulation config of ``safin cosim sumo``'s arguments.
 
     With ``--net`` / ``--sumocfg`` the lane width w_l and the road length are the
-    chosen edge's (:func:`safin.integrations.sumo.config_for_network`).
+    chosen edge's (:func:`safin.integrations.sumo.config_for_network`). ``--params``
+    sets the world's constants (latency, perception error bounds, ...; the planners
+    are told them), ``--noise`` how the errors are drawn.
 
     Raises:
         ValueError: A missing or unusable network, configuration, edge or binary.
     """
-    from safin.integrations.sumo import SumoError, config_for_network, sumo_binary
-    from safin.integrations.sumo_network import network_edge, read_sumocfg
+    from safin.config import physics_from_overrides
+    from safin.experiments.check import parse_params_dict
+    from safin.integrations.sumo import SumoError, sumo_binary
 
     gui = bool(getattr(args, "gui", False))
     backend = getattr(args, "backend", "traci")
@@ -420,9 +448,33 @@ def config_from_args(args: argparse.Namespace) -> SumoCosimConfig:
     edge = getattr(args, "edge", None)
     if edge is not None and net is None and sumocfg is None:
         raise ValueError("--edge: needs --net or --sumocfg")
-    base = SumoCosimConfig(backend=backend, gui=gui)
+    params = parse_params_dict(getattr(args, "params", None))
+    if "w_l" in params and (net is not None or sumocfg is not None):
+        raise ValueError(
+            "--params: w_l is the network's lane width with --net/--sumocfg"
+        )
+    base = SumoCosimConfig(
+        backend=backend, gui=gui, noise=getattr(args, "noise", "uniform")
+    )
     if net is None and sumocfg is None:
-        return base
+        cfg = base
+    else:
+        cfg = _network_config(base, net, sumocfg, edge)
+    if params:
+        cfg = dataclasses.replace(
+            cfg, physics=physics_from_overrides(params, cfg.physics)
+        )
+    cfg.physics.latency_steps(cfg.dt)  # a latency that is not a multiple of dt
+    return cfg
+
+
+def _network_config(
+    base: SumoCosimConfig, net: str | None, sumocfg: str | None, edge: str | None
+) -> SumoCosimConfig:
+    """``base`` on the edge of a user's ``--net`` or ``--sumocfg``."""
+    from safin.integrations.sumo import config_for_network
+    from safin.integrations.sumo_network import network_edge, read_sumocfg
+
     if sumocfg is not None:
         if not Path(sumocfg).is_file():
             raise ValueError(f"--sumocfg: {sumocfg} does not exist")

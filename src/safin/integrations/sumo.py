@@ -63,6 +63,7 @@ import subprocess
 import tempfile
 import time
 import types
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,6 +104,7 @@ from safin.integrations.sumo_traffic import (
 )
 from safin.sim.dynamics import integrate, integrate_clipped, integrate_command
 from safin.sim.idm import NOT_IDM
+from safin.sim.perception import make_perception
 from safin.sim.state import Observation, TrafficState
 from safin.types import FloatB, Planner, PlanStep
 
@@ -537,6 +539,14 @@ class SumoCosim:
         reset = getattr(planner, "reset", None)
         if callable(reset):
             reset(1)
+        # The world's perception errors and reaction latency (as in safin.sim.rollout):
+        # the planner sees measured L and F; its command acts n_lat steps later, and
+        # until then the commands already sent, (0, 0) at the start, hold.
+        perception = make_perception(c.noise, phys, np.random.SeedSequence([seed, 15]))
+        if perception is not None:
+            perception.reset(1)
+        n_lat = phys.latency_steps(dt)
+        queue: deque[object] = deque((0.0, 0.0) for _ in range(n_lat))
         snap = self._read(api)
         x_origin = snap.ego_x
         vx, vy = float(snap.v[0]), 0.0
@@ -573,14 +583,17 @@ class SumoCosim:
             state = TrafficState.from_arrays(
                 x=x, y=y, vx=vx, vy=vy, xl=nb.xl, vxl=nb.vxl, xf=nb.xf, vxf=nb.vxf
             )
-            obs = Observation(
-                state=state,
-                t=k * dt,
-                af=np.array([nb.af]),
-                al=np.array([nb.al]),
-                f_mode=f_mode,
+            al_k, af_k = np.array([nb.al]), np.array([nb.af])
+            seen = state
+            if perception is not None:
+                seen, al_k, af_k = perception(k, k * dt, state, al_k, af_k)
+            obs = Observation(state=seen, t=k * dt, af=af_k, al=al_k, f_mode=f_mode)
+            out = planner(obs)
+            queue.append(out)
+            x1, vx1, y1, vy1, ax, ay, _ = integrate_ego(state, queue.popleft(), dt)
+            info: Mapping[str, np.ndarray] = (
+                out.info if isinstance(out, PlanStep) else {}
             )
-            x1, vx1, y1, vy1, ax, ay, info = integrate_ego(state, planner(obs), dt)
             m.count_info(info)
             if record:
                 append_series(series, k * dt, state, nb, ax, ay, lid, fid, info)

@@ -193,6 +193,9 @@ class SumoCosimConfig:
             the options the co-simulation needs).
         edge: The edge of the user's network (default: its longest with 2+ lanes).
         gui: Run ``sumo-gui`` (traci backend; it starts and quits by itself).
+        noise: How the perception errors within the physics' bounds (err_x, err_v,
+            err_a) are drawn (:data:`safin.sim.perception.NOISE_MODES`); no effect
+            without bounds. The physics' ``latency`` delays the ego's commands.
     """
 
     dt: float = 0.1  # [s]
@@ -209,6 +212,7 @@ class SumoCosimConfig:
     sumocfg: str | None = None
     edge: str | None = None
     gui: bool = False
+    noise: str = "uniform"
 
     def __post_init__(self) -> None:
         if self.net is not None and self.sumocfg is not None:
