@@ -153,7 +153,7 @@ def _in_target_lane(rng, b: int, phys: Physics) -> TrafficState:
     x = np.zeros(b)
     return TrafficState(
         x,
-        np.full(b, phys.w_l) - rng.uniform(0.0, 0.6, b),
+        np.full(b, phys.w_l) - rng.uniform(0.0, 1.2, b),
         np.full(b, 20.0),
         -rng.uniform(0.0, 1.0, b),
         x + rng.uniform(30, 60, b),
@@ -204,6 +204,10 @@ def test_supervisor_floor_and_kept_abort(rng):
     np.testing.assert_allclose(
         cmd.ay[kept], out.ay[kept][:, None] * np.ones_like(cmd.ay[kept])
     )
-    # a kept row stays kept at the next step even once the traffic below has gone
+    # a kept row clear of the original lane stays kept at the next step even once
+    # the traffic below has gone; one still straddling the border is released
     again = sup.filter(obs(np.full(b, -np.inf)), zeros, down)
-    assert np.all(again.info["side_kept"][kept & (again.info["decision"] == 2)])
+    still = kept & (again.info["decision"] == 2)
+    clear = s.y >= (phys.w_l + phys.w_v) / 2
+    assert (still & clear).any() and (still & ~clear).any()
+    np.testing.assert_array_equal(again.info["side_kept"][still], clear[still])

@@ -68,6 +68,7 @@ from safin.safety.evasion import (
 )
 from safin.safety.frame import ego_frame
 from safin.safety.own_leader import (
+    own_lane_level,
     own_leader_step_check_needed,
     own_leader_step_min_gap,
     p_safe_gap,
@@ -558,8 +559,9 @@ class Supervisor:
 
         The evasion ends at p_y = y_s; on the aborting rows whose floor Y_min lies
         above it (traffic beside or behind E in the original lane blocks the return),
-        and on the aborting rows of ``sticky`` (kept at the previous step: once
-        committed, E does not swing back into the original lane while no candidate
+        and on the aborting rows of ``sticky`` (kept at the previous step) whose body
+        is clear of the original lane (p_y >= y_P = (w_l + w_v)/2: once committed
+        and across, E does not swing back into the original lane while no candidate
         is safe, whether or not that traffic has passed), E instead commits to the
         target lane: laterally towards its centre w_l,
         a_y = clip(4 (w_l − p_y) − 4 v_y, ±a_y_evasion) (critically damped, 2 rad/s),
@@ -575,7 +577,8 @@ class Supervisor:
         kept = np.zeros(s.batch, dtype=bool)
         block = y_min[abort] > phys.y_s
         if sticky is not None:
-            block |= sticky[abort]
+            # committed rows stay committed once clear of the original lane
+            block |= sticky[abort] & (s.y[abort] >= own_lane_level(phys))
         rows = abort[block]
         if rows.size == 0:
             return kept
