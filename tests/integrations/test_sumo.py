@@ -485,3 +485,21 @@ def test_cosim_params_are_validated() -> None:
         config_from_args(args(params='{"latency": 0.15}', noise="none"))
     with pytest.raises(ValueError, match="params"):
         config_from_args(args(params='{"nope": 1}', noise="none"))
+
+
+@needs_sumo
+def test_robust_safin_in_sumo_forgets_the_overtaken_leader() -> None:
+    """Episode 11 with τ = 0.2 s and ±0.5 m, ±0.5 m/s errors: E overtakes L, which
+    becomes F 0.4 m behind. Carrying the old F's bounds over to it, the robust
+    supervisor proceeded with F inside p_m and F hit E; with the slots' identities
+    its observer starts the new F afresh and E stays clear."""
+    from safin.integrations.sumo import SumoCosim
+    from safin.planners.registry import make_planner
+
+    phys = dataclasses.replace(PHYS, latency=0.2, err_x=0.5, err_v=0.5)
+    cfg = SumoCosimConfig(physics=phys, noise="uniform")
+    with SumoCosim(cfg) as s:
+        pl = make_planner("safin", phys, assess="aggressive", dt=0.1)
+        rec = s.run_episode(pl, 11, record=True)
+    assert len(set(rec["series"]["follower"])) > 1  # F did change
+    assert not rec["collided"]

@@ -424,3 +424,30 @@ def test_verify_robust_does_not_depend_on_jobs(monkeypatch: pytest.MonkeyPatch) 
     one = verify_robust(150, 4, WORLD, interior=1, dt_max=0.005, n_t2=10, jobs=1)
     two = verify_robust(150, 4, WORLD, interior=1, dt_max=0.005, n_t2=10, jobs=2)
     assert one.rows == two.rows
+
+
+def test_observer_forgets_a_vehicle_that_leaves_its_slot() -> None:
+    """With identities, a row whose L (F, P) is a new vehicle starts from the new
+    measurement alone; rows with the same vehicles carry their bounds as before."""
+    phys = dataclasses.replace(Physics(), err_x=0.5, err_v=0.5)
+    s0 = uniform_states(np.random.default_rng(3), 4).with_own_leader(
+        np.full(4, 30.0), np.full(4, 20.0)
+    )
+    ids0 = np.array([[1, 2, 3]] * 4)
+    # the next measurement puts every vehicle far behind (L, P) / ahead (F) of the
+    # carried bounds; rows 1, 2, 3 have a new L, F, P
+    s1 = s0.replace(xl=s0.xl - 10, xf=s0.xf + 10, xp=s0.xp - 10)
+    ids1 = ids0.copy()
+    ids1[1, 0], ids1[2, 1], ids1[3, 2] = 7, 8, 9
+    plain = IntervalObserver(phys, 0.1)
+    plain(s0)
+    carried = plain(s1)  # without ids: the same vehicles, bounds carried everywhere
+    ob = IntervalObserver(phys, 0.1)
+    ob(s0, ids0)
+    got = ob(s1, ids1)
+    fresh = IntervalObserver(phys, 0.1)(s1)  # the new measurement alone
+    assert got.xp is not None and carried.xp is not None and fresh.xp is not None
+    for field, row in (("xl", 1), ("xf", 2), ("xp", 3)):
+        g, c, f = getattr(got, field), getattr(carried, field), getattr(fresh, field)
+        assert g[row] == f[row] != c[row]
+        assert g[0] == c[0] != f[0]  # row 0 kept all its vehicles

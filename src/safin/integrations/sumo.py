@@ -547,6 +547,7 @@ class SumoCosim:
             perception.reset(1)
         n_lat = phys.latency_steps(dt)
         queue: deque[object] = deque((0.0, 0.0) for _ in range(n_lat))
+        idmap: dict[str, int] = {}
         snap = self._read(api)
         x_origin = snap.ego_x
         vx, vy = float(snap.v[0]), 0.0
@@ -587,7 +588,17 @@ class SumoCosim:
             seen = state
             if perception is not None:
                 seen, al_k, af_k = perception(k, k * dt, state, al_k, af_k)
-            obs = Observation(state=seen, t=k * dt, af=af_k, al=al_k, f_mode=f_mode)
+            # the L and F slots' identities: the robust supervisor's observer must not
+            # carry one vehicle's bounds over to the next (a cut-in, an overtaking F)
+            codes = [_id_code(idmap, lid), _id_code(idmap, fid), -1]
+            obs = Observation(
+                state=seen,
+                t=k * dt,
+                af=af_k,
+                al=al_k,
+                f_mode=f_mode,
+                ids=np.array([codes], dtype=np.int64),
+            )
             out = planner(obs)
             queue.append(out)
             x1, vx1, y1, vy1, ax, ay, _ = integrate_ego(state, queue.popleft(), dt)
@@ -612,6 +623,13 @@ class SumoCosim:
         if record:
             rec["series"] = series
         return rec
+
+
+def _id_code(idmap: dict[str, int], vid: str) -> int:
+    """A stable integer for SUMO vehicle ``vid`` within an episode (−1: virtual)."""
+    if not vid:
+        return -1
+    return idmap.setdefault(vid, len(idmap))
 
 
 SMALL_LATERAL_MOVE = 1e-3

@@ -461,8 +461,11 @@ class IntervalObserver:
     componentwise max (min for F). This makes the supervisor's corner at t + δt at
     least as favourable as its one-step prediction from t, which the induction of
     the module docstring needs. P's bound is carried only in rows that had a P at
-    the previous call too; the observer assumes each vehicle stays the same one
-    from call to call (reset it when one is replaced).
+    the previous call too. Given the slots' identities (``ids``, as
+    :attr:`~safin.sim.state.Observation.ids`), a row carries a vehicle's bound only
+    while the same vehicle holds its slot (a cut-in, an overtaking F, an L that
+    leaves: the new vehicle must not be bounded by its predecessor's propagated
+    bounds); without them every vehicle is taken to stay the same.
 
     Args:
         phys: Constants (err_x, err_v, a_x_d, a_x_f_a).
@@ -474,25 +477,42 @@ class IntervalObserver:
         self.dt = float(dt)
         self._bounds: tuple[FloatB, FloatB, FloatB, FloatB] | None = None
         self._p_bounds: tuple[FloatB, FloatB, BoolB] | None = None
+        self._ids: np.ndarray | None = None
 
     def reset(self) -> None:
         """Forget the bounds (a new batch)."""
         self._bounds = None
         self._p_bounds = None
+        self._ids = None
 
-    def __call__(self, measured: TrafficState) -> TrafficState:
-        """Update with one step's measurement; returns the worst-corner state."""
+    def __call__(
+        self, measured: TrafficState, ids: np.ndarray | None = None
+    ) -> TrafficState:
+        """Update with one step's measurement; returns the worst-corner state.
+
+        ``ids``: (B, 3) identities of L, F and P (None: unchanged vehicles).
+        """
         c = worst_corner(measured, self.phys)
+        b = c.batch
+        same = np.ones((b, 3), dtype=bool)
+        if ids is not None:
+            ids = np.asarray(ids).reshape(b, 3)
+            prev = self._ids
+            same = (
+                prev == ids
+                if prev is not None and prev.shape == ids.shape
+                else np.zeros((b, 3), dtype=bool)
+            )
         if self._bounds is not None and self._bounds[0].shape == c.xl.shape:
             xl, vxl, xf, vxf = self._bounds
-            b = c.batch
             xl, vxl = integrate_clipped(xl, vxl, np.full(b, -self.phys.a_x_d), self.dt)
             xf, vxf = integrate_clipped(xf, vxf, np.full(b, self.phys.a_x_f_a), self.dt)
+            sl, sf = same[:, 0], same[:, 1]
             c = c.replace(
-                xl=np.maximum(c.xl, xl),
-                vxl=np.maximum(c.vxl, vxl),
-                xf=np.minimum(c.xf, xf),
-                vxf=np.minimum(c.vxf, vxf),
+                xl=np.where(sl, np.maximum(c.xl, xl), c.xl),
+                vxl=np.where(sl, np.maximum(c.vxl, vxl), c.vxl),
+                xf=np.where(sf, np.minimum(c.xf, xf), c.xf),
+                vxf=np.where(sf, np.minimum(c.vxf, vxf), c.vxf),
             )
             if (
                 c.xp is not None
@@ -504,12 +524,13 @@ class IntervalObserver:
                 xp, vxp = integrate_clipped(
                     xp, vxp, np.full(b, -self.phys.a_x_d), self.dt
                 )
-                carry = had_p & c.p_mask()
+                carry = had_p & c.p_mask() & same[:, 2]
                 c = c.replace(
                     xp=np.where(carry, np.maximum(c.xp, xp), c.xp),
                     vxp=np.where(carry, np.maximum(c.vxp, vxp), c.vxp),
                 )
         self._bounds = (c.xl, c.vxl, c.xf, c.vxf)
+        self._ids = None if ids is None else ids.copy()
         self._p_bounds = (
             None if c.xp is None or c.vxp is None else (c.xp, c.vxp, c.p_mask().copy())
         )
@@ -725,7 +746,7 @@ class RobustSupervisor(Supervisor):
         ):
             self.reset(b)
         self._given.value = aggressive_mask(self._given.inner(obs), b)
-        corner = self.observer(obs.state)
+        corner = self.observer(obs.state, obs.ids)
         pred = predict_through(corner, list(self._queue), True, self.dt, self.phys)
         obs_p = Observation(
             state=pred,
@@ -733,6 +754,9 @@ class RobustSupervisor(Supervisor):
             af=obs.af,
             al=obs.al,
             f_mode=obs.f_mode,
+            side_ymax=obs.side_ymax,
+            side_ymin=obs.side_ymin,
+            ids=obs.ids,
         )
         step = super().filter(obs_p, ax_nn, ay_nn, info)
         if self.n_latency:

@@ -264,6 +264,11 @@ class Observation:
             behind it in the original lane once E has left that traffic's lateral
             extent (−inf on rows with none); None in the paper's world. The
             supervisor keeps E above it (:mod:`safin.safety.side`).
+        ids: (B, 3) integer identities of the vehicles in the L, F and P slots (any
+            integer that stays the same while the vehicle does; −1: none), or None
+            when the slots always hold the same vehicles (the paper's world). The
+            robust supervisor's interval observer carries a vehicle's bounds from
+            one step to the next only while its identity stays the same.
     """
 
     state: TrafficState
@@ -274,6 +279,7 @@ class Observation:
     ap: FloatB | None = None
     side_ymax: FloatB | None = None
     side_ymin: FloatB | None = None
+    ids: np.ndarray | None = None
 
     def features(self) -> np.ndarray:
         """The 7 independent NN inputs of docs/method.md §3.1 (see :meth:`TrafficState.features`)."""

@@ -587,6 +587,7 @@ def simulate(
             ap=np.where(has_p, acc[cols, p_row], 0.0),
             side_ymax=side_bound(w, xs, vs, k, ex, evx, evy),
             side_ymin=side_floor_bound(w, xs, vs, k, ex, ey, evx, evy),
+            ids=np.stack([l_rows, f_rows, np.where(has_p, p_row, -1)], axis=1),
         )
         nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
