@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import assume, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from safin.config import Physics
@@ -73,7 +73,11 @@ def test_batched_scalar_reference_and_oracle_agree(
         assert o.safe(aggressive)[0]
 
 
-@settings(max_examples=150, deadline=None)
+# most random states with P have no safe evasion to start from: the assume() below
+# rejects them, so Hypothesis's filter health check is not a meaningful signal here
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much]
+)
 @given(s=p_states(), ax=st.floats(-10, 8), ay=st.floats(-4, 4))
 def test_supervisor_keeps_a_p_safe_prediction(
     s: TrafficState, ax: float, ay: float
