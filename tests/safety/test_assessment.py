@@ -142,12 +142,21 @@ def _random_states(rng: np.random.Generator, n: int) -> Observation:
     return Observation(s, 0.0, np.zeros(n), np.zeros(n), np.ones(n, np.int8))
 
 
+def _aggressive_accel(s: TrafficState, h_s, t_g, l_v: float, idm) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The simulator's IDM acceleration of an aggressive F (it follows L)."""
+    from safin.sim.idm import follower_idm_accel
+
+    mode = np.ones(s.batch, np.int8)
+    return follower_idm_accel(
+        s.x, s.vx, s.xl, s.vxl, s.xf, s.vxf, mode, h_s, t_g, l_v, idm
+    )
+
+
 def test_aggressive_envelope_is_the_range_over_the_parameter_box(rng) -> None:
     """Two corner evaluations give exactly the min and max of the aggressive F's IDM
     acceleration over a fine (h_s, t_g) grid (the monotonicity of docs/method.md §6.1)."""
     from safin.config import SimConfig
     from safin.safety.assessment import AggressiveEnvelope
-    from safin.sim.idm import follower_idm_accel
 
     cfg = SimConfig()
     env = AggressiveEnvelope(cfg.idm_follower, cfg.physics.l_v)
@@ -157,21 +166,7 @@ def test_aggressive_envelope_is_the_range_over_the_parameter_box(rng) -> None:
     grid = []
     for h in np.linspace(5.0, 8.0, 13):
         for tg in np.linspace(1.0, 2.0, 11):
-            grid.append(
-                follower_idm_accel(
-                    s.x,
-                    s.vx,
-                    s.xl,
-                    s.vxl,
-                    s.xf,
-                    s.vxf,
-                    np.ones(400, np.int8),
-                    h,
-                    tg,
-                    cfg.physics.l_v,
-                    cfg.idm_follower,
-                )
-            )
+            grid.append(_aggressive_accel(s, h, tg, cfg.physics.l_v, cfg.idm_follower))
     g = np.stack(grid)
     np.testing.assert_allclose(lo, g.min(axis=0), atol=1e-12)
     np.testing.assert_allclose(hi, g.max(axis=0), atol=1e-12)
@@ -183,7 +178,6 @@ def test_envelope_only_removes_cautious_verdicts(rng) -> None:
     rule does not, and never calls an aggressive F of the model cautious."""
     from safin.config import Physics, SimConfig
     from safin.safety import assessment as a
-    from safin.sim.idm import follower_idm_accel
 
     phys = Physics()
     guarded = a.make_assessment("learned", phys)
@@ -195,19 +189,7 @@ def test_envelope_only_removes_cautious_verdicts(rng) -> None:
     s = base.state
     h_s, t_g = rng.uniform(5, 8, n), rng.uniform(1, 2, n)
     idm = SimConfig().idm_follower
-    af_aggr = follower_idm_accel(
-        s.x,
-        s.vx,
-        s.xl,
-        s.vxl,
-        s.xf,
-        s.vxf,
-        np.ones(n, np.int8),
-        h_s,
-        t_g,
-        phys.l_v,
-        idm,
-    )
+    af_aggr = _aggressive_accel(s, h_s, t_g, phys.l_v, idm)
     for af in (af_aggr, rng.uniform(-6, 4, n)):
         obs = Observation(s, 0.0, af, np.zeros(n), np.ones(n, np.int8))
         g, p = guarded.codes(obs), paper.codes(obs)
