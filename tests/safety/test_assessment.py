@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from safin.config import IDMConfig
 from safin.safety.assessment import (
     AlwaysAggressive,
     AlwaysCautious,
@@ -142,7 +143,13 @@ def _random_states(rng: np.random.Generator, n: int) -> Observation:
     return Observation(s, 0.0, np.zeros(n), np.zeros(n), np.ones(n, np.int8))
 
 
-def _aggressive_accel(s: TrafficState, h_s, t_g, l_v: float, idm) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _aggressive_accel(
+    s: TrafficState,
+    h_s: float | np.ndarray,
+    t_g: float | np.ndarray,
+    l_v: float,
+    idm: IDMConfig,
+) -> np.ndarray:
     """The simulator's IDM acceleration of an aggressive F (it follows L)."""
     from safin.sim.idm import follower_idm_accel
 
