@@ -1,6 +1,6 @@
 """Cost of the comparison methods and of the clairvoyant ceiling.
 
-python benchmarks/bench_baselines.py [--n 200000] [--cls 4] [--ceiling-n 2000]
+python benchmarks/bench_baselines.py [--n 200000] [--classes 4] [--ceiling-n 2000]
 
 Times one Table 1 class per method (rss, mobil, cbf; the ``safin`` planner for
 reference) on one core, with the rollout Table 1 uses (chunks of 10,000), the numpy RSS
@@ -56,8 +56,10 @@ def bench_rss_formulas(n: int = 20_000) -> tuple[float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=200_000)
-    ap.add_argument("--cls", type=int, default=4)
-    ap.add_argument("--ceiling-n", type=int, default=2000)
+    ap.add_argument("--classes", default="4", help="comma-separated, e.g. 1,2,3,4,5")
+    ap.add_argument(
+        "--ceiling-n", type=int, default=2000, help="0: skip the ceiling (classes 1-4)"
+    )
     ap.add_argument("--methods", default="rss,mobil,cbf,safin")
     a = ap.parse_args()
     t_np, t_lib = bench_rss_formulas()
@@ -65,21 +67,24 @@ def main() -> None:
         f"RSS safe distance: numpy {1e9 * t_np:.1f} ns, ad-rss {1e6 * t_lib:.1f} us "
         "per constellation"
     )
-    for m in a.methods.split(","):
-        dt, succ = bench_method(m, a.cls, a.n)
+    for cls in (int(c) for c in a.classes.split(",")):
+        for m in a.methods.split(","):
+            dt, succ = bench_method(m, cls, a.n)
+            print(
+                f"{m}: class {cls}, {a.n} scenarios in {dt:.1f} s "
+                f"({a.n / dt:,.0f} scenarios/s), success {100 * succ:.2f} %",
+                flush=True,
+            )
+        if a.ceiling_n <= 0 or cls == 5:  # the ceiling's search does not model P
+            continue
+        sc = sample_class(cls, a.ceiling_n, 0)
+        t = time.perf_counter()
+        solved, *_ = search(sc, CeilingConfig(n=a.ceiling_n))
+        dt = time.perf_counter() - t
         print(
-            f"{m}: class {a.cls}, {a.n} scenarios in {dt:.1f} s "
-            f"({a.n / dt:,.0f} scenarios/s), success {100 * succ:.2f} %",
-            flush=True,
+            f"ceiling: class {cls}, {a.ceiling_n} scenarios in {dt:.1f} s, "
+            f"solved {100 * solved.mean():.2f} %"
         )
-    sc = sample_class(a.cls, a.ceiling_n, 0)
-    t = time.perf_counter()
-    solved, *_ = search(sc, CeilingConfig(n=a.ceiling_n))
-    dt = time.perf_counter() - t
-    print(
-        f"ceiling: class {a.cls}, {a.ceiling_n} scenarios in {dt:.1f} s, "
-        f"solved {100 * solved.mean():.2f} %"
-    )
 
 
 if __name__ == "__main__":
