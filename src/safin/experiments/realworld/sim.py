@@ -368,14 +368,17 @@ def side_floor_bound(
     extent: a vehicle in the original lane once E has moved out, or in the lane
     beyond it; E's width without its heading's tilt, which at low speed would
     otherwise lift the floor off a vehicle right below E) and that could overlap E
-    longitudinally within
-    :data:`SIDE_HORIZON` (as in :func:`side_bound`), the largest of
+    longitudinally within :data:`SIDE_HORIZON` (as in :func:`side_bound`), the
+    largest of
 
         upper edge + drift + E's lateral half extent + :data:`SIDE_CLEARANCE`,
 
     with the drift max(0, v_y)·:data:`SIDE_DRIFT_TIME` at its recorded lateral
     speed. −inf where no vehicle counts. A vehicle E still overlaps laterally (the
-    follower behind E in its lane, before E moves out) sets no floor.
+    follower behind E in its lane, before E moves out) sets no floor. (RSS's safe
+    longitudinal distance in place of the horizon was tried: it lets E return in
+    front of a replayed follower that cannot brake, and gave more at-fault
+    collisions on the US-101 events.)
     """
     tr = w.traffic
     le, we = w.ego_size
