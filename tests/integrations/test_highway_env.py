@@ -273,3 +273,23 @@ def test_discrete_period_is_the_policy_period():
 def test_continuous_long_period_warns():
     with pytest.warns(UserWarning, match="policy_frequency"):
         SafinHighwayShield(make_highway_env(policy_frequency=2))
+
+
+def test_lateral_margin_covers_the_tilted_box() -> None:
+    """w_v = w + 2m covers the corners of a 5 x 2 m box turned by up to ψ_max, plus
+    the lateral one-step error, against an untilted vehicle; tight at ψ_max."""
+    import math
+
+    from safin.integrations.highway_env import MODEL_MISMATCH, shield_physics
+    from safin.integrations.highway_frame import lateral_margin
+
+    psi_max, err_y = MODEL_MISMATCH["heading"], MODEL_MISMATCH["err_y"]
+    m = lateral_margin(5.0, 2.0, psi_max, err_y)
+    w_v = 2.0 + 2.0 * m
+    assert shield_physics(5.0, 2.0).w_v == pytest.approx(w_v)
+    for psi in np.linspace(0.0, psi_max, 52):
+        c, s = math.cos(psi), math.sin(psi)
+        corners = [u * 2.5 * s + v * 1.0 * c for u in (-1, 1) for v in (-1, 1)]
+        reach = max(corners)  # the box's lateral half extent, from its corners
+        assert reach + 1.0 + err_y <= w_v + 1e-12
+    assert reach + 1.0 + err_y == pytest.approx(w_v)

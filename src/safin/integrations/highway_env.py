@@ -40,7 +40,9 @@ from the point mass, and how the wrapper covers it:
   manoeuvre (≤ (l/2)·|v_y|/v ≈ 0.2 m at v = 25 m/s, |v_y| = 2 m/s), and the heading
   turns the rectangle (lateral half-extent (w/2) cos ψ + (l/2)|sin ψ|): both are
   covered by inflating the vehicle width the supervisor assumes
-  (``lateral_margin`` per side, default 0.5 m);
+  (``lateral_margin`` per side; the continuous shield's default derives it from the
+  measured largest heading and lateral one-step error:
+  :func:`~safin.integrations.highway_frame.lateral_margin`, 0.62 m);
 * speed and the a cos ψ coupling, step-mean (not exact in-step) execution of the
   abort profile and the centre leading the rear axle: measured, not tuned
   (``examples/highway_mismatch.py``: one step after an action the ego is at most

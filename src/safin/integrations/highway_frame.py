@@ -25,11 +25,12 @@ __all__ = [
     "LanePair",
     "highway_physics",
     "lane_pair",
+    "lateral_margin",
     "shield_physics",
 ]
 
 
-MODEL_MISMATCH = {"err_x": 0.1, "err_v": 0.1, "heading": 0.51}
+MODEL_MISMATCH = {"err_x": 0.1, "err_v": 0.1, "err_y": 0.15, "heading": 0.51}
 """The continuous shield's model mismatch, measured (``examples/highway_mismatch.py``).
 
 Over 40 shielded episodes of the example's two agents (2,696 steps), one step after an
@@ -40,6 +41,9 @@ agent; 0.26 rad the aggressive one). That was under the earlier shield (p_m + 1 
 plain supervisor); under this one the same command gives 2,702 steps, at most 0.060 m,
 0.038 m/s and 0.48 rad. They enter the supervisor as:
 
+* ``err_y`` (the largest lateral one-step error measured under this shield, 0.140 m
+  over 2,702 steps, rounded up) and ``heading`` size the width margin
+  (:func:`lateral_margin`: 0.62 m a side, replacing the hand-tuned 0.5 m);
 * ``err_x``, ``err_v`` (about twice the largest measured): in the gaps that the
   analysis checks, an error of E's own predicted state is an error of L's and F's
   relative position and speed, which the robust supervisor's error bounds cover
@@ -98,19 +102,43 @@ def highway_physics(
     )
 
 
+def lateral_margin(
+    vehicle_length: float, vehicle_width: float, heading: float, err_y: float
+) -> float:
+    """Per-side width margin [m] that covers a tilted ego and its lateral mismatch.
+
+    The analysis tests lateral overlap of two vehicles as |p_y − y_O| < w_v (each
+    taken as w_v wide); highway-env's ego turned by ψ reaches (w/2) cos ψ + (l/2)|sin ψ|
+    from its centre across the road, and its centre is up to ``err_y`` from safin's
+    point mass one step after an action. Covering both against an untilted other
+    vehicle (w/2) needs w_v = w + 2m >= (w/2) cos ψ + (l/2)|sin ψ| + w/2 + err_y:
+
+        m = ((l/2) sin ψ_max − (w/2)(1 − cos ψ_max) + err_y) / 2
+
+    (0.62 m for highway-env's 5 x 2 m vehicles at the measured ψ_max = 0.51 rad and
+    err_y = 0.15 m; the earlier hand-tuned value was 0.5 m).
+    """
+    s, c = math.sin(abs(heading)), math.cos(heading)
+    return 0.5 * (0.5 * vehicle_length * s - 0.5 * vehicle_width * (1.0 - c) + err_y)
+
+
 def shield_physics(
     vehicle_length: float = 5.0, vehicle_width: float = 2.0, lane_width: float = 4.0
 ) -> Physics:
     """The continuous shield's constants from the measured :data:`MODEL_MISMATCH`.
 
     p_m = l + w·sin(ψ_max) (rotated boxes), err_x, err_v from the one-step mismatch,
-    and the lateral margin of :func:`highway_physics` (0.5 m a side).
+    and the width margin of :func:`lateral_margin` (the tilted box and the lateral
+    mismatch err_y).
     """
     m = MODEL_MISMATCH
     return highway_physics(
         lane_width,
         vehicle_length,
         vehicle_width,
+        lateral_margin=lateral_margin(
+            vehicle_length, vehicle_width, m["heading"], m["err_y"]
+        ),
         longitudinal_margin=vehicle_width * math.sin(m["heading"]),
         err_x=m["err_x"],
         err_v=m["err_v"],
