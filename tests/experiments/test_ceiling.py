@@ -85,3 +85,34 @@ def test_run_writes_a_table(tmp_path: Path) -> None:
     meta = json.loads((tmp_path / "ceiling.json").read_text())
     assert meta["rows"][0]["class"] == 2 and "version" in json.dumps(meta)
     assert (tmp_path / "ceiling.md").read_text().startswith("# The clairvoyant")
+
+
+def test_class5_search_is_sound_and_sees_p() -> None:
+    """With the own-lane leader P: every found trajectory succeeds in the simulator
+    (no collision with P either), the search solves whatever SafIn solves, and a P
+    braking at D right in front of E removes the solutions that stay behind it."""
+    from safin.experiments.ceiling import exit_steps
+
+    ws, ks = entry_steps(100, PHYS, 1.0, 0.1)
+    kx = exit_steps(ws, 100, PHYS, 1.0, 0.1)
+    assert np.all(np.diff(kx) >= 0) and np.all(kx > ks)
+    for w, k_exit in zip(ws[::7], kx[::7], strict=True):
+        ay = lateral_profile(int(w), 100, PHYS, 1.0, 0.1)
+        y, vy, ys = np.zeros(1), np.zeros(1), []
+        for k in range(100):
+            y, vy = integrate(y, vy, ay[k : k + 1], 0.1)
+            ys.append(y[0])
+        yy = np.array(ys)  # p_y at steps 1..100
+        assert np.all(yy[: k_exit - 1] < PHYS.w_v)
+        assert k_exit == 101 or yy[k_exit - 1] >= PHYS.w_v
+    c = CeilingConfig(n=60, classes=(5,))
+    sc = sample_class(5, 60, 0)
+    solved, _, bp, bw = search(sc, c)
+    idx = np.flatnonzero(solved)
+    assert idx.size > 0
+    assert replay(sc.take(idx), c, bp[idx], bw[idx]).all()
+    ok = rollout(make_planner("safin", PHYS), sc, record=False).outcome.success
+    assert not np.any(ok & ~solved)
+    # the same scenarios without P (class 4) solve at least as many
+    solved4, *_ = search(sample_class(4, 60, 0), CeilingConfig(n=60, classes=(4,)))
+    assert not np.any(solved & ~solved4)

@@ -47,7 +47,13 @@ from safin.config import Physics, SimConfig
 from safin.experiments.table1 import wilson
 from safin.io import atomic_write_text, run_metadata, write_json
 from safin.sim.dynamics import integrate, integrate_clipped
-from safin.sim.rollout import leader_desired_speed, rollout, traffic_accels
+from safin.sim.rollout import (
+    leader_desired_speed,
+    own_leader_accel,
+    own_leader_desired_speed,
+    rollout,
+    traffic_accels,
+)
 from safin.sim.scenario import ScenarioBatch, sample_class
 from safin.sim.state import Observation, TrafficState
 from safin.types import FloatB
@@ -57,6 +63,7 @@ __all__ = [
     "ReplayPlanner",
     "ax_profiles",
     "entry_steps",
+    "exit_steps",
     "lateral_profile",
     "replay",
     "run_ceiling",
@@ -97,8 +104,8 @@ class CeilingConfig:
         if self.n <= 0:
             raise ValueError(f"--n: must be positive, got {self.n}")
         for c in self.classes:
-            if c not in (1, 2, 3, 4):
-                raise ValueError(f"--classes: expected values in 1-4, got {c}")
+            if c not in (1, 2, 3, 4, 5):
+                raise ValueError(f"--classes: expected values in 1-5, got {c}")
         if self.a_y is not None and not (math.isfinite(self.a_y) and self.a_y > 0):
             raise ValueError(f"a_y: must be positive, got {self.a_y}")
 
@@ -152,6 +159,29 @@ def entry_steps(
     return np.array(ws, np.int64), np.array(ks, np.int64)
 
 
+def exit_steps(
+    ws: np.ndarray, n_steps: int, phys: Physics, a: float, dt: float
+) -> np.ndarray:
+    """Exit step k_x(w) of each start step w: the first k >= 1 with p_y,k >= w_v.
+
+    From then on E no longer overlaps the original lane's P (|p_y| < w_v, the overlap
+    test of :func:`~safin.sim.rollout.overlap_own_leader`); the profiles rise to
+    the target lane and stay there, so it never overlaps P again. (m,), increasing.
+    """
+    out = []
+    for w in ws:
+        ay = lateral_profile(int(w), n_steps, phys, a, dt)
+        y, vy = np.zeros(1), np.zeros(1)
+        kx = n_steps + 1
+        for k in range(n_steps):
+            y, vy = integrate(y, vy, ay[k : k + 1], dt)
+            if y[0] >= phys.w_v:
+                kx = k + 1
+                break
+        out.append(kx)
+    return np.array(out, np.int64)
+
+
 def ax_profiles(phys: Physics, n_steps: int, dt: float, c: CeilingConfig) -> FloatB:
     """The two-phase longitudinal profiles, (P, n_steps)."""
     grid = np.arange(-phys.a_x_d, phys.a_x_a + 1e-9, c.ax_step)
@@ -166,10 +196,12 @@ def ax_profiles(phys: Physics, n_steps: int, dt: float, c: CeilingConfig) -> Flo
     return np.array(rows)
 
 
-def _last_bad(sc: ScenarioBatch, prof: FloatB) -> np.ndarray:
-    """Last step (1..T) at which E overlaps L or F longitudinally; 0 if never.
+def _last_bad(sc: ScenarioBatch, prof: FloatB) -> tuple[np.ndarray, np.ndarray]:
+    """Per (scenario, profile), (S, P): the last L/F-bad and the first P-bad step.
 
-    Per (scenario, profile), shape (S, P).
+    The last step (1..T) at which E overlaps L or F longitudinally (0 if never), and
+    the first step at which it overlaps the own-lane leader P longitudinally (T + 1 if
+    never, or without P). P drives its scenario's behaviour, as in the simulator.
     """
     cfg, phys = sc.cfg, sc.cfg.physics
     dt, n_steps = cfg.dt, cfg.n_steps
@@ -180,23 +212,42 @@ def _last_bad(sc: ScenarioBatch, prof: FloatB) -> np.ndarray:
     v_m = leader_desired_speed(big)
     ax_all = np.tile(prof, (S, 1))  # (S·P, n_steps)
     last = np.zeros(S * P, np.int64)
+    first_p = np.full(S * P, n_steps + 1, np.int64)
+    own = big.own_leader
+    with_p = own is not None and s.xp is not None
+    v_m_p = own_leader_desired_speed(big) if with_p else None
     for k in range(n_steps):
         al, af = traffic_accels(s, k * dt, big.leader, big.follower, cfg, v_m)
         x, vx = integrate_clipped(s.x, s.vx, ax_all[:, k], dt)
         xl, vxl = integrate_clipped(s.xl, s.vxl, al, dt)
         xf, vxf = integrate_clipped(s.xf, s.vxf, af, dt)
-        s = TrafficState(x, s.y, vx, s.vy, xl, vxl, xf, vxf)
+        nxt = TrafficState(x, s.y, vx, s.vy, xl, vxl, xf, vxf)
+        if with_p:
+            assert own is not None
+            assert v_m_p is not None
+            assert s.xp is not None
+            assert s.vxp is not None
+            ap = own_leader_accel(s, k * dt, own, cfg, v_m_p)
+            xp, vxp = integrate_clipped(s.xp, s.vxp, ap, dt)
+            nxt = nxt.with_own_leader(xp, vxp, s.p_mask())
+            hit_p = s.p_mask() & (np.abs(xp - x) < phys.l_v)
+            first_p = np.where(hit_p & (first_p > n_steps), k + 1, first_p)
+        s = nxt
         bad = (np.abs(xl - x) < phys.l_v) | (np.abs(x - xf) < phys.l_v)
         last = np.where(bad, k + 1, last)
-    return last.reshape(S, P)
+    return last.reshape(S, P), first_p.reshape(S, P)
 
 
 def _earliest_entry(
-    sc: ScenarioBatch, prof: FloatB, ks: np.ndarray, chunk: int
+    sc: ScenarioBatch, prof: FloatB, ks: np.ndarray, chunk: int, kx: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per scenario: the earliest feasible entry step over the profiles.
 
-    Returns it and the profile that attains it (int64 max and 0 where none).
+    A (profile, w) pair is feasible iff E is clear of L and F from its entry step on
+    (k_e(w) > last bad step) and clear of P until it has left the original lane
+    (k_x(w) <= first P-bad step). Both k_e and k_x increase with w, so the smallest
+    w with k_e(w) > last bad step is the only candidate. Returns the entry step and
+    the profile that attains it (int64 max and 0 where none).
     """
     never = np.iinfo(np.int64).max
     kmin = np.full(sc.batch, never, np.int64)
@@ -205,9 +256,11 @@ def _earliest_entry(
         return kmin, pick
     for start in range(0, sc.batch, chunk):
         sub = sc.take(slice(start, start + chunk))
-        lb = _last_bad(sub, prof)  # (s, P)
+        lb, fb = _last_bad(sub, prof)  # (s, P) each
         j = np.searchsorted(ks, lb, side="right")  # the first ks[j] > lb
-        ke = np.where(j < ks.size, ks[np.minimum(j, ks.size - 1)], never)
+        jj = np.minimum(j, ks.size - 1)
+        ok = (j < ks.size) & (kx[jj] <= fb)
+        ke = np.where(ok, ks[jj], never)
         p = np.argmin(ke, axis=1)
         sl = slice(start, start + sub.batch)
         kmin[sl] = ke[np.arange(sub.batch), p]
@@ -233,16 +286,17 @@ def search(
     cfg, phys = sc.cfg, sc.cfg.physics
     a = c.a_y if c.a_y is not None else phys.a_y_plan
     ws, ks = entry_steps(cfg.n_steps, phys, a, cfg.dt)
+    kx = exit_steps(ws, cfg.n_steps, phys, a, cfg.dt)
     prof = ax_profiles(phys, cfg.n_steps, cfg.dt, c)
     k_dead = round(min(c.entry_by, default=cfg.horizon) / cfg.dt)
     # the constant profiles are the rows with a_1 == a_2 at switch step 0
     const = np.flatnonzero(np.all(prof == prof[:, :1], axis=1))
     const = const[np.unique(prof[const, 0], return_index=True)[1]]
-    kmin, pick = _earliest_entry(sc, prof[const], ks, c.chunk)
+    kmin, pick = _earliest_entry(sc, prof[const], ks, c.chunk, kx)
     pick = const[pick]
     rest = np.flatnonzero(kmin > k_dead)
     if rest.size:
-        k2, p2 = _earliest_entry(sc.take(rest), prof, ks, c.chunk)
+        k2, p2 = _earliest_entry(sc.take(rest), prof, ks, c.chunk, kx)
         better = k2 < kmin[rest]
         kmin[rest] = np.where(better, k2, kmin[rest])
         pick[rest] = np.where(better, p2, pick[rest])
