@@ -18,7 +18,12 @@ the ego's limits (a_x ∈ [−a_x_d, a_x_a] with the speed clipped at 0, |a_y| �
   driver models (F reacts to the ego: a cautious F follows it), for every scenario
   and profile at once.
 - A scenario is solved iff some profile's last overlapping step lb has an entry step
-  k_e(w) ∈ (lb, K] (K: the latest entry that still ends at p_y(T) ≥ w_l/2). The
+  k_e(w) ∈ (lb, K] (K: the latest entry that still ends at p_y(T) ≥ w_l/2).
+- **With an own-lane leader P** (class 5), E must also be clear of P longitudinally
+  while it overlaps the original lane (|p_y| < w_v): up to its exit step k_x(w)
+  (:func:`exit_steps`; the family never returns). Both k_e and k_x increase with w,
+  so the smallest w with k_e(w) > lb is the only candidate, and it is feasible iff
+  k_x(w) is at most the profile's first P-overlapping step. The
   search also returns each scenario's earliest feasible entry, which gives stricter
   ceilings: the target lane entered by a deadline (:attr:`CeilingConfig.entry_by`).
 
