@@ -24,7 +24,7 @@ BAD_COMMANDS = [
     (["reproduce", "realworld"], "--data DIR is required"),
     (["reproduce", "realworld", "--data", "{missing}"], "is not a directory"),
     (["reproduce", "nonsense"], "invalid choice"),
-    (["reproduce", "ceiling", "--classes", "7"], "--classes: expected values in 1-4"),
+    (["reproduce", "ceiling", "--classes", "7"], "--classes: expected values in 1-5"),
     (["reproduce", "ceiling", "--table1", "{missing}"], "is not a directory"),
     (
         ["synthesize", "planner-data", "--n-sims", "0", "--out", "{out}"],
