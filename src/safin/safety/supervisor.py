@@ -356,13 +356,14 @@ class Supervisor:
                 ay_nn = np.where(capped, cap, ay_nn)
             info["side_capped"] = capped
         floor: FloatB | None = None
-        if obs.side_ymin is not None:
+        y_min = obs.side_ymin
+        if y_min is not None:
             # Lateral clearance to original-lane traffic beside or behind E
             # (docs/method.md §6.8): raise a_y before vetting; it wins over the cap.
             # never more than stopping the lateral motion: raising E further would
             # tilt its body (heading atan2(v_y, v_x)) at low speed, and with it the floor
             stop = np.clip(-s.vy / self.dt, -phys.a_y_evasion, phys.a_y_evasion)
-            floor = side_floor(s.y, s.vy, obs.side_ymin, self.hesitate_a_y, self.dt)
+            floor = side_floor(s.y, s.vy, y_min, self.hesitate_a_y, self.dt)
             floor = np.minimum(floor, stop)
             raised = ay_nn < floor
             if raised.any():
@@ -400,15 +401,17 @@ class Supervisor:
             ax[abort] = ax_nn[abort]
             adjusted[abort] = False
             command = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
-            if floor is not None and obs.side_ymin is not None:
-                sticky = self._kept if self._kept.shape == (b,) else None
-                kept = self._keep_lane(
-                    s, ax, ay, abort, obs.side_ymin, floor, command, sticky
-                )
-                info["side_kept"] = kept
-        if floor is not None and self._kept.shape == (b,):
+        if floor is not None and y_min is not None:
             # a row stays committed to the target lane until a candidate is safe again
-            self._kept = info.get("side_kept", np.zeros(b, dtype=bool)).copy()
+            # (kept rows are remembered only for the batch the supervisor was reset to)
+            sticky = self._kept if self._kept.shape == (b,) else None
+            kept = np.zeros(b, dtype=bool)
+            if abort.size:
+                assert command is not None
+                kept = self._keep_lane(s, ax, ay, abort, y_min, floor, command, sticky)
+                info["side_kept"] = kept
+            if sticky is not None:
+                self._kept = kept
         if self.ax_search:
             info["ax_adjusted"] = adjusted
         info["decision"] = decision

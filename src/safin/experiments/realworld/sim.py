@@ -307,9 +307,37 @@ def _lateral_edges(w: World, k: int) -> tuple[FloatN, FloatN]:
     """
     tr = w.traffic
     h = np.nan_to_num(tr.heading[:, k])
-    half = 0.5 * tr.width * np.abs(np.cos(h)) + 0.5 * tr.length * np.abs(np.sin(h))
+    across = 0.5 * tr.width * np.abs(np.cos(h))
+    along = 0.5 * tr.length * np.abs(np.sin(h))
     y = tr.y[:, k]
-    return np.asarray(y - half), np.asarray(y + half)
+    return np.asarray(y - across - along), np.asarray(y + (across + along))
+
+
+def _alongside(w: World, xs: FloatN, vs: FloatN, ex: FloatN, evx: FloatN) -> np.ndarray:
+    """(B, V) vehicles that could overlap E longitudinally within :data:`SIDE_HORIZON`.
+
+    Centre distance below the half lengths + |Δv|·horizon + 2 m (present ones only).
+    """
+    le, _ = w.ego_size
+    reach = (
+        0.5 * (w.traffic.length[None, :] + le)
+        + np.abs(np.nan_to_num(vs) - evx[:, None]) * SIDE_HORIZON
+        + 2.0
+    )
+    return np.asarray(np.isfinite(xs) & (np.abs(xs - ex[:, None]) < reach))
+
+
+def _nearest(
+    lane: np.ndarray, xs: FloatN, ego_x: FloatN, ahead: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) row of the nearest vehicle of the (V,) mask ``lane``, and whether one exists.
+
+    Ahead of E with ``ahead``, else behind or level with it.
+    """
+    d = xs - ego_x[:, None]
+    ok = lane[None, :] & np.isfinite(xs) & ((d > 0.0) if ahead else (d <= 0.0))
+    dist = np.where(ok, d if ahead else -d, np.inf)
+    return np.argmin(dist, axis=1), np.asarray(ok.any(axis=1))
 
 
 def own_leader_rows(
@@ -321,10 +349,7 @@ def own_leader_rows(
     centre to its lateral position), so a vehicle that cuts in becomes P.
     """
     lane0 = present & (_lane_of(np.nan_to_num(y, nan=1e9), w.phys.w_l) == 0)  # (V,)
-    ahead = lane0[None, :] & np.isfinite(xs) & (xs > ego_x[:, None])
-    d = np.where(ahead, xs - ego_x[:, None], np.inf)
-    row = np.argmin(d, axis=1)
-    return row, np.asarray(ahead.any(axis=1))
+    return _nearest(lane0, xs, ego_x, ahead=True)
 
 
 def target_lane_rows(
@@ -339,15 +364,10 @@ def target_lane_rows(
     is returned (-1 if it is absent too).
     """
     lane1 = present & (_lane_of(np.nan_to_num(y, nan=1e9), w.phys.w_l) == 1)  # (V,)
-    ok = lane1[None, :] & np.isfinite(xs)
-    d = xs - ego_x[:, None]
-    ahead = np.where(ok & (d > 0.0), d, np.inf)
-    behind = np.where(ok & (d <= 0.0), -d, np.inf)
     rows = []
-    for dist, recorded in ((ahead, w.leader), (behind, w.follower)):
-        r = np.argmin(dist, axis=1)
-        fallback = recorded if (present[recorded]) else -1
-        rows.append(np.where(np.isfinite(dist.min(axis=1)), r, fallback))
+    for ahead, recorded in ((True, w.leader), (False, w.follower)):
+        r, found = _nearest(lane1, xs, ego_x, ahead)
+        rows.append(np.where(found, r, recorded if present[recorded] else -1))
     return rows[0], rows[1]
 
 
@@ -381,18 +401,13 @@ def side_floor_bound(
     collisions on the US-101 events.)
     """
     tr = w.traffic
-    le, we = w.ego_size
+    _, we = w.ego_size
     _, upper = _lateral_edges(w, k)
     half_e = _ego_half_extent(w, evx, evy)
     below = tr.present[:, k][None, :] & (
         np.nan_to_num(upper, nan=np.inf)[None, :] <= (ey - 0.5 * we)[:, None]
     )
-    reach = (
-        0.5 * (tr.length[None, :] + le)
-        + np.abs(np.nan_to_num(vs) - evx[:, None]) * SIDE_HORIZON
-        + 2.0
-    )
-    near = below & np.isfinite(xs) & (np.abs(xs - ex[:, None]) < reach)
+    near = below & _alongside(w, xs, vs, ex, evx)
     if not near.any():
         return np.full(ex.shape[0], -np.inf)
     top = upper + np.maximum(np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
@@ -429,24 +444,14 @@ def side_bound(
     E's half extent (w_E/2) + (l_E/2)|sin ψ_E|. +inf where no vehicle counts.
     """
     tr = w.traffic
-    le, _ = w.ego_size
-    y, h = tr.y[:, k], np.nan_to_num(tr.heading[:, k])
+    y = tr.y[:, k]
     beyond = tr.present[:, k] & (np.nan_to_num(y, nan=-1e9) >= 1.25 * w.phys.w_l)
     beyond[[w.leader, w.follower]] = False
     if not beyond.any():
         return np.full(ex.shape[0], np.inf)
-    reach = (
-        0.5 * (tr.length[None, :] + le)
-        + np.abs(np.nan_to_num(vs) - evx[:, None]) * SIDE_HORIZON
-        + 2.0
-    )
-    near = beyond[None, :] & np.isfinite(xs) & (np.abs(xs - ex[:, None]) < reach)
-    edge = (
-        y
-        - 0.5 * tr.width * np.abs(np.cos(h))
-        - 0.5 * tr.length * np.abs(np.sin(h))
-        - np.maximum(-np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
-    )
+    near = beyond[None, :] & _alongside(w, xs, vs, ex, evx)
+    lower, _ = _lateral_edges(w, k)
+    edge = lower - np.maximum(-np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
     half_e = _ego_half_extent(w, evx, evy)
     bound = np.where(near, np.nan_to_num(edge, nan=np.inf)[None, :], np.inf).min(axis=1)
     return np.asarray(bound - half_e - SIDE_CLEARANCE)
