@@ -57,9 +57,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=200_000)
     ap.add_argument("--classes", default="4", help="comma-separated, e.g. 1,2,3,4,5")
-    ap.add_argument(
-        "--ceiling-n", type=int, default=2000, help="0: skip the ceiling (classes 1-4)"
-    )
+    ap.add_argument("--ceiling-n", type=int, default=2000, help="0: skip the ceiling")
     ap.add_argument("--methods", default="rss,mobil,cbf,safin")
     a = ap.parse_args()
     t_np, t_lib = bench_rss_formulas()
@@ -75,7 +73,7 @@ def main() -> None:
                 f"({a.n / dt:,.0f} scenarios/s), success {100 * succ:.2f} %",
                 flush=True,
             )
-        if a.ceiling_n <= 0 or cls == 5:  # the ceiling's search does not model P
+        if a.ceiling_n <= 0:
             continue
         sc = sample_class(cls, a.ceiling_n, 0)
         t = time.perf_counter()

@@ -146,13 +146,7 @@ def entry_steps(
     ks: list[int] = []
     band_lo, band_hi = phys.w_l - phys.w_v, phys.w_l + phys.w_v
     for w in range(n_steps):
-        ay = lateral_profile(w, n_steps, phys, a, dt)
-        y, vy = np.zeros(1), np.zeros(1)
-        ys = []
-        for k in range(n_steps):
-            y, vy = integrate(y, vy, ay[k : k + 1], dt)
-            ys.append(float(y[0]))
-        yy = np.array(ys)  # y at steps 1..n
+        yy = _lateral_positions(w, n_steps, phys, a, dt)  # y at steps 1..n
         inside = np.flatnonzero(yy > band_lo)
         if yy[-1] < phys.w_l / 2 or inside.size == 0:
             continue
@@ -164,6 +158,19 @@ def entry_steps(
     return np.array(ws, np.int64), np.array(ks, np.int64)
 
 
+def _lateral_positions(
+    w: int, n_steps: int, phys: Physics, a: float, dt: float
+) -> FloatB:
+    """p_y at steps 1..n_steps of :func:`lateral_profile` ``w``, integrated exactly."""
+    ay = lateral_profile(w, n_steps, phys, a, dt)
+    y, vy = np.zeros(1), np.zeros(1)
+    ys = []
+    for k in range(n_steps):
+        y, vy = integrate(y, vy, ay[k : k + 1], dt)
+        ys.append(float(y[0]))
+    return np.array(ys)
+
+
 def exit_steps(
     ws: np.ndarray, n_steps: int, phys: Physics, a: float, dt: float
 ) -> np.ndarray:
@@ -171,19 +178,15 @@ def exit_steps(
 
     From then on E no longer overlaps the original lane's P (|p_y| < w_v, the overlap
     test of :func:`~safin.sim.rollout.overlap_own_leader`); the profiles rise to
-    the target lane and stay there, so it never overlaps P again. (m,), increasing.
+    the target lane and stay there, so it never overlaps P again. n_steps + 1 where
+    E is still within w_v at T. (m,), non-decreasing.
     """
     out = []
     for w in ws:
-        ay = lateral_profile(int(w), n_steps, phys, a, dt)
-        y, vy = np.zeros(1), np.zeros(1)
-        kx = n_steps + 1
-        for k in range(n_steps):
-            y, vy = integrate(y, vy, ay[k : k + 1], dt)
-            if y[0] >= phys.w_v:
-                kx = k + 1
-                break
-        out.append(kx)
+        out_of = np.flatnonzero(
+            _lateral_positions(int(w), n_steps, phys, a, dt) >= phys.w_v
+        )
+        out.append(int(out_of[0]) + 1 if out_of.size else n_steps + 1)
     return np.array(out, np.int64)
 
 
