@@ -211,3 +211,42 @@ def test_supervisor_floor_and_kept_abort(rng):
     clear = s.y >= (phys.w_l + phys.w_v) / 2
     assert (still & clear).any() and (still & ~clear).any()
     np.testing.assert_array_equal(again.info["side_kept"][still], clear[still])
+
+
+def test_kept_row_crosses_before_f_arrives_or_holds_between_the_streams():
+    """A kept row below y_P goes across at full a_y where it is across (y_P +
+    KEEP_TILT_MARGIN) before F closes to p_m at its current closing speed; where F
+    would arrive first, or a target-lane vehicle is beside E, it holds its lateral
+    position (stops its lateral motion) between the two streams."""
+    from safin.safety.supervisor import KEEP_TILT_MARGIN
+
+    phys = Physics()
+    dt = 0.1
+    h = (phys.w_l + phys.w_v) / 2
+
+    # straddling, at rest laterally; L 7 m ahead (nothing but an abort); F 12 m behind
+    def state(vxf: float, xf: float = -12.0, xl: float = 7.0) -> TrafficState:
+        return TrafficState.from_arrays(
+            x=[0.0], y=[1.4], vx=[8.0], vy=[0.0], xl=[xl], vxl=[8.0], xf=[xf], vxf=[vxf]
+        )
+
+    def step(s: TrafficState) -> tuple[float, bool]:
+        sup = Supervisor(LaneKeep(), phys, dt=dt)
+        sup.reset(1)
+        one = np.ones(1)
+        o = Observation(
+            s, 0.0, 0 * one, 0 * one, np.ones(1, np.int8), side_ymin=np.full(1, 1.2)
+        )
+        out = sup.filter(o, -6.0 * one, -2.0 * one)  # heads down: aborts
+        return float(out.ay[0]), bool(out.info["side_kept"][0])
+
+    t_up = np.sqrt(2.0 * (h + KEEP_TILT_MARGIN - 1.4) / phys.a_y_evasion)
+    slow = (12.0 - phys.p_m) / (t_up * 1.2) + 8.0  # F arrives after E is across
+    fast = (12.0 - phys.p_m) / (t_up * 0.8) + 8.0  # ... before
+    ay, kept = step(state(slow))
+    assert kept and ay == pytest.approx(phys.a_y_evasion)
+    ay, kept = step(state(fast))
+    assert kept and ay == pytest.approx(0.0, abs=1e-12)
+    # a target-lane vehicle beside E (L within p_m ahead): hold too
+    ay, kept = step(state(0.0, xf=-60.0, xl=3.0))
+    assert kept and ay == pytest.approx(0.0, abs=1e-12)

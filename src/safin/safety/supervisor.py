@@ -67,6 +67,7 @@ from safin.safety.evasion import (
     step_min_gap,
 )
 from safin.safety.frame import ego_frame
+from safin.safety.own_follower import own_follower_ok
 from safin.safety.own_leader import (
     own_lane_level,
     own_leader_step_check_needed,
@@ -84,6 +85,9 @@ __all__ = [
     "Supervisor",
     "candidate_safe",
 ]
+
+KEEP_TILT_MARGIN = 0.5  # [m]
+"""How far above y_P a kept row must get before F arrives, for its body's tilt (§6.8)."""
 
 ASSESSMENT_USES = ("always", "to-avoid-abort")
 """Values of ``Supervisor(assessment_use=...)``."""
@@ -150,6 +154,16 @@ def candidate_safe(
                 m = own_leader_step_min_gap(state.take(idx), ax[idx], dt, phys)
                 ok[idx] = m >= phys.tol
     return ok
+
+
+def _own_follower(obs: Observation, b: int) -> np.ndarray | None:
+    """(B, 2) float array of the observation's B (x, v; NaN rows: none), or None."""
+    if obs.own_follower is None:
+        return None
+    a = np.asarray(obs.own_follower, dtype=np.float64)
+    if a.shape != (b, 2):
+        raise ValueError(f"obs.own_follower: expected shape ({b}, 2), got {a.shape}")
+    return a if np.isfinite(a[:, 0]).any() else None
 
 
 def _clipped_step(p: float, v: float, a: float, dt: float) -> tuple[float, float]:
@@ -369,10 +383,13 @@ class Supervisor:
             if raised.any():
                 ay_nn = np.where(raised, floor, ay_nn)
             info["side_raised"] = raised
+        own_f = _own_follower(obs, b)
         assessed = aggressive_mask(self.assess(obs), b)
         worst_first = self.assessment_use == "to-avoid-abort"
         aggr = np.ones(b, dtype=bool) if worst_first else assessed.copy()
-        ax, ay, decision, adjusted = self._candidates(s, ax_nn, ay_nn, aggr, floor)
+        ax, ay, decision, adjusted = self._candidates(
+            s, ax_nn, ay_nn, aggr, floor, own_f
+        )
         if worst_first:
             # Rely on a cautious assessment only where the worst case leaves nothing
             # but an abort: re-run the candidates there under the assessed mode.
@@ -385,6 +402,7 @@ class Supervisor:
                     ay_nn[redo],
                     assessed[redo],
                     None if floor is None else floor[redo],
+                    None if own_f is None else own_f[redo],
                 )
                 ax[redo], ay[redo], decision[redo] = ax2, ay2, d2
                 adjusted[redo] = adj2
@@ -425,29 +443,31 @@ class Supervisor:
         ay_nn: FloatB,
         aggr: BoolB,
         floor: FloatB | None = None,
+        own_f: np.ndarray | None = None,
     ) -> tuple[FloatB, FloatB, np.ndarray, BoolB]:
         """Steps 3 of docs/method.md §6 (with the a_x search) under the F modes ``aggr``.
 
         ``floor``: the lateral floor of :func:`~safin.safety.side.side_floor` per
-        row (None: none); the hesitation is raised to it.
+        row (None: none); the hesitation is raised to it. ``own_f``: (B, 2) the
+        original lane's follower B (x, v; NaN rows: none), or None; every
+        candidate must also keep its evasion clear of B
+        (:func:`~safin.safety.own_follower.own_follower_ok`).
 
         Returns:
             (a_x, a_y, decision, adjusted), each (B,): the first safe candidate of
             each row (proceed, then hesitate; a_x^NN or the searched a_x), and
             ``Decision.ABORT`` (with a_x^NN, a_y^NN) where none is safe.
         """
-        phys, dt = self.phys, self.dt
+        dt = self.dt
         b = s.batch
         ax = ax_nn.copy()
         ay = ay_nn.copy()
         decision = np.zeros(b, dtype=np.int8)
         adjusted = np.zeros(b, dtype=bool)
-        ok = candidate_safe(
-            s, ax_nn, ay_nn, aggr, dt, phys, within_step=self.within_step
-        )
+        ok = self._safe(s, ax_nn, ay_nn, aggr, own_f)
         rest = np.flatnonzero(~ok)
         if rest.size and self.ax_search:
-            got, ax_alt = self._search_ax(s, rest, ax_nn, ay_nn[rest], aggr)
+            got, ax_alt = self._search_ax(s, rest, ax_nn, ay_nn[rest], aggr, own_f)
             ax[rest[got]] = ax_alt[got]
             adjusted[rest[got]] = True
             rest = rest[~got]
@@ -457,18 +477,18 @@ class Supervisor:
             ay_h = np.clip(-sub.vy / dt, -a_h, a_h)  # paper Eq. 'evasion'
             if floor is not None:
                 ay_h = np.maximum(ay_h, floor[rest])
-            ok_h = candidate_safe(
+            ok_h = self._safe(
                 sub,
                 ax_nn[rest],
                 ay_h,
                 aggr[rest],
-                dt,
-                phys,
-                within_step=self.within_step,
+                None if own_f is None else own_f[rest],
             )
             if self.ax_search and not ok_h.all():
                 miss = np.flatnonzero(~ok_h)
-                got, ax_alt = self._search_ax(s, rest[miss], ax_nn, ay_h[miss], aggr)
+                got, ax_alt = self._search_ax(
+                    s, rest[miss], ax_nn, ay_h[miss], aggr, own_f
+                )
                 ax[rest[miss[got]]] = ax_alt[got]
                 adjusted[rest[miss[got]]] = True
                 ok_h[miss[got]] = True
@@ -478,6 +498,33 @@ class Supervisor:
             decision[rest[~ok_h]] = Decision.ABORT
         return ax, ay, decision, adjusted
 
+    def _safe(
+        self,
+        s: TrafficState,
+        ax: FloatB,
+        ay: FloatB,
+        aggr: BoolB,
+        own_f: np.ndarray | None,
+    ) -> BoolB:
+        """:func:`candidate_safe`, and clear of the original lane's follower B."""
+        ok = candidate_safe(
+            s, ax, ay, aggr, self.dt, self.phys, within_step=self.within_step
+        )
+        if own_f is not None:
+            idx = np.flatnonzero(ok & np.isfinite(own_f[:, 0]))
+            if idx.size:
+                ok[idx] = own_follower_ok(
+                    s.take(idx),
+                    own_f[idx, 0],
+                    own_f[idx, 1],
+                    ax[idx],
+                    ay[idx],
+                    aggr[idx],
+                    self.dt,
+                    self.phys,
+                )
+        return ok
+
     def _search_ax(
         self,
         s: TrafficState,
@@ -485,6 +532,7 @@ class Supervisor:
         ax_nn: FloatB,
         ay: FloatB,
         aggr: BoolB,
+        own_f: np.ndarray | None = None,
     ) -> tuple[BoolB, FloatB]:
         """The safe a_x of :attr:`ax_search` closest to a_x^NN, for ``rows`` with ``ay``.
 
@@ -497,14 +545,12 @@ class Supervisor:
         # Evaluate all K candidates for all rows in one batch: (K * n,).
         big = sub.tile(k)
         ax_c = np.repeat(cands, n)
-        ok = candidate_safe(
+        ok = self._safe(
             big,
             ax_c,
             np.tile(ay, k),
             np.tile(aggr[rows], k),
-            self.dt,
-            self.phys,
-            within_step=self.within_step,
+            None if own_f is None else np.tile(own_f[rows], (k, 1)),
         ).reshape(k, n)
         dist = np.abs(cands[:, None] - ax_nn[rows][None, :])  # (K, n)
         dist = np.where(ok, dist, np.inf)
@@ -566,9 +612,15 @@ class Supervisor:
         is clear of the original lane (p_y >= y_P = (w_l + w_v)/2: once committed
         and across, E does not swing back into the original lane while no candidate
         is safe, whether or not that traffic has passed), E instead commits to the
-        target lane: laterally towards its centre w_l,
-        a_y = clip(4 (w_l − p_y) − 4 v_y, ±a_y_evasion) (critically damped, 2 rad/s),
-        at least the floor; longitudinally the abort's a_x if, staying behind L, the
+        target lane. Laterally, above y_P towards its centre w_l,
+        a_y = clip(4 (w_l − p_y) − 4 v_y, ±a_y_evasion) (critically damped, 2 rad/s);
+        below y_P (still across the border) time-optimally towards w_l
+        (v_y → √(2 a_y_evasion (w_l − p_y))) where it gets
+        :data:`KEEP_TILT_MARGIN` above y_P before F, at its present closing speed,
+        is within p_m of it, and otherwise (or with L or F within p_m, beside E) it
+        holds its lateral position, a_y = clip(−v_y/δt, ±a_y_evasion), between the
+        original lane's traffic and the target lane's; always at least the floor.
+        Longitudinally the abort's a_x if, staying behind L, the
         gap after the step (E at that a_x, L braking at D) is at least
         :func:`~safin.safety.own_leader.p_safe_gap` (braking at D then keeps p_m
         from L for ever), else −D. ``ax``, ``ay`` and ``command`` are updated in
@@ -597,6 +649,27 @@ class Supervisor:
         ahead = sub.xl > sub.x
         ok = ~ahead | (xl1 - x1 >= p_safe_gap(vx1, vl1, phys))
         ax_k = np.where(ok, ax_a, -phys.a_x_d)
+        # Across the border before F arrives, else hold the lateral position between
+        # the original lane's traffic and F (the corridor they leave).
+        h = own_lane_level(phys)
+        # E's body tilts while it moves across: aim KEEP_TILT_MARGIN above y_P
+        h_up = h + KEEP_TILT_MARGIN
+        t_up = (
+            -sub.vy
+            + np.sqrt(sub.vy * sub.vy + 2.0 * a_e * np.maximum(h_up - sub.y, 0.0))
+        ) / a_e
+        closing = np.maximum(sub.vxf - sub.vx, 0.0)
+        room = sub.x - sub.xf - phys.p_m
+        with np.errstate(divide="ignore"):
+            t_f = np.where(closing > 0.0, np.maximum(room, 0.0) / closing, np.inf)
+        beside = (sub.xl - sub.x < phys.p_m) | (sub.x - sub.xf < phys.p_m)
+        hold = (sub.y < h) & (beside | ((sub.xf < sub.x) & (t_up > t_f)))
+        ay_hold = np.maximum(np.clip(-sub.vy / dt, -a_e, a_e), floor[rows])
+        # going across below y_P: time-optimal towards w_l (v_y = √(2 a_e (w_l − p_y)))
+        gap_y = phys.w_l - sub.y
+        v_des = np.sign(gap_y) * np.sqrt(2.0 * a_e * np.abs(gap_y))
+        ay_fast = np.maximum(np.clip((v_des - sub.vy) / dt, -a_e, a_e), floor[rows])
+        ay_k = np.where(hold, ay_hold, np.where(sub.y < h, ay_fast, ay_k))
         ax[rows], ay[rows] = ax_k, ay_k
         command.ax[rows] = ax_k[:, None]
         command.ay[rows] = ay_k[:, None]

@@ -269,6 +269,11 @@ class Observation:
             when the slots always hold the same vehicles (the paper's world). The
             robust supervisor's interval observer carries a vehicle's bounds from
             one step to the next only while its identity stays the same.
+        own_follower: (B, 2) position [m] and speed [m/s] of B, the nearest
+            vehicle behind (or level with) E in E's original lane (NaN rows:
+            none), or None in the paper's world. The supervisor keeps every
+            evasion clear of it while E straddles the lane border
+            (:mod:`safin.safety.own_follower`).
     """
 
     state: TrafficState
@@ -280,6 +285,7 @@ class Observation:
     side_ymax: FloatB | None = None
     side_ymin: FloatB | None = None
     ids: np.ndarray | None = None
+    own_follower: np.ndarray | None = None
 
     def features(self) -> np.ndarray:
         """The 7 independent NN inputs of docs/method.md §3.1 (see :meth:`TrafficState.features`)."""

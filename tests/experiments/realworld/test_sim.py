@@ -383,3 +383,55 @@ def test_ego_heading_near_standstill():
             math.atan2(1.0, 10.0),
         ],
     )
+
+
+def test_own_follower_is_the_vehicle_behind_that_e_overlaps():
+    """B is the nearest vehicle behind E in its original lane while E overlaps it
+    laterally; once E's lower edge is above B's upper edge, B sets the floor instead."""
+    from safin.experiments.realworld.sim import own_follower_rows
+
+    road = road_with([(6, 40.0, 20.0, 0.0)])
+    s = event_setup(synthetic_event(road))
+    six = int(np.flatnonzero(s.traffic.ids == 6)[0])
+    w = replay_world(s)
+    xs, _ = _step0(w)
+    row, has = own_follower_rows(w, xs, 0, w.ego_x0, np.zeros(1))
+    assert has[0] and row[0] == six
+    row, has = own_follower_rows(w, xs, 0, w.ego_x0, np.full(1, 1.5))  # straddling
+    assert has[0] and row[0] == six
+    _, has = own_follower_rows(w, xs, 0, w.ego_x0, np.full(1, s.phys.w_l))
+    assert not has[0]
+    # nobody behind E: a vehicle ahead in the lane is P, not B
+    _, has = own_follower_rows(w, xs, 0, np.array([xs[0, six] - 10.0]), np.zeros(1))
+    assert not has[0]
+
+
+def test_the_supervisor_sees_the_own_follower():
+    """The observation carries B's position and speed (NaN where none)."""
+    road = road_with([(6, 40.0, 20.0, 0.0)])
+    s = event_setup(synthetic_event(road))
+    six = int(np.flatnonzero(s.traffic.ids == 6)[0])
+    seen = []
+
+    def spy(obs):
+        seen.append(obs.own_follower.copy())
+        return keep_lane(obs)
+
+    simulate(spy, dataclasses.replace(replay_world(s), n_steps=2))
+    assert seen[0][0, 0] == pytest.approx(s.traffic.x[six, 0])
+    assert seen[0][0, 1] == pytest.approx(s.traffic.vx[six, 0])
+
+
+@pytest.mark.parametrize(("y", "cuts_in"), [(2.1, True), (3.5, False)])
+def test_a_vehicle_reaching_into_the_original_lane_is_p(y: float, cuts_in: bool):
+    """A target-lane vehicle ahead whose lower edge reaches below the lane border
+    is P before its centre crosses; one in the middle of the target lane is not."""
+    from safin.experiments.realworld.sim import own_leader_rows
+
+    road = road_with([(7, 62.0, 15.0, y)])
+    s = event_setup(synthetic_event(road))
+    seven = int(np.flatnonzero(s.traffic.ids == 7)[0])
+    w = replay_world(s)
+    xs, _ = _step0(w)
+    row, has = own_leader_rows(w, xs, 0, w.ego_x0)
+    assert bool(has[0] and row[0] == seven) is cuts_in

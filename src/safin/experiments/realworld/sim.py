@@ -341,15 +341,48 @@ def _nearest(
 
 
 def own_leader_rows(
-    w: World, xs: FloatN, y: FloatN, present: np.ndarray, ego_x: FloatN
+    w: World, xs: FloatN, k: int, ego_x: FloatN
 ) -> tuple[np.ndarray, np.ndarray]:
     """(B,) row of P, the nearest vehicle ahead of E in E's original lane, and a mask.
 
-    P is looked up at every step (the vehicle ahead in lane 0, by the nearest lane
-    centre to its lateral position), so a vehicle that cuts in becomes P.
+    P is looked up at every step: the nearest vehicle ahead whose centre is nearest
+    lane 0's, or whose lower body edge, drifting at its recorded lateral speed for
+    :data:`SIDE_DRIFT_TIME`, reaches below the lane border w_l/2 (a vehicle cutting
+    in from the target lane counts before its centre crosses), so a vehicle that
+    cuts in becomes P.
     """
-    lane0 = present & (_lane_of(np.nan_to_num(y, nan=1e9), w.phys.w_l) == 0)  # (V,)
-    return _nearest(lane0, xs, ego_x, ahead=True)
+    tr = w.traffic
+    y = np.nan_to_num(tr.y[:, k], nan=1e9)
+    lower, _ = _lateral_edges(w, k)
+    reach = (
+        np.nan_to_num(lower, nan=np.inf)
+        + np.minimum(np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
+    )
+    lane0 = _lane_of(y, w.phys.w_l) == 0
+    cutting = (_lane_of(y, w.phys.w_l) == 1) & (reach < 0.5 * w.phys.w_l)
+    return _nearest(tr.present[:, k] & (lane0 | cutting), xs, ego_x, ahead=True)
+
+
+def own_follower_rows(
+    w: World, xs: FloatN, k: int, ego_x: FloatN, ego_y: FloatN
+) -> tuple[np.ndarray, np.ndarray]:
+    """(B,) row of B, the nearest original-lane vehicle behind E that E overlaps, and a mask.
+
+    B is behind or level with E, in E's original lane, and E still overlaps it
+    laterally. Looked up at every step like P (:func:`own_leader_rows`); the supervisor keeps
+    the evasion clear of it (:mod:`safin.safety.own_follower`). A vehicle of that
+    lane whose upper body edge lies below E's lower edge (p_y − w_E/2) passes under
+    E and sets the lateral floor instead (:func:`side_floor_bound`).
+    """
+    tr = w.traffic
+    _, we = w.ego_size
+    _, upper = _lateral_edges(w, k)
+    y = tr.y[:, k]
+    lane0 = tr.present[:, k] & (_lane_of(np.nan_to_num(y, nan=1e9), w.phys.w_l) == 0)
+    over = np.nan_to_num(upper, nan=-np.inf)[None, :] > (ego_y - 0.5 * we)[:, None]
+    d = xs - ego_x[:, None]
+    ok = lane0[None, :] & over & np.isfinite(xs) & (d <= 0.0)
+    return np.argmin(np.where(ok, -d, np.inf), axis=1), np.asarray(ok.any(axis=1))
 
 
 def target_lane_rows(
@@ -582,10 +615,20 @@ def simulate(
         xl, vl, al = _pick(xs, vs, acc, l_rows, ex + 1e3, evx)
         xf, vf, af = _pick(xs, vs, acc, f_rows, ex - 1e3, np.zeros(b))
         state = TrafficState(ex, ey, evx, evy, xl, vl, xf, vf)
-        p_row, has_p = own_leader_rows(w, xs, tr.y[:, k], pres, ex)
+        p_row, has_p = own_leader_rows(w, xs, k, ex)
         xp = np.where(has_p, xs[cols, p_row], ex + 1e3)
         vxp = np.where(has_p, vs[cols, p_row], 0.0)
         state = state.with_own_leader(xp, np.maximum(vxp, 0.0), has_p)
+        b_row, has_b = own_follower_rows(w, xs, k, ex, ey)
+        own_f = np.stack(
+            [
+                np.where(has_b, xs[cols, b_row], np.nan),
+                np.where(
+                    has_b, np.maximum(np.nan_to_num(vs[cols, b_row]), 0.0), np.nan
+                ),
+            ],
+            axis=1,
+        )
         obs = Observation(
             state=state,
             t=k * dt,
@@ -596,6 +639,7 @@ def simulate(
             side_ymax=side_bound(w, xs, vs, k, ex, evx, evy),
             side_ymin=side_floor_bound(w, xs, vs, k, ex, ey, evx, evy),
             ids=np.stack([l_rows, f_rows, np.where(has_p, p_row, -1)], axis=1),
+            own_follower=own_f,
         )
         nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
