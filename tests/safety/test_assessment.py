@@ -221,3 +221,20 @@ def test_class5_scenario_where_the_paper_rule_called_an_aggressive_f_cautious() 
     res = rollout(make_planner("safin", cfg.physics, dt=cfg.dt), sc)
     assert not res.outcome.collided[0]
     assert not res.outcome.occupancy_violation[0]
+
+
+def test_envelope_ranges_are_the_classes_ranges() -> None:
+    """One source for F's parameter ranges: the envelope, every class and the
+    assessor's data read safin.sim.idm (pinned to the paper's values)."""
+    from safin.config import Physics, SimConfig
+    from safin.learning.assessor_data import AssessorDataConfig
+    from safin.safety.assessment import AggressiveEnvelope
+    from safin.sim.scenario import CLASSES
+
+    phys = Physics()
+    env = AggressiveEnvelope(SimConfig(physics=phys).idm_follower, phys.l_v)
+    assert (env.h_s, env.t_g) == ((5.0, 8.0), (1.0, 2.0))
+    for spec in CLASSES.values():
+        assert (spec.h_s, spec.t_g) == (env.h_s, env.t_g)
+    cfg = AssessorDataConfig()
+    assert (cfg.h_s_range, cfg.t_g_range) == (env.h_s, env.t_g)

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from safin.config import IDMConfig, Physics
-from safin.sim.idm import idm_accel
+from safin.sim.idm import H_S_RANGE, T_G_RANGE, idm_accel
 
 __all__ = [
     "ASSESSOR_COLUMNS",
@@ -70,9 +70,9 @@ class AssessorDataConfig:
     """Range of Δp_l and Δp_f [m] (uniform)."""
     v_range: tuple[float, float] = (20.0, 40.0)
     """Range of v_x, v_{x,l}, v_{x,f} [m/s] (uniform)."""
-    h_s_range: tuple[float, float] = (5.0, 8.0)
+    h_s_range: tuple[float, float] = H_S_RANGE
     """Range of F's standstill gap h_s [m] (paper)."""
-    t_g_range: tuple[float, float] = (1.0, 2.0)
+    t_g_range: tuple[float, float] = T_G_RANGE
     """Range of F's time gap t_g [s] (paper)."""
     mean_grid: int = 12
     """Midpoint-rule points per IDM parameter for the mean targets."""

@@ -20,7 +20,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from safin.config import IDMConfig, Physics
-from safin.sim.idm import CAUTIOUS, idm_accel
+from safin.sim.idm import CAUTIOUS, H_S_RANGE, T_G_RANGE, idm_accel
 from safin.sim.state import Observation
 from safin.types import BoolB, FloatB, IntB
 
@@ -143,8 +143,8 @@ class AggressiveEnvelope:
 
     idm: IDMConfig
     l_v: float
-    h_s: tuple[float, float] = (5.0, 8.0)
-    t_g: tuple[float, float] = (1.0, 2.0)
+    h_s: tuple[float, float] = H_S_RANGE
+    t_g: tuple[float, float] = T_G_RANGE
 
     def __call__(self, obs: Observation) -> tuple[FloatB, FloatB]:
         """(lo, hi), each (B,): the aggressive F's acceleration range [m/s^2]."""

@@ -17,13 +17,21 @@ from safin.types import BoolB, FloatB
 __all__ = [
     "AGGRESSIVE",
     "CAUTIOUS",
+    "H_S_RANGE",
     "NOT_IDM",
+    "T_G_RANGE",
     "desired_gap",
     "follower_idm_accel",
     "follower_leader",
     "idm_accel",
     "min_standstill_gap",
 ]
+
+H_S_RANGE: tuple[float, float] = (5.0, 8.0)
+"""The paper's range of F's standstill gap h_s [m] (the classes, the assessor's data
+and the aggressive envelope all read it from here)."""
+T_G_RANGE: tuple[float, float] = (1.0, 2.0)
+"""The paper's range of F's time gap t_g [s]."""
 
 AGGRESSIVE = 1
 """Mode code of an aggressive F (follows L)."""

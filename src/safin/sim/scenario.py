@@ -21,7 +21,7 @@ import numpy as np
 from safin.config import IDMConfig, Physics, SimConfig, physics_from_overrides
 from safin.safety.own_leader import p_safe_gap
 from safin.sim.behavior import Behavior, Kind
-from safin.sim.idm import AGGRESSIVE, CAUTIOUS, min_standstill_gap
+from safin.sim.idm import AGGRESSIVE, CAUTIOUS, H_S_RANGE, T_G_RANGE, min_standstill_gap
 from safin.sim.state import STATE_FIELDS, TrafficState
 from safin.types import IntB
 
@@ -65,8 +65,8 @@ class ClassSpec:
     dp: tuple[float, float]
     dp_f: tuple[float, float]
     v: tuple[float, float] = (25.0, 35.0)
-    h_s: tuple[float, float] = (5.0, 8.0)
-    t_g: tuple[float, float] = (1.0, 2.0)
+    h_s: tuple[float, float] = H_S_RANGE
+    t_g: tuple[float, float] = T_G_RANGE
     p_aggressive: float = 0.5
 
 
