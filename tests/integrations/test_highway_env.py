@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -74,16 +75,34 @@ def test_continuous_shield_runs_the_robust_supervisor():
     env.step(np.array([0.0, 1.0]))
     (sh,) = env._shields.values()
     assert isinstance(sh.supervisor, RobustSupervisor)
-    # A new L or F resets the interval observer (its bounds belong to one vehicle).
-    resets = []
-    sh.supervisor.observer.reset = lambda: resets.append(1)
-    pair, phys = env._pair, env.phys
+    # L and F reach the observer as identities: the same vehicle in the same lane
+    # pair keeps its identity, another vehicle or another pair gets a new one.
+    pair = env._pair
     a, b = object(), object()
-    env._track_identities(phys, pair, a, b)
-    env._track_identities(phys, pair, a, b)
-    assert len(resets) == 1
-    env._track_identities(phys, pair, a, object())
-    assert len(resets) == 2
+    first = env._slot_ids(pair, a, b)
+    np.testing.assert_array_equal(env._slot_ids(pair, a, b), first)
+    other = env._slot_ids(pair, a, object())
+    assert other[0, 0] == first[0, 0] and other[0, 1] != first[0, 1]
+    flipped = dataclasses.replace(pair, origin=pair.target, target=pair.origin)
+    again = env._slot_ids(flipped, a, b)
+    assert again[0, 0] not in first[0] and again[0, 1] not in first[0]
+    assert first[0, 2] == -1  # no P slot on highway-env
+    # and the observer carries a bound only while the identity stays
+    obs = sh.supervisor.observer
+    seen = []
+    obs_cls = type(obs)
+    orig = obs_cls.__call__
+
+    def spy(self, measured, ids=None):
+        seen.append(None if ids is None else np.array(ids))
+        return orig(self, measured, ids)
+
+    obs_cls.__call__ = spy
+    try:
+        env.step(np.array([0.0, 1.0]))
+    finally:
+        obs_cls.__call__ = orig
+    assert seen and seen[-1] is not None and seen[-1].shape == (1, 3)
     env.close()
 
 

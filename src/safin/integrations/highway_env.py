@@ -370,7 +370,7 @@ class SafinHighwayShield(
         self._home: tuple[Any, Any, int] | None = None
         self._pair: LanePair | None = None
         self._cache: dict[Any, Any] = {}
-        self._lf_key: tuple[Any, ...] | None = None
+        self._ids: dict[tuple[Any, ...], int] = {}  # slot identities (_slot_ids)
 
     @property
     def lane_pair(self) -> LanePair | None:
@@ -449,10 +449,12 @@ class SafinHighwayShield(
         x, _, vx, _ = fr.coords(front.position, front.heading, front.speed)
         return ((x, max(vx, 0.0)),)
 
-    def _observation(self, state: TrafficState, al: float, af: float) -> Observation:
+    def _observation(
+        self, state: TrafficState, al: float, af: float, ids: np.ndarray | None = None
+    ) -> Observation:
         return Observation(
             state=state, t=self._t, af=np.array([af]), al=np.array([al]),
-            f_mode=np.array([NOT_IDM], dtype=np.int8),
+            f_mode=np.array([NOT_IDM], dtype=np.int8), ids=ids,
         )  # fmt: skip
 
     def _side_lane(
@@ -530,7 +532,7 @@ class SafinHighwayShield(
             info["safin_state"] = state.to_matrix()[0]
         for sh in self._shields.values():
             sh.reset_rows(np.arange(1), 1)
-        self._lf_key = None
+        self._ids.clear()
         return obs, info
 
     def _insert_ego(self, u: Any) -> None:
@@ -703,7 +705,7 @@ class SafinHighwayShield(
         phys = self._phys_for(pair.w_l)
         state, al, af, front, rear = self._measure_now(pair)
         psi = float(math.atan2(state.vy[0], max(state.vx[0], 1e-9)))
-        self._track_identities(phys, pair, front, rear)
+        ids = self._slot_ids(pair, front, rear)
         if self.action_mode == "highway":
             acc, delta = self.bridge.denormalize(a)
             ax, ay = self.bridge.from_highway(acc, pair.sign * delta, v, psi)
@@ -718,7 +720,7 @@ class SafinHighwayShield(
         extra: dict[str, Any] = {"decision": 0, "mode": -1}
         if self.shield_on:
             plan = self._shield_for(phys)(
-                self._observation(state, al, af), np.array([ax]), np.array([ay])
+                self._observation(state, al, af, ids), np.array([ax]), np.array([ay])
             )
             ax, ay = float(plan.ax[0]), float(plan.ay[0])
             extra["decision"] = int(plan.info["decision"][0])
@@ -731,23 +733,21 @@ class SafinHighwayShield(
             return a.astype(np.float32), extra  # unchanged: the agent's own action
         return self._native(ax, ay, v, psi, pair.sign), extra
 
-    def _track_identities(
-        self, phys: Physics, pair: LanePair, front: Any, rear: Any
-    ) -> None:
-        """Reset the robust supervisor's interval observer when L or F changes.
+    def _slot_ids(self, pair: LanePair, front: Any, rear: Any) -> np.ndarray:
+        """(1, 3) identities of L, F (and no P) for the robust observer.
 
-        The observer carries L's and F's bounds from step to step, which is sound only
-        for the same two vehicles; on highway-env the target lane's leader and follower
-        change (a cut-in, an overtaking F, a lane change of the ego's pair), and a new
-        vehicle must not be bounded by its predecessor's propagated bounds.
+        The observer carries a vehicle's bounds from step to step only while its slot
+        holds the same vehicle (:attr:`~safin.sim.state.Observation.ids`); on
+        highway-env the target lane's leader and follower change (a cut-in, an
+        overtaking F), and so does the lane pair whose frame the coordinates are in,
+        so an identity is the vehicle *and* the pair: a small integer per
+        (origin, target, vehicle) seen since the last reset.
         """
-        key = (pair.origin, pair.target, id(front), id(rear))
-        if key != self._lf_key:
-            sh = self._shield_for(phys)
-            observer = getattr(sh.supervisor, "observer", None)
-            if observer is not None:
-                observer.reset()
-            self._lf_key = key
+        out = np.full((1, 3), -1, dtype=np.int64)
+        for j, veh in enumerate((front, rear)):
+            key = (pair.origin, pair.target, id(veh))
+            out[0, j] = self._ids.setdefault(key, len(self._ids))
+        return out
 
     def _native(
         self, ax: float, ay: float, v: float, psi: float, sign: float
