@@ -144,3 +144,23 @@ def test_supervisor_rejects_a_malformed_own_follower() -> None:
 
 def test_level_is_the_border_plus_half_a_width() -> None:
     assert own_lane_level(PHYS) == pytest.approx(0.5 * (PHYS.w_l + PHYS.w_v))
+
+
+def test_robust_supervisor_moves_b_to_its_worst_corner() -> None:
+    """The robust supervisor hands B on at t + τ: measured x + err_x, v + err_v, then
+    accelerating at a_x_f_a through the latency (exact world: unchanged)."""
+    import dataclasses
+
+    from safin.safety.robust import RobustSupervisor
+
+    b = np.array([[-20.0, 12.0], [np.nan, np.nan]])
+    exact = RobustSupervisor(lambda o: (np.zeros(2), np.zeros(2)), PHYS, dt=DT)
+    np.testing.assert_array_equal(exact._own_follower_through(b), b)
+    world = dataclasses.replace(PHYS, latency=0.2, err_x=0.5, err_v=0.5)
+    sup = RobustSupervisor(lambda o: (np.zeros(2), np.zeros(2)), world, dt=DT)
+    got = sup._own_follower_through(b)
+    v0, a, t = 12.5, PHYS.a_x_f_a, 0.2
+    assert got[0, 0] == pytest.approx(-19.5 + v0 * t + 0.5 * a * t * t)
+    assert got[0, 1] == pytest.approx(v0 + a * t)
+    assert np.isnan(got[1]).all()
+    assert sup._own_follower_through(None) is None

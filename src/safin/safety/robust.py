@@ -732,6 +732,23 @@ class RobustSupervisor(Supervisor):
             hold_command(zero, zero, self.dt) for _ in range(self.n_latency)
         )
 
+    def _own_follower_through(self, own_f: np.ndarray | None) -> np.ndarray | None:
+        """B's worst corner at t + τ: measured x + err_x, v + err_v, then +a_{x,f,a}.
+
+        Closer and faster is worse for a vehicle behind E (safin.safety.own_follower);
+        it accelerates at an aggressive F's bound through the latency, as F does.
+        """
+        if own_f is None:
+            return None
+        a = np.asarray(own_f, dtype=np.float64)
+        xb = a[:, 0] + self.phys.err_x
+        vb = np.maximum(a[:, 1] + self.phys.err_v, 0.0)
+        for _ in range(self.n_latency):
+            xb, vb = integrate_clipped(
+                xb, vb, np.full(xb.shape, self.phys.a_x_f_a), self.dt
+            )
+        return np.stack([xb, vb], axis=1)
+
     def filter(
         self,
         obs: Observation,
@@ -757,6 +774,7 @@ class RobustSupervisor(Supervisor):
             side_ymax=obs.side_ymax,
             side_ymin=obs.side_ymin,
             ids=obs.ids,
+            own_follower=self._own_follower_through(obs.own_follower),
         )
         step = super().filter(obs_p, ax_nn, ay_nn, info)
         if self.n_latency:

@@ -273,7 +273,8 @@ class Observation:
             vehicle behind (or level with) E in E's original lane (NaN rows:
             none), or None in the paper's world. The supervisor keeps every
             evasion clear of it while E straddles the lane border
-            (:mod:`safin.safety.own_follower`).
+            (:mod:`safin.safety.own_follower`); the robust supervisor moves it to
+            its worst corner at t + τ first.
     """
 
     state: TrafficState
