@@ -10,6 +10,7 @@ faster than numpy on batches of a few rows (the supervisor's latency path).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -24,7 +25,7 @@ from safin.safety.verdict import (
 from safin.sim.state import TrafficState
 from safin.types import BoolB
 
-__all__ = ["safe_evasion_fast_scalar"]
+__all__ = ["evasion_result_of_rows", "safe_evasion_fast_scalar"]
 
 # ------------------------------------------------- the same closed form, one row at a time
 
@@ -240,6 +241,11 @@ def _safe_evasion_small(
         safe_evasion_fast_scalar(x, y, vx, vy, xl, vxl, xf, vxf, bool(ag), phys)
         for x, y, vx, vy, xl, vxl, xf, vxf, ag in cols_in
     ]
+    return evasion_result_of_rows(rows)
+
+
+def evasion_result_of_rows(rows: Sequence[tuple[object, ...]]) -> EvasionResult:
+    """The :class:`EvasionResult` of :func:`safe_evasion_fast_scalar` rows (one per state)."""
     cols: list[tuple[object, ...]] = (
         list(zip(*rows, strict=True)) if rows else [() for _ in range(10)]
     )

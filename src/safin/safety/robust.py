@@ -99,6 +99,7 @@ import numpy as np
 from safin.config import Physics
 from safin.safety.assessment import AlwaysAggressive, Learned, classify
 from safin.safety.evasion import SCALAR_BATCH_MAX, safe_evasion, step_min_gap
+from safin.safety.evasion_scalar import evasion_result_of_rows, safe_evasion_fast_scalar
 from safin.safety.own_leader import (
     P_LATERAL_GUARD,
     own_lane_level,
@@ -372,7 +373,9 @@ def _robust_small(
     v_P − v_E turns non-negative, as in
     :func:`~safin.safety.own_leader.own_leader_step_check_needed`).
     """
-    s = worst_corner(state, phys)
+    s = state
+    # the worst corner (worst_corner's arithmetic, on floats): L and P low, F high
+    ex, ev = phys.err_x, phys.err_v
     ys, pm, d = phys.y_s, phys.p_m, phys.a_x_d
     h_p = own_lane_level(phys) + P_LATERAL_GUARD
     accept = phys.tol * (1.0 - 1e-3)
@@ -388,6 +391,10 @@ def _robust_small(
         hp = bool(hp_all[i])
         xp = float(s.xp[i]) if s.xp is not None else 0.0
         vxp = float(s.vxp[i]) if s.vxp is not None else 0.0
+        if ex != 0 or ev != 0:
+            xl, vxl = xl - ex, max(vxl - ev, 0.0)
+            xf, vxf = xf + ex, vxf + ev
+            xp, vxp = xp - ex, max(vxp - ev, 0.0)
         a_f = phys.a_x_f_a if ag else -phys.a_x_f_d
         good = not (y >= ys and min(xl - x, x - xf) - pm < accept)
         if good and hp and y <= h_p and xp - x - pm < accept:
@@ -442,7 +449,14 @@ def _robust_small(
     if with_p:
         arr_p = np.array(out_p, dtype=np.float64).reshape(len(out_p), 2)
         pred = pred.with_own_leader(arr_p[:, 0], arr_p[:, 1], hp_all.copy())
-    res = safe_evasion(pred, aggr, phys)
+        res = safe_evasion(pred, aggr, phys)
+    else:  # safe_evasion's scalar path, on the floats at hand
+        res = evasion_result_of_rows(
+            [
+                safe_evasion_fast_scalar(*row, bool(ag), phys)
+                for row, ag in zip(out, aggr.tolist(), strict=True)
+            ]
+        )
     return RobustVerdict(res.safe & ok, ok, res, pred)
 
 
