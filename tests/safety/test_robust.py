@@ -12,6 +12,7 @@ from safin.config import Physics, SimConfig
 from safin.planners.registry import make_planner
 from safin.safety import robust
 from safin.safety.assessment import Learned, classify
+from safin.safety.evasion import safe_evasion
 from safin.safety.oracle import oracle_safe_delayed
 from safin.safety.robust import (
     IntervalObserver,
@@ -240,6 +241,10 @@ def test_scalar_path_equals_the_vectorized_verdict() -> None:
             assert one.committed_ok[0] == big.committed_ok[i], i
             np.testing.assert_allclose(one.predicted.xl, big.predicted.xl[i])
             np.testing.assert_allclose(one.predicted.x, big.predicted.x[i])
+            # the one-state path's verdict is safe_evasion's of its predicted state
+            ref = safe_evasion(one.predicted, aggr, phys)
+            for f in ("safe", "t_yf", "t2", "t2_best", "margin", "reason"):
+                np.testing.assert_array_equal(getattr(one.evasion, f), getattr(ref, f))
 
 
 # ------------------------------------------------ the own-lane leader P in the box
