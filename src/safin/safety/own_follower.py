@@ -145,7 +145,8 @@ def own_follower_ok(
     xb1, vb1 = integrate_clipped(
         xb[i], np.maximum(vxb[i], 0.0), np.full(i.size, phys.a_x_f_a), dt
     )
-    t2 = np.where(np.asarray(res.safe), np.nan_to_num(res.t2), 0.0)
+    safe = np.asarray(res.safe, dtype=bool)
+    t2 = np.where(safe, np.nan_to_num(res.t2), 0.0)
     g = own_follower_min_gap(nxt, xb1, vb1, np.asarray(res.t_yf), t2, phys)
-    ok[i] = g >= phys.p_m + phys.tol
+    ok[i] = ~safe | (g >= phys.p_m + phys.tol)
     return ok

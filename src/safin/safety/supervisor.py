@@ -81,9 +81,11 @@ from safin.types import BoolB, EgoCommand, FloatB, PlanStep
 
 __all__ = [
     "ASSESSMENT_USES",
+    "KEEP_TILT_MARGIN",
     "Decision",
     "Supervisor",
     "candidate_safe",
+    "kept_across",
 ]
 
 KEEP_TILT_MARGIN = 0.5  # [m]
@@ -164,6 +166,33 @@ def _own_follower(obs: Observation, b: int) -> np.ndarray | None:
     if a.shape != (b, 2):
         raise ValueError(f"obs.own_follower: expected shape ({b}, 2), got {a.shape}")
     return a if np.isfinite(a[:, 0]).any() else None
+
+
+def kept_across(s: TrafficState, phys: Physics, dt: float) -> FloatB:
+    """(B,) a_y of a row kept in the target lane while still across the border (§6.8).
+
+    Across time-optimally towards w_l (v_y → √(2 a_y_evasion (w_l − p_y)), clipped
+    to ±a_y_evasion) where E gets :data:`KEEP_TILT_MARGIN` above y_P, at full a_y,
+    before F at its present closing speed is within p_m of it; otherwise, or while L
+    or F is within p_m of E (beside it), hold the lateral position,
+    a_y = clip(−v_y/δt, ±a_y_evasion): the corridor between the original lane's
+    traffic and the target lane's. The caller raises the result to the floor.
+    """
+    a_e = phys.a_y_evasion
+    h_up = own_lane_level(phys) + KEEP_TILT_MARGIN
+    t_up = (
+        -s.vy + np.sqrt(s.vy * s.vy + 2.0 * a_e * np.maximum(h_up - s.y, 0.0))
+    ) / a_e
+    closing = np.maximum(s.vxf - s.vx, 0.0)
+    room = np.maximum(s.x - s.xf - phys.p_m, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_f = np.where(closing > 0.0, room / closing, np.inf)
+    beside = (s.xl - s.x < phys.p_m) | (s.x - s.xf < phys.p_m)
+    hold = beside | ((s.xf < s.x) & (t_up > t_f))
+    gap_y = phys.w_l - s.y
+    v_des = np.sign(gap_y) * np.sqrt(2.0 * a_e * np.abs(gap_y))
+    across = np.clip((v_des - s.vy) / dt, -a_e, a_e)
+    return np.asarray(np.where(hold, np.clip(-s.vy / dt, -a_e, a_e), across))
 
 
 def _clipped_step(p: float, v: float, a: float, dt: float) -> tuple[float, float]:
@@ -640,7 +669,6 @@ class Supervisor:
         sub = s.take(rows)
         a_e = phys.a_y_evasion
         ay_k = np.clip(4.0 * (phys.w_l - sub.y) - 4.0 * sub.vy, -a_e, a_e)
-        ay_k = np.maximum(ay_k, floor[rows])
         ax_a = ax[rows]
         x1, vx1 = integrate_clipped(sub.x, sub.vx, ax_a, dt)
         xl1, vl1 = integrate_clipped(
@@ -649,27 +677,8 @@ class Supervisor:
         ahead = sub.xl > sub.x
         ok = ~ahead | (xl1 - x1 >= p_safe_gap(vx1, vl1, phys))
         ax_k = np.where(ok, ax_a, -phys.a_x_d)
-        # Across the border before F arrives, else hold the lateral position between
-        # the original lane's traffic and F (the corridor they leave).
-        h = own_lane_level(phys)
-        # E's body tilts while it moves across: aim KEEP_TILT_MARGIN above y_P
-        h_up = h + KEEP_TILT_MARGIN
-        t_up = (
-            -sub.vy
-            + np.sqrt(sub.vy * sub.vy + 2.0 * a_e * np.maximum(h_up - sub.y, 0.0))
-        ) / a_e
-        closing = np.maximum(sub.vxf - sub.vx, 0.0)
-        room = sub.x - sub.xf - phys.p_m
-        with np.errstate(divide="ignore"):
-            t_f = np.where(closing > 0.0, np.maximum(room, 0.0) / closing, np.inf)
-        beside = (sub.xl - sub.x < phys.p_m) | (sub.x - sub.xf < phys.p_m)
-        hold = (sub.y < h) & (beside | ((sub.xf < sub.x) & (t_up > t_f)))
-        ay_hold = np.maximum(np.clip(-sub.vy / dt, -a_e, a_e), floor[rows])
-        # going across below y_P: time-optimal towards w_l (v_y = √(2 a_e (w_l − p_y)))
-        gap_y = phys.w_l - sub.y
-        v_des = np.sign(gap_y) * np.sqrt(2.0 * a_e * np.abs(gap_y))
-        ay_fast = np.maximum(np.clip((v_des - sub.vy) / dt, -a_e, a_e), floor[rows])
-        ay_k = np.where(hold, ay_hold, np.where(sub.y < h, ay_fast, ay_k))
+        ay_k = np.where(sub.y < own_lane_level(phys), kept_across(sub, phys, dt), ay_k)
+        ay_k = np.maximum(ay_k, floor[rows])
         ax[rows], ay[rows] = ax_k, ay_k
         command.ax[rows] = ax_k[:, None]
         command.ay[rows] = ay_k[:, None]
