@@ -1,0 +1,45 @@
+"""scripts/results.sh: the script that re-runs every weight-dependent result.
+
+Its end-to-end run (SCALE=small, every step) takes minutes, so it is not part of the
+suite; these checks catch what breaks it without running it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+from pathlib import Path
+
+from safin.experiments.table1 import METHODS
+from safin.planners.registry import PLANNER_CHOICES
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "results.sh"
+
+
+def test_the_script_parses() -> None:
+    r = subprocess.run(
+        ["bash", "-n", str(SCRIPT)], check=False, capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+
+
+def test_an_unknown_scale_is_refused() -> None:
+    env = {**os.environ, "SCALE": "huge", "OUT": "/nonexistent/never-made"}
+    r = subprocess.run(
+        ["bash", str(SCRIPT)], check=False, env=env, capture_output=True, text=True
+    )
+    assert r.returncode == 2
+    assert "SCALE: expected full or small, got 'huge'" in r.stderr
+
+
+def test_every_method_and_planner_it_names_exists() -> None:
+    text = SCRIPT.read_text()
+    (methods,) = re.findall(r"^NN_METHODS=(\S+)$", text, flags=re.MULTILINE)
+    table1 = set(methods.split(",")) | {"rss", "cbf"}
+    assert table1 <= set(METHODS), table1 - set(METHODS)
+    planners = set(re.findall(r"--planner ([a-z][\w-]*)", text))
+    planners |= {pa.split(":")[0] for pa in re.findall(r"\b(\w+:learned)\b", text)}
+    planners |= {"safin-nominal", "rss", "mobil", "cbf", "nn"}
+    assert planners <= set(PLANNER_CHOICES), planners - set(PLANNER_CHOICES)
