@@ -17,9 +17,16 @@ perception-error bounds ``err_x`` and ``err_v`` of the robust supervisor
 extra lateral extent (heading) and the lateral error are covered by the width the
 supervisor assumes, so the script reports the lateral numbers that size it.
 
+With ``--action discrete`` it measures the discrete shield's vetting instead: its
+prediction of each meta-action is a copy of highway-env's own vehicle, so the script
+reports the ego's distance from the predicted end of each step (none expected) and
+the largest heading relative to the lane along the predicted sub-steps, which sizes
+the discrete shield's margins (``DISCRETE_MISMATCH``).
+
 Usage::
 
     python examples/highway_mismatch.py --episodes 100
+    python examples/highway_mismatch.py --episodes 60 --action discrete
 """
 
 from __future__ import annotations
@@ -30,9 +37,14 @@ import math
 from typing import Any
 
 import numpy as np
-from highway_shield import agent_action  # the same agents, examples/highway_shield.py
+from highway_shield import (  # the same agents, examples/highway_shield.py
+    BRAKING_TARGET_SPEEDS,
+    agent_action,
+    discrete_action,
+)
 
 from safin.integrations.highway_env import SafinHighwayShield, make_highway_env
+from safin.integrations.highway_meta import predict_meta
 
 AGENTS = ("aggressive", "random")
 
@@ -91,16 +103,71 @@ def measure(
     }
 
 
+def measure_discrete(agent: str, episodes: int, seed: int) -> dict[str, Any]:
+    """The discrete shield's mismatch: heading along the vetted sub-steps, end error.
+
+    Unshielded, so that the agents' own meta-actions run: before each step the
+    vetting's prediction of the chosen meta-action (highway-env's vehicle and
+    controller, copied) gives the ego's heading relative to its lane at every
+    sub-step; after it, the ego's distance from the predicted end position.
+    """
+    env = SafinHighwayShield(
+        make_highway_env(
+            density=2.0,
+            duration=8.0,
+            action="discrete",
+            observation={"type": "LidarObservation", "cells": 8, "maximum_range": 30},
+            target_speeds=BRAKING_TARGET_SPEEDS,
+        ),
+        shield=False,
+        task="lane-change",
+        action_mode="highway",
+    )
+    psi_max, err, steps = 0.0, 0.0, 0
+    for ep in range(episodes):
+        rng = np.random.default_rng([seed, ep])
+        env.reset(seed=seed + ep)
+        while True:
+            u: Any = env.env.unwrapped
+            ego, net = u.vehicle, u.road.network
+            a = discrete_action(agent, env, rng)
+            label = dict(u.action_type.actions)[a]
+            pred = predict_meta(ego, label, env.substeps, 1.0 / env.sim_frequency)
+            for p, hd in zip(pred.position, pred.heading, strict=True):
+                lane = net.get_lane(net.get_closest_lane_index(p, hd))
+                s_lane, _ = lane.local_coordinates(p)
+                rel = (hd - lane.heading_at(s_lane) + math.pi) % (2 * math.pi) - math.pi
+                psi_max = max(psi_max, abs(rel))
+            _, _, term, trunc, _ = env.step(a)
+            steps += 1
+            if ego.crashed:
+                break
+            end = np.asarray(ego.position) - pred.position[-1]
+            err = max(err, float(np.hypot(end[0], end[1])))
+            if term or trunc:
+                break
+    env.close()
+    return {"agent": agent, "episodes": episodes, "steps": steps,
+            "max": {"heading": psi_max, "end_position": err}}  # fmt: skip
+
+
 def main() -> None:
     """Measure both agents and print the results as JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--action",
+        default="continuous",
+        choices=["continuous", "discrete"],
+        help="the continuous shield's one-step mismatch, or the discrete vetting's",
+    )
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
-    out = [measure(agent, args.episodes, args.seed) for agent in AGENTS]
+    run = measure if args.action == "continuous" else measure_discrete
+    out = [run(agent, args.episodes, args.seed) for agent in AGENTS]
     text = json.dumps(out, indent=2)
     print(text)
     if args.json:

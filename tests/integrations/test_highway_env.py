@@ -312,3 +312,32 @@ def test_lateral_margin_covers_the_tilted_box() -> None:
         reach = max(corners)  # the box's lateral half extent, from its corners
         assert reach + 1.0 + err_y <= w_v + 1e-12
     assert reach + 1.0 + err_y == pytest.approx(w_v)
+
+
+def test_discrete_shield_physics_from_the_measured_heading():
+    """The discrete shield: no error bounds (its prediction is highway-env's own),
+    p_m = l + w·sin(ψ_max) and the rotated box's width margin at err_y = 0; the
+    default of a discrete shield."""
+    from safin.integrations.highway_frame import (
+        DISCRETE_MISMATCH,
+        discrete_shield_physics,
+        lateral_margin,
+    )
+
+    psi = DISCRETE_MISMATCH["heading"]
+    p = discrete_shield_physics(5.0, 2.0)
+    assert p.p_m == pytest.approx(5.0 + 2.0 * math.sin(psi))
+    assert p.w_v == pytest.approx(2.0 + 2.0 * lateral_margin(5.0, 2.0, psi, 0.0))
+    assert (p.err_x, p.err_v, p.latency) == (0.0, 0.0, 0.0)
+    assert 0.9 < p.p_m - 5.0 < 1.0 and 0.5 < (p.w_v - 2.0) / 2 < 0.52
+    from safin.integrations.highway_env import BRAKING_TARGET_SPEEDS
+
+    env = SafinHighwayShield(
+        make_highway_env(
+            density=1.0, duration=1.0, action="discrete",
+            target_speeds=BRAKING_TARGET_SPEEDS,
+        ),
+        action_mode="highway",
+    )  # fmt: skip
+    assert env.phys == discrete_shield_physics(5.0, 2.0)
+    env.close()

@@ -53,8 +53,10 @@ from the point mass, and how the wrapper covers it:
   highway-env applies a continuous action at once and holds it for the step);
   highway-env's collision check on rotated rectangles: p_m = l + w·sin(ψ_max) with
   the measured largest heading (:func:`shield_physics`). The discrete vetting
-  predicts with the exact analysis and keeps the earlier p_m = l +
-  ``longitudinal_margin`` (1 m);
+  predicts the ego with highway-env's own vehicle and controller (no mismatch,
+  measured), so only the rotated box's margins remain, from the heading measured
+  under highway-env's meta-actions (:data:`~safin.integrations.highway_frame.DISCRETE_MISMATCH`:
+  p_m = l + 0.91 m and 0.51 m a side, where it had the hand-tuned 1 m and 0.5 m);
 * the worst cases: highway-env's IDM brakes at most at ``IDMVehicle.ACC_MAX`` = 6
   m/s² (= a_x_d) and accelerates at most at its COMFORT_ACC_MAX = 3 m/s² (≤ a_x_f_a =
   4), so the worst-case bounds hold for L and F as long as they are not crashed;
@@ -87,6 +89,7 @@ from safin.integrations.highway_frame import (
     MODEL_MISMATCH,
     HighwayBridge,
     LanePair,
+    discrete_shield_physics,
     highway_physics,
     lane_pair,
     shield_physics,
@@ -334,10 +337,10 @@ class SafinHighwayShield(
         self._veh_w = float(Vehicle.WIDTH)
         self._phys_given = phys
         # Continuous actions: the measured model mismatch as error bounds (robust
-        # supervisor) instead of the +1 m on p_m; the discrete vetting predicts with
-        # the exact analysis, so it keeps the longitudinal margin.
+        # supervisor); the discrete vetting predicts with highway-env's own vehicle,
+        # so only the rotated box's margins remain (both measured, highway_frame).
         self.phys = phys or (
-            highway_physics(vehicle_length=Vehicle.LENGTH, vehicle_width=Vehicle.WIDTH)
+            discrete_shield_physics(Vehicle.LENGTH, Vehicle.WIDTH)
             if self.discrete
             else shield_physics(Vehicle.LENGTH, Vehicle.WIDTH)
         )

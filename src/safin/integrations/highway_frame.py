@@ -20,9 +20,11 @@ import numpy as np
 from safin.config import Physics
 
 __all__ = [
+    "DISCRETE_MISMATCH",
     "MODEL_MISMATCH",
     "HighwayBridge",
     "LanePair",
+    "discrete_shield_physics",
     "highway_physics",
     "lane_pair",
     "lateral_margin",
@@ -55,6 +57,23 @@ plain supervisor); under this one the same command gives 2,702 steps, at most 0.
   hand-tuned +1 m was this, unexplained). In the example's 300 episodes per agent
   the error bounds alone (p_m = l) were collision-free too; the term stays because
   the geometry needs it, not because those episodes showed it."""
+
+
+DISCRETE_MISMATCH = {"err_y": 0.0, "heading": 0.47}
+"""The discrete shield's model mismatch, measured (``examples/highway_mismatch.py
+--action discrete``).
+
+The discrete vetting predicts the ego by running a copy of highway-env's own vehicle
+and controller under each meta-action (:func:`~safin.integrations.highway_meta.predict_meta`),
+so its predicted positions are highway-env's: over 60 unshielded episodes of each of
+the example's agents (1,661 control steps) the ego ended every step exactly where it
+was predicted (0.0 m), hence ``err_y`` = 0 and no error bounds. What remains is the
+rotated box: along the predicted sub-steps the ego's heading relative to its lane
+reached 0.465 rad (the random agent, which chains lane changes; 0.237 rad the
+aggressive one), rounded up to 0.47 rad. It sizes both margins as for the
+continuous shield (:func:`discrete_shield_physics`): p_m = l + w·sin(ψ_max) = l +
+0.91 m and a width margin of 0.51 m a side, where the discrete shield had the
+hand-tuned +1 m and 0.5 m."""
 
 
 def highway_physics(
@@ -142,6 +161,26 @@ def shield_physics(
         longitudinal_margin=vehicle_width * math.sin(m["heading"]),
         err_x=m["err_x"],
         err_v=m["err_v"],
+    )
+
+
+def discrete_shield_physics(
+    vehicle_length: float = 5.0, vehicle_width: float = 2.0, lane_width: float = 4.0
+) -> Physics:
+    """The discrete shield's constants from the measured :data:`DISCRETE_MISMATCH`.
+
+    p_m = l + w·sin(ψ_max) and the width margin of :func:`lateral_margin` at
+    err_y = 0; no error bounds (the vetting's prediction is highway-env's own).
+    """
+    m = DISCRETE_MISMATCH
+    return highway_physics(
+        lane_width,
+        vehicle_length,
+        vehicle_width,
+        lateral_margin=lateral_margin(
+            vehicle_length, vehicle_width, m["heading"], m["err_y"]
+        ),
+        longitudinal_margin=vehicle_width * math.sin(m["heading"]),
     )
 
 
