@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +29,7 @@ __all__ = [
     "highway_physics",
     "lane_pair",
     "lateral_margin",
+    "mismatch_physics",
     "shield_physics",
 ]
 
@@ -141,16 +143,19 @@ def lateral_margin(
     return 0.5 * (0.5 * vehicle_length * s - 0.5 * vehicle_width * (1.0 - c) + err_y)
 
 
-def shield_physics(
-    vehicle_length: float = 5.0, vehicle_width: float = 2.0, lane_width: float = 4.0
+def mismatch_physics(
+    mismatch: Mapping[str, float],
+    vehicle_length: float = 5.0,
+    vehicle_width: float = 2.0,
+    lane_width: float = 4.0,
 ) -> Physics:
-    """The continuous shield's constants from the measured :data:`MODEL_MISMATCH`.
+    """The shield's constants from a measured model mismatch.
 
-    p_m = l + w·sin(ψ_max) (rotated boxes), err_x, err_v from the one-step mismatch,
-    and the width margin of :func:`lateral_margin` (the tilted box and the lateral
-    mismatch err_y).
+    p_m = l + w·sin(ψ_max) (rotated boxes), the width margin of :func:`lateral_margin`
+    (the tilted box and the lateral mismatch ``err_y``), and the error bounds
+    ``err_x``, ``err_v`` where the mismatch has them (0 otherwise).
     """
-    m = MODEL_MISMATCH
+    m = mismatch
     return highway_physics(
         lane_width,
         vehicle_length,
@@ -159,28 +164,30 @@ def shield_physics(
             vehicle_length, vehicle_width, m["heading"], m["err_y"]
         ),
         longitudinal_margin=vehicle_width * math.sin(m["heading"]),
-        err_x=m["err_x"],
-        err_v=m["err_v"],
+        err_x=m.get("err_x", 0.0),
+        err_v=m.get("err_v", 0.0),
     )
+
+
+def shield_physics(
+    vehicle_length: float = 5.0, vehicle_width: float = 2.0, lane_width: float = 4.0
+) -> Physics:
+    """The continuous shield's constants, :func:`mismatch_physics` of :data:`MODEL_MISMATCH`.
+
+    err_x, err_v from the one-step mismatch, so the robust supervisor runs.
+    """
+    return mismatch_physics(MODEL_MISMATCH, vehicle_length, vehicle_width, lane_width)
 
 
 def discrete_shield_physics(
     vehicle_length: float = 5.0, vehicle_width: float = 2.0, lane_width: float = 4.0
 ) -> Physics:
-    """The discrete shield's constants from the measured :data:`DISCRETE_MISMATCH`.
+    """The discrete shield's constants, :func:`mismatch_physics` of :data:`DISCRETE_MISMATCH`.
 
-    p_m = l + w·sin(ψ_max) and the width margin of :func:`lateral_margin` at
-    err_y = 0; no error bounds (the vetting's prediction is highway-env's own).
+    No error bounds: the vetting's prediction is highway-env's own; err_y = 0.
     """
-    m = DISCRETE_MISMATCH
-    return highway_physics(
-        lane_width,
-        vehicle_length,
-        vehicle_width,
-        lateral_margin=lateral_margin(
-            vehicle_length, vehicle_width, m["heading"], m["err_y"]
-        ),
-        longitudinal_margin=vehicle_width * math.sin(m["heading"]),
+    return mismatch_physics(
+        DISCRETE_MISMATCH, vehicle_length, vehicle_width, lane_width
     )
 
 
