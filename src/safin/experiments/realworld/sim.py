@@ -330,12 +330,16 @@ def _alongside(w: World, xs: FloatN, vs: FloatN, ex: FloatN, evx: FloatN) -> np.
 def _nearest(
     lane: np.ndarray, xs: FloatN, ego_x: FloatN, ahead: bool
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(B,) row of the nearest vehicle of the (V,) mask ``lane``, and whether one exists.
+    """(B,) row of the nearest vehicle of the (V,) or (B, V) mask ``lane``, and whether one exists.
 
     Ahead of E with ``ahead``, else behind or level with it.
     """
     d = xs - ego_x[:, None]
-    ok = lane[None, :] & np.isfinite(xs) & ((d > 0.0) if ahead else (d <= 0.0))
+    ok = (
+        np.broadcast_to(lane, xs.shape)
+        & np.isfinite(xs)
+        & ((d > 0.0) if ahead else (d <= 0.0))
+    )
     dist = np.where(ok, d if ahead else -d, np.inf)
     return np.argmin(dist, axis=1), np.asarray(ok.any(axis=1))
 
@@ -380,9 +384,7 @@ def own_follower_rows(
     y = tr.y[:, k]
     lane0 = tr.present[:, k] & (_lane_of(np.nan_to_num(y, nan=1e9), w.phys.w_l) == 0)
     over = np.nan_to_num(upper, nan=-np.inf)[None, :] > (ego_y - 0.5 * we)[:, None]
-    d = xs - ego_x[:, None]
-    ok = lane0[None, :] & over & np.isfinite(xs) & (d <= 0.0)
-    return np.argmin(np.where(ok, -d, np.inf), axis=1), np.asarray(ok.any(axis=1))
+    return _nearest(lane0[None, :] & over, xs, ego_x, ahead=False)
 
 
 def target_lane_rows(
