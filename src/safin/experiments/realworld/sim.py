@@ -356,14 +356,14 @@ def own_leader_rows(
     cuts in becomes P.
     """
     tr = w.traffic
-    y = np.nan_to_num(tr.y[:, k], nan=1e9)
+    lane = _lane_of(np.nan_to_num(tr.y[:, k], nan=1e9), w.phys.w_l)
     lower, _ = _lateral_edges(w, k)
     reach = (
         np.nan_to_num(lower, nan=np.inf)
         + np.minimum(np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
     )
-    lane0 = _lane_of(y, w.phys.w_l) == 0
-    cutting = (_lane_of(y, w.phys.w_l) == 1) & (reach < 0.5 * w.phys.w_l)
+    lane0 = lane == 0
+    cutting = (lane == 1) & (reach < 0.5 * w.phys.w_l)
     return _nearest(tr.present[:, k] & (lane0 | cutting), xs, ego_x, ahead=True)
 
 
@@ -601,6 +601,7 @@ def simulate(
     store(0)
     alive = check(0, np.ones(b, dtype=bool))
     alive_rec[0] = alive
+    zero, none = np.zeros(b), np.full(b, np.nan)
     for k in range(n):
         pres = tr.present[:, k]
         model = k >= w.switch  # (B, V)
@@ -612,36 +613,26 @@ def simulate(
         sched = model & (w.kind == SCHEDULE)
         if sched.any():
             acc = np.where(sched, w.plan[:, :, k], acc)
-        cols = np.arange(b)
         l_rows, f_rows = target_lane_rows(w, xs, tr.y[:, k], pres, ex)
         xl, vl, al = _pick(xs, vs, acc, l_rows, ex + 1e3, evx)
-        xf, vf, af = _pick(xs, vs, acc, f_rows, ex - 1e3, np.zeros(b))
+        xf, vf, af = _pick(xs, vs, acc, f_rows, ex - 1e3, zero)
         state = TrafficState(ex, ey, evx, evy, xl, vl, xf, vf)
         p_row, has_p = own_leader_rows(w, xs, k, ex)
-        xp = np.where(has_p, xs[cols, p_row], ex + 1e3)
-        vxp = np.where(has_p, vs[cols, p_row], 0.0)
-        state = state.with_own_leader(xp, np.maximum(vxp, 0.0), has_p)
+        xp, vxp, ap = _pick(xs, vs, acc, np.where(has_p, p_row, -1), ex + 1e3, zero)
+        state = state.with_own_leader(xp, vxp, has_p)
         b_row, has_b = own_follower_rows(w, xs, k, ex, ey)
-        own_f = np.stack(
-            [
-                np.where(has_b, xs[cols, b_row], np.nan),
-                np.where(
-                    has_b, np.maximum(np.nan_to_num(vs[cols, b_row]), 0.0), np.nan
-                ),
-            ],
-            axis=1,
-        )
+        xb, vxb, _ = _pick(xs, vs, acc, np.where(has_b, b_row, -1), none, none)
         obs = Observation(
             state=state,
             t=k * dt,
             af=af,
             al=al,
             f_mode=w.f_mode,
-            ap=np.where(has_p, acc[cols, p_row], 0.0),
+            ap=ap,
             side_ymax=side_bound(w, xs, vs, k, ex, evx, evy),
             side_ymin=side_floor_bound(w, xs, vs, k, ex, ey, evx, evy),
             ids=np.stack([l_rows, f_rows, np.where(has_p, p_row, -1)], axis=1),
-            own_follower=own_f,
+            own_follower=np.stack([xb, vxb], axis=1),
         )
         nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
