@@ -744,11 +744,13 @@ class SafinHighwayShield(
         highway-env the target lane's leader and follower change (a cut-in, an
         overtaking F), and so does the lane pair whose frame the coordinates are in,
         so an identity is the vehicle *and* the pair: a small integer per
-        (origin, target, vehicle) seen since the last reset.
+        (origin, target, vehicle) seen since the last reset. The key holds the
+        vehicle object itself (highway-env's vehicles hash by identity), so a
+        vehicle removed from the road cannot hand its ``id()`` on to a new one.
         """
         out = np.full((1, 3), -1, dtype=np.int64)
         for j, veh in enumerate((front, rear)):
-            key = (pair.origin, pair.target, id(veh))
+            key = (pair.origin, pair.target, veh)
             out[0, j] = self._ids.setdefault(key, len(self._ids))
         return out
 
