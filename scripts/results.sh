@@ -19,6 +19,11 @@
 #            (default ../shared/data/commonroad-ngsim-us101; skipped if absent)
 #   PYTHON   the interpreter with safin installed (default python)
 #   JOBS     worker processes (default 0: one per core)
+#   PARTS    the parts to run, comma-separated (default all): table1, table2, figures,
+#            robustness, realworld, realworld-falsify, falsify, falsify-world, ceiling,
+#            sumo. Each falsifier runs in one process: a second run with
+#            PARTS=realworld-falsify,falsify,falsify-world beside one with the rest
+#            keeps both cores busy (two runs must not share a part)
 # What does not depend on the weights is left out: the MPC and MOBIL rows of Table 1,
 # the MPC falsifier, the oracle check (`safin verify`) and the clairvoyant ceiling's
 # own table (its gap analysis against SafIn, RSS and the CBF is re-run).
@@ -32,6 +37,19 @@ WEIGHTS=${WEIGHTS:-}
 DATA=${DATA:-../shared/data/commonroad-ngsim-us101}
 PYTHON=${PYTHON:-python}
 JOBS=${JOBS:-0}
+ALL_PARTS=table1,table2,figures,robustness,realworld,realworld-falsify,falsify,falsify-world,ceiling,sumo
+PARTS=${PARTS:-$ALL_PARTS}
+for part in ${PARTS//,/ }; do
+  case ",$ALL_PARTS," in
+    *",$part,"*) ;;
+    *)
+      echo "PARTS: unknown part '$part' (expected some of $ALL_PARTS)" >&2
+      exit 2
+      ;;
+  esac
+done
+# part NAME: whether PARTS selects NAME
+part() { case ",$PARTS," in *",$1,"*) return 0 ;; *) return 1 ;; esac; }
 
 case "$SCALE" in
   full)
@@ -60,30 +78,43 @@ done_in() { [ -f "$1/$2" ] && step "$1: done" && return 0; return 1; }
 # again DIR: --force where a stopped step left a partial DIR (the step starts over)
 again() { [ -d "$1" ] && echo --force; return 0; }
 mkdir -p "$OUT"
+# the world outside the ideal one, for the falsifier and SUMO
+WORLD='{"latency": 0.2, "err_x": 0.5, "err_v": 0.5}'
 
-NN_METHODS=nn,nn-paper,safin,safin-paper,safin-aggressive,safin-oracle,safin-nn-paper,safin-paper-nn-paper
-step "Table 1, classes 1-4, the networks' rows (both lateral limits)"
-safin reproduce table1 --n "$N" --classes 1,2,3,4 --methods "$NN_METHODS" \
-  --a-y-evasion 2,1 --jobs "$JOBS" --out "$OUT/table1" --quiet "${W[@]}"
-step "Table 1, classes 1-4, RSS and CBF over the network"
-safin reproduce table1 --n "$N" --classes 1,2,3,4 --methods rss,cbf \
-  --jobs "$JOBS" --out "$OUT/table1-baselines" --quiet "${W[@]}"
-step "class 5 (own-lane leader P), every weight-dependent method"
-safin reproduce table1 --n "$N" --classes 5 --methods "$NN_METHODS,rss,cbf" \
-  --jobs "$JOBS" --out "$OUT/table1-class5" --quiet "${W[@]}"
-
-done_in "$OUT/table2" table2.md ||
-  safin reproduce table2 --n "$T2_N" --out "$OUT/table2" --quiet $(again "$OUT/table2") "${W[@]}"
-done_in "$OUT/figures" fig3_example_snapshots.png ||
-  safin reproduce figures --out "$OUT/figures" --quiet $(again "$OUT/figures") "${W[@]}"
-step "the price of robustness (resumes cell by cell, chunk by chunk)"
-safin reproduce robustness --n "$N" --latencies "$LATENCIES" --errors "$ERRORS" \
-  --noise uniform --jobs "$JOBS" --out "$OUT/robustness" --quiet "${W[@]}"
-
-if [ -d "$DATA" ]; then
+if part table1; then
+  NN_METHODS=nn,nn-paper,safin,safin-paper,safin-aggressive,safin-oracle,safin-nn-paper,safin-paper-nn-paper
+  step "Table 1, classes 1-4, the networks' rows (both lateral limits)"
+  safin reproduce table1 --n "$N" --classes 1,2,3,4 --methods "$NN_METHODS" \
+    --a-y-evasion 2,1 --jobs "$JOBS" --out "$OUT/table1" --quiet "${W[@]}"
+  step "Table 1, classes 1-4, RSS and CBF over the network"
+  safin reproduce table1 --n "$N" --classes 1,2,3,4 --methods rss,cbf \
+    --jobs "$JOBS" --out "$OUT/table1-baselines" --quiet "${W[@]}"
+  step "class 5 (own-lane leader P), every weight-dependent method"
+  safin reproduce table1 --n "$N" --classes 5 --methods "$NN_METHODS,rss,cbf" \
+    --jobs "$JOBS" --out "$OUT/table1-class5" --quiet "${W[@]}"
+fi
+if part table2; then
+  done_in "$OUT/table2" table2.md ||
+    safin reproduce table2 --n "$T2_N" --out "$OUT/table2" --quiet $(again "$OUT/table2") "${W[@]}"
+fi
+if part figures; then
+  done_in "$OUT/figures" fig3_example_snapshots.png ||
+    safin reproduce figures --out "$OUT/figures" --quiet $(again "$OUT/figures") "${W[@]}"
+fi
+if part robustness; then
+  step "the price of robustness (resumes cell by cell, chunk by chunk)"
+  safin reproduce robustness --n "$N" --latencies "$LATENCIES" --errors "$ERRORS" \
+    --noise uniform --jobs "$JOBS" --out "$OUT/robustness" --quiet "${W[@]}"
+fi
+if part realworld || part realworld-falsify; then
+  [ -d "$DATA" ] || step "no recordings at $DATA: the real-world part is skipped"
+fi
+if part realworld && [ -d "$DATA" ]; then
   done_in "$OUT/realworld" realworld.md ||
     safin reproduce realworld --data "$DATA" --modes replay,reactive,challenging \
       --out "$OUT/realworld" --quiet $(again "$OUT/realworld") "${W[@]}"
+fi
+if part realworld-falsify && [ -d "$DATA" ]; then
   for others in replay reactive; do
     d="$OUT/realworld-falsify-$others"
     done_in "$d" summary.json ||
@@ -91,58 +122,60 @@ if [ -d "$DATA" ]; then
         --others "$others" --budget "$RW_BUDGET" --population "$RW_POP" --out "$d" \
         --quiet $(again "$d") "${W[@]}"
   done
-else
-  step "no recordings at $DATA: the real-world part is skipped"
 fi
-
-# falsifier, the paper's world: every weight-dependent planner
-for pa in nn:learned rss:learned cbf:learned mobil:learned safin:learned; do
-  p=${pa%%:*} a=${pa##*:}
-  d="$OUT/falsify/$p-$a"
-  done_in "$d" summary.json ||
-    safin falsify --planner "$p" --assess "$a" --budget "$BUDGET" --population "$POP" \
-      --out "$d" --quiet $(again "$d") "${W[@]}"
-done
-for wp in "safin-aggressive:" "safin-aggressive-p:--with-p"; do
-  name=${wp%%:*} extra=${wp##*:}
-  d="$OUT/falsify/$name"
-  # shellcheck disable=SC2086 # $extra is one flag or none
-  done_in "$d" summary.json ||
-    safin falsify --planner safin --assess aggressive --budget "$BUDGET_1M" \
-      --population "$POP" $extra --out "$d" --quiet $(again "$d") "${W[@]}"
-done
-# ... and outside the ideal world (latency 0.2 s, errors 0.5, the falsifier's errors)
-WORLD='{"latency": 0.2, "err_x": 0.5, "err_v": 0.5}'
-for wp in "safin-aggressive:safin:" "safin-aggressive-p:safin:--with-p" \
-  "safin-nominal:safin-nominal:"; do
-  name=${wp%%:*} rest=${wp#*:} planner=${rest%%:*} extra=${rest#*:}
-  d="$OUT/falsify-world/$name"
-  budget=$BUDGET_1M
-  [ "$planner" = safin-nominal ] && budget=$((POP * 100))
-  # shellcheck disable=SC2086
-  done_in "$d" summary.json ||
-    safin falsify --planner "$planner" --assess aggressive --budget "$budget" \
-      --population "$POP" --params "$WORLD" --noise adversarial $extra --out "$d" \
-      --quiet $(again "$d") "${W[@]}"
-done
-
-# where SafIn, RSS and the CBF lose against the clairvoyant ceiling (its search does
-# not depend on the weights; the methods' runs do)
-CEIL_N=2000
-[ "$SCALE" = small ] && CEIL_N=20
-done_in "$OUT/ceiling" gap.md ||
-  "$PYTHON" -m safin.experiments.ceiling_gap --n "$CEIL_N" --out "$OUT/ceiling"
-
-if "$PYTHON" -c "import traci; from safin.integrations.sumo import sumo_binary; sumo_binary()" \
-  2>/dev/null; then
-  d="$OUT/cosim-sumo-robust"
-  done_in "$d" summary.md ||
-    safin cosim sumo --planner nn,safin,safin-nominal --n "$SUMO_N" --params "$WORLD" \
-      --noise uniform --out "$d" $(again "$d") "${W[@]}"
-  d="$OUT/cosim-sumo-baselines"
-  done_in "$d" summary.md ||
-    safin cosim sumo --planner rss,mobil,cbf --n "$SUMO_N" --out "$d" $(again "$d") "${W[@]}"
-else
-  step "no SUMO (pip install eclipse-sumo traci): the co-simulation is skipped"
+if part falsify; then
+  # falsifier, the paper's world: every weight-dependent planner
+  for pa in nn:learned rss:learned cbf:learned mobil:learned safin:learned; do
+    p=${pa%%:*} a=${pa##*:}
+    d="$OUT/falsify/$p-$a"
+    done_in "$d" summary.json ||
+      safin falsify --planner "$p" --assess "$a" --budget "$BUDGET" --population "$POP" \
+        --out "$d" --quiet $(again "$d") "${W[@]}"
+  done
+  for wp in "safin-aggressive:" "safin-aggressive-p:--with-p"; do
+    name=${wp%%:*} extra=${wp##*:}
+    d="$OUT/falsify/$name"
+    # shellcheck disable=SC2086 # $extra is one flag or none
+    done_in "$d" summary.json ||
+      safin falsify --planner safin --assess aggressive --budget "$BUDGET_1M" \
+        --population "$POP" $extra --out "$d" --quiet $(again "$d") "${W[@]}"
+  done
+fi
+if part falsify-world; then
+  # ... and outside the ideal world (latency 0.2 s, errors 0.5, the falsifier's errors)
+  for wp in "safin-aggressive:safin:" "safin-aggressive-p:safin:--with-p" \
+    "safin-nominal:safin-nominal:"; do
+    name=${wp%%:*} rest=${wp#*:} planner=${rest%%:*} extra=${rest#*:}
+    d="$OUT/falsify-world/$name"
+    budget=$BUDGET_1M
+    [ "$planner" = safin-nominal ] && budget=$((POP * 100))
+    # shellcheck disable=SC2086
+    done_in "$d" summary.json ||
+      safin falsify --planner "$planner" --assess aggressive --budget "$budget" \
+        --population "$POP" --params "$WORLD" --noise adversarial $extra --out "$d" \
+        --quiet $(again "$d") "${W[@]}"
+  done
+fi
+if part ceiling; then
+  # where SafIn, RSS and the CBF lose against the clairvoyant ceiling (its search does
+  # not depend on the weights; the methods' runs do)
+  CEIL_N=2000
+  [ "$SCALE" = small ] && CEIL_N=20
+  done_in "$OUT/ceiling" gap.md ||
+    "$PYTHON" -m safin.experiments.ceiling_gap --n "$CEIL_N" --out "$OUT/ceiling"
+fi
+if part sumo; then
+  if "$PYTHON" -c "import traci; from safin.integrations.sumo import sumo_binary; sumo_binary()" \
+    2>/dev/null; then
+    d="$OUT/cosim-sumo-robust"
+    done_in "$d" summary.md ||
+      safin cosim sumo --planner nn,safin,safin-nominal --n "$SUMO_N" --params "$WORLD" \
+        --noise uniform --out "$d" $(again "$d") "${W[@]}"
+    d="$OUT/cosim-sumo-baselines"
+    done_in "$d" summary.md ||
+      safin cosim sumo --planner rss,mobil,cbf --n "$SUMO_N" --out "$d" $(again "$d") "${W[@]}"
+  else
+    step "no SUMO (pip install eclipse-sumo traci): the co-simulation is skipped"
+  fi
 fi
 step "done: $OUT"

@@ -36,10 +36,26 @@ def test_an_unknown_scale_is_refused() -> None:
 
 def test_every_method_and_planner_it_names_exists() -> None:
     text = SCRIPT.read_text()
-    (methods,) = re.findall(r"^NN_METHODS=(\S+)$", text, flags=re.MULTILINE)
+    (methods,) = re.findall(r"^\s*NN_METHODS=(\S+)$", text, flags=re.MULTILINE)
     table1 = set(methods.split(",")) | {"rss", "cbf"}
     assert table1 <= set(METHODS), table1 - set(METHODS)
     planners = set(re.findall(r"--planner ([a-z][\w-]*)", text))
     planners |= {pa.split(":")[0] for pa in re.findall(r"\b(\w+:learned)\b", text)}
     planners |= {"safin-nominal", "rss", "mobil", "cbf", "nn"}
     assert planners <= set(PLANNER_CHOICES), planners - set(PLANNER_CHOICES)
+
+
+def test_an_unknown_part_is_refused() -> None:
+    env = {**os.environ, "PARTS": "table1,tabel2", "OUT": "/nonexistent/never-made"}
+    r = subprocess.run(
+        ["bash", str(SCRIPT)], check=False, env=env, capture_output=True, text=True
+    )
+    assert r.returncode == 2
+    assert "PARTS: unknown part 'tabel2'" in r.stderr
+
+
+def test_every_part_it_lists_is_a_step_and_every_step_is_listed() -> None:
+    text = SCRIPT.read_text()
+    (listed,) = re.findall(r"^ALL_PARTS=(\S+)$", text, flags=re.MULTILINE)
+    used = set(re.findall(r"\bpart ([a-z][\w-]*)(?:;| \|\| | &&)", text))
+    assert set(listed.split(",")) == used
