@@ -6,10 +6,15 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from safin.cli import main
 from safin.experiments.realworld.evaluate import CSV_COLUMNS, wilson
+from safin.experiments.realworld.events import extract_events
+from safin.experiments.realworld.modes import event_setup, perturbed_world
+from safin.experiments.realworld.sim import at_fault, simulate
+from safin.planners.registry import make_planner
 from tests.experiments.realworld.conftest import road_with
 from tests.integrations.conftest import write_commonroad_xml
 
@@ -90,6 +95,8 @@ def test_falsify_realworld_finds_collisions_of_only_nn(
     assert s["simulations"] == 48
     assert (out / s["events"][0]["worst_file"]).is_file()
     assert s["closest_margin_m"] <= s["events"][0]["recorded_margin_m"]
+    for e in s["events"]:
+        assert (e["at_fault_perturbation"] is None) == (e["at_fault_collisions"] == 0)
     # A second run with the same settings resumes every event from its file.
     part = out / "events" / f"{s['events'][0]['event']}.json"
     stamp = part.stat().st_mtime_ns
@@ -102,6 +109,29 @@ def test_falsify_realworld_finds_collisions_of_only_nn(
         json.loads((out / "summary.json").read_text())["collisions_found"]
         == (s["collisions_found"])
     )
+
+
+def test_falsify_realworld_keeps_the_deepest_at_fault_run(tmp_path: Path) -> None:
+    # lane-keep runs into a slow own-lane leader close ahead: E's fault (front)
+    data_dir = tmp_path / "d"
+    data_dir.mkdir()
+    road = road_with([(6, 64.0, 11.0, 0.0)])
+    write_commonroad_xml(road.scenario(), data_dir / "SYN-P.xml")
+    out = tmp_path / "fk"
+    rc = main([
+        "falsify", "--realworld", str(data_dir), "--planner", "lane-keep", "--budget",
+        "24", "--population", "8", "--out", str(out), "--quiet",
+    ])  # fmt: skip
+    assert rc == 0
+    (e,) = json.loads((out / "summary.json").read_text())["events"]
+    assert e["at_fault_collisions"] > 0
+    assert (out / e["at_fault_file"]).is_file()
+    (ev,) = [x for x in extract_events(data_dir) if x.name == e["event"]]
+    setup = event_setup(ev)
+    w = perturbed_world(setup, np.array([e["at_fault_perturbation"]]), "replay")
+    tr = simulate(make_planner("lane-keep", setup.phys, dt=setup.dt), w)
+    assert bool(at_fault(w, tr)[0])
+    assert e["at_fault_margin_m"] >= e["closest_margin_m"]
 
 
 def test_falsify_realworld_with_reactive_others(data_dir: Path, tmp_path: Path) -> None:

@@ -11,7 +11,9 @@ smallest oriented-box separation margin between E and any vehicle over the run
 (:func:`safin.experiments.realworld.sim.obb_margin`; negative: collision). The budget
 is split equally over the events; each event's search restarts CMA-ES with a
 doubled population (IPOP) when it stalls. The worst run of every event is exported
-as a CommonRoad file. Each event's result is written as it finishes
+as a CommonRoad file, and so is its deepest at-fault run (nuPlan's rule,
+:func:`safin.experiments.realworld.sim.at_fault`) where the search found one: the
+run to replay when a collision is the planner's doing. Each event's result is written as it finishes
 (``out/events/NAME.json``), so an interrupted search resumes where it stopped.
 """
 
@@ -106,13 +108,20 @@ def _run(
     return m, w, tr
 
 
-def _count_collisions(kinds: dict[str, int], w: World, tr: RunTrace) -> int:
-    """Add the runs' collisions to ``kinds`` by type (nuPlan's names); the at-fault count."""
+def _perturbation(cfg: RealworldFalsifyConfig, z: np.ndarray) -> list[list[float]]:
+    """The (2, segments) accelerations [m/s²] that the unit-box point ``z`` adds."""
+    d = (2.0 * z - 1.0) * cfg.perturbation
+    rows: list[list[float]] = d.reshape(2, cfg.segments).round(4).tolist()
+    return rows
+
+
+def _count_collisions(kinds: dict[str, int], w: World, tr: RunTrace) -> np.ndarray:
+    """Add the runs' collisions to ``kinds`` by type (nuPlan's names); (B,) at fault."""
     types = collision_type(w, tr)
     for c in types[tr.collided]:
         name = COLLISION_TYPES[int(c)]
         kinds[name] = kinds.get(name, 0) + 1
-    return int(at_fault(w, tr, types).sum())
+    return at_fault(w, tr, types)
 
 
 def falsify_realworld(
@@ -166,13 +175,17 @@ def falsify_realworld(
             whom: dict[str, int] = {}
             kinds: dict[str, int] = {}
             best_v, best_z = math.inf, np.full(dim, 0.5)
+            fault_v: float = math.inf  # the deepest at-fault run
+            fault_z: np.ndarray | None = None
             first: int | None = None
             pop = cfg.population
             # The unperturbed recording first (z = 0.5: no perturbation).
             m0, w0, tr0 = run(np.full((1, dim), 0.5))
             spent += 1
             n_coll += int(tr0.collided[0])
-            n_fault += _count_collisions(kinds, w0, tr0)
+            if _count_collisions(kinds, w0, tr0)[0]:
+                n_fault += 1
+                fault_v, fault_z = float(m0[0]), np.full(dim, 0.5)
             if tr0.collided[0]:
                 role0 = s.traffic.roles[int(tr0.collided_row[0])]
                 whom[role0] = whom.get(role0, 0) + 1
@@ -195,7 +208,12 @@ def falsify_realworld(
                     spent += n
                     gens += 1
                     n_coll += int(tr.collided.sum())
-                    n_fault += _count_collisions(kinds, w_, tr)
+                    fault = _count_collisions(kinds, w_, tr)
+                    n_fault += int(fault.sum())
+                    if fault.any():
+                        j = int(np.argmin(np.where(fault, m, np.inf)))
+                        if m[j] < fault_v:
+                            fault_v, fault_z = float(m[j]), zs[j].copy()
                     for r in tr.collided_row[tr.collided]:
                         role = s.traffic.roles[int(r)]
                         whom[role] = whom.get(role, 0) + 1
@@ -226,16 +244,21 @@ def falsify_realworld(
                 "simulations_to_first_collision": first,
                 "closest_margin_m": best_v,
                 "recorded_margin_m": float(m0[0]),
-                "worst_perturbation": ((2.0 * best_z - 1.0) * cfg.perturbation)
-                .reshape(2, cfg.segments)
-                .round(4)
-                .tolist(),
+                "worst_perturbation": _perturbation(cfg, best_z),
+                "at_fault_margin_m": fault_v if fault_z is not None else None,
+                "at_fault_perturbation": (
+                    _perturbation(cfg, fault_z) if fault_z is not None else None
+                ),
             }
             if out is not None:
                 _, w, tr = run(best_z[None, :])
                 write_run(out, w, tr, 0, f"worst-{ev.name}")
                 entry["worst_file"] = f"worst-{ev.name}.xml"
                 entry["worst_collided"] = bool(tr.collided[0])
+                if fault_z is not None:
+                    _, w, tr = run(fault_z[None, :])
+                    write_run(out, w, tr, 0, f"at-fault-{ev.name}")
+                    entry["at_fault_file"] = f"at-fault-{ev.name}.xml"
             entry["config"] = key
             if part is not None:
                 write_json(part, entry)
