@@ -414,6 +414,27 @@ def test_weights_dir_replaces_only_the_files_it_holds(
         neural.use_weights(tmp_path)
 
 
+def test_weights_env_takes_commas_and_refuses_a_missing_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # SAFIN_WEIGHTS="a,b" as --weights takes it; a folder that is not there must
+    # not fall back to the shipped weights in silence
+    from safin.planners import neural
+
+    d = _retrained(tmp_path)
+    other = tmp_path / "other"
+    other.mkdir()
+    monkeypatch.setenv("SAFIN_WEIGHTS", f"{other},{d}")
+    assert neural.weights_dirs() == (other, d)
+    assert (
+        neural.shipped_path("planner_al_x.safetensors")
+        == d / "planner_al_x.safetensors"
+    )
+    monkeypatch.setenv("SAFIN_WEIGHTS", f"{d}{os.pathsep}{tmp_path / 'gone'}")
+    with pytest.raises(ValueError, match=r"SAFIN_WEIGHTS: .*gone is not a directory"):
+        neural.shipped_path("planner_al_x.safetensors")
+
+
 def test_weights_option_changes_what_commands_run(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

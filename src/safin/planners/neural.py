@@ -489,9 +489,21 @@ WEIGHT_FILES = (
 
 
 def weights_dirs() -> tuple[Path, ...]:
-    """The folders named by ``SAFIN_WEIGHTS`` (``os.pathsep``-separated), in order."""
+    """The folders named by ``SAFIN_WEIGHTS``, in order.
+
+    They are separated by ``os.pathsep`` or by commas (as ``--weights`` takes them).
+
+    Raises:
+        ValueError: A named folder does not exist (silently using the shipped
+            weights instead would mislabel every result).
+    """
     raw = os.environ.get(WEIGHTS_ENV, "")
-    return tuple(Path(p) for p in raw.split(os.pathsep) if p.strip())
+    parts = [p.strip() for chunk in raw.split(os.pathsep) for p in chunk.split(",")]
+    dirs = tuple(Path(p) for p in parts if p)
+    for d in dirs:
+        if not d.is_dir():
+            raise ValueError(f"{WEIGHTS_ENV}: {d} is not a directory")
+    return dirs
 
 
 def use_weights(dirs: str | Path | tuple[str | Path, ...]) -> tuple[Path, ...]:
