@@ -7,6 +7,7 @@ import pytest
 
 from safin.config import Physics
 from safin.planners.basic import LaneKeep
+from safin.safety.evasion import safe_evasion
 from safin.safety.side import (
     side_cap,
     side_cap_scalar,
@@ -205,12 +206,46 @@ def test_supervisor_floor_and_kept_abort(rng):
         cmd.ay[kept], out.ay[kept][:, None] * np.ones_like(cmd.ay[kept])
     )
     # a kept row clear of the original lane stays kept at the next step even once
-    # the traffic below has gone; one still straddling the border is released
+    # the traffic below has gone; one still straddling the border is released only
+    # where its return is a safe evasion (not across the path of the closing F)
     again = sup.filter(obs(np.full(b, -np.inf)), zeros, down)
     still = kept & (again.info["decision"] == 2)
     clear = s.y >= (phys.w_l + phys.w_v) / 2
-    assert (still & clear).any() and (still & ~clear).any()
-    np.testing.assert_array_equal(again.info["side_kept"][still], clear[still])
+    back_ok = safe_evasion(s, again.info["mode"].astype(bool), phys).safe
+    assert (still & clear).any() and (still & ~clear & ~back_ok).any()
+    np.testing.assert_array_equal(
+        again.info["side_kept"][still], (clear | ~back_ok)[still]
+    )
+
+
+def test_kept_row_straddling_is_released_for_a_safe_return_only(rng):
+    """Once the traffic below has gone, a kept row still across the border goes back
+    where its return is a safe evasion, and stays kept where it is not."""
+    b = 400
+    phys = Physics()
+    y = np.full(b, phys.y_s + 0.5) + rng.uniform(0.0, 0.4, b)  # straddling
+    assert np.all(y < (phys.w_l + phys.w_v) / 2)
+    # L ahead and slower, F behind and closing: aborts, some with a safe return
+    s = TrafficState(
+        np.zeros(b), y, np.full(b, 20.0), np.zeros(b),
+        rng.uniform(6.0, 30.0, b), rng.uniform(10.0, 20.0, b),
+        -rng.uniform(5.0, 60.0, b), rng.uniform(20.0, 30.0, b),
+    )  # fmt: skip
+    zeros = np.zeros(b)
+
+    def obs(y_min):
+        return Observation(s, 0.0, zeros, zeros, np.ones(b, np.int8), side_ymin=y_min)
+
+    sup = Supervisor(LaneKeep(), phys)
+    sup.reset(b)
+    first = sup.filter(obs(y - 0.05), zeros, np.full(b, -2.0))
+    kept = first.info["side_kept"]
+    assert kept.sum() > 100
+    again = sup.filter(obs(np.full(b, -np.inf)), zeros, np.full(b, -2.0))
+    still = kept & (again.info["decision"] == 2)
+    back_ok = safe_evasion(s, again.info["mode"].astype(bool), phys).safe
+    assert (still & back_ok).any() and (still & ~back_ok).any()
+    np.testing.assert_array_equal(again.info["side_kept"][still], ~back_ok[still])
 
 
 def test_kept_row_crosses_before_f_arrives_or_holds_between_the_streams():

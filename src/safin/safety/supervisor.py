@@ -447,7 +447,7 @@ class Supervisor:
         if abort.size:
             ax[abort] = ax_nn[abort]
             adjusted[abort] = False
-            command = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
+            command, evasion_ok = self._abort_command(s, ax, ay, abort, aggr, ax_nn)
         if floor is not None and y_min is not None:
             # a row stays committed to the target lane until a candidate is safe again
             # (kept rows are remembered only for the batch the supervisor was reset to)
@@ -455,7 +455,9 @@ class Supervisor:
             kept = np.zeros(b, dtype=bool)
             if abort.size:
                 assert command is not None
-                kept = self._keep_lane(s, ax, ay, abort, y_min, floor, command, sticky)
+                kept = self._keep_lane(
+                    s, ax, ay, abort, y_min, floor, command, sticky, evasion_ok
+                )
                 info["side_kept"] = kept
             if sticky is not None:
                 self._kept = kept
@@ -595,10 +597,12 @@ class Supervisor:
         abort: np.ndarray,
         aggr: BoolB,
         ax_nn: FloatB,
-    ) -> EgoCommand:
+    ) -> tuple[EgoCommand, BoolB]:
         """Hold (ax, ay) on every row but ``abort``, which executes its evasion.
 
         Writes the aborting rows' step-mean accelerations into ``ax``, ``ay``.
+        Returns the command and, per row of ``abort``, whether its evasion is safe
+        under its mode ``aggr`` (:func:`~safin.safety.evasion.safe_evasion`).
         """
         phys, dt = self.phys, self.dt
         b = s.batch
@@ -620,7 +624,7 @@ class Supervisor:
         cty = np.full((b, ky), dt)
         cax[abort], ctx[abort] = cmd_a.ax, cmd_a.tx
         cay[abort], cty[abort] = cmd_a.ay, cmd_a.ty
-        return EgoCommand(ax=cax, tx=ctx, ay=cay, ty=cty)
+        return EgoCommand(ax=cax, tx=ctx, ay=cay, ty=cty), np.asarray(res.safe)
 
     def _keep_lane(
         self,
@@ -632,6 +636,7 @@ class Supervisor:
         floor: FloatB,
         command: EgoCommand,
         sticky: BoolB | None = None,
+        evasion_ok: BoolB | None = None,
     ) -> BoolB:
         """Stay in the target lane where the abort's return would cut below Y_min (§6.8).
 
@@ -640,7 +645,10 @@ class Supervisor:
         and on the aborting rows of ``sticky`` (kept at the previous step) whose body
         is clear of the original lane (p_y >= y_P = (w_l + w_v)/2: once committed
         and across, E does not swing back into the original lane while no candidate
-        is safe, whether or not that traffic has passed), E instead commits to the
+        is safe, whether or not that traffic has passed) or whose evasion back is not
+        safe (``evasion_ok``, per row of ``abort``, false: a kept row leaves the
+        target lane only for a proven evasion, not for a return across the path of
+        a closing F once the traffic below has passed), E instead commits to the
         target lane. Laterally, above y_P towards its centre w_l,
         a_y = clip(4 (w_l − p_y) − 4 v_y, ±a_y_evasion) (critically damped, 2 rad/s);
         below y_P (still across the border) time-optimally towards w_l
@@ -661,8 +669,12 @@ class Supervisor:
         kept = np.zeros(s.batch, dtype=bool)
         block = y_min[abort] > phys.y_s
         if sticky is not None:
-            # committed rows stay committed once clear of the original lane
-            block |= sticky[abort] & (s.y[abort] >= own_lane_level(phys))
+            # committed rows stay committed once clear of the original lane, and
+            # below it while their return is not a safe evasion
+            stay = s.y[abort] >= own_lane_level(phys)
+            if evasion_ok is not None:
+                stay |= ~evasion_ok
+            block |= sticky[abort] & stay
         rows = abort[block]
         if rows.size == 0:
             return kept

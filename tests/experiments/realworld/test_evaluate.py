@@ -126,6 +126,7 @@ def test_falsify_realworld_keeps_the_deepest_at_fault_run(tmp_path: Path) -> Non
     (e,) = json.loads((out / "summary.json").read_text())["events"]
     assert e["at_fault_collisions"] > 0
     assert (out / e["at_fault_file"]).is_file()
+    assert e["at_fault_replayed"]
     (ev,) = [x for x in extract_events(data_dir) if x.name == e["event"]]
     setup = event_setup(ev)
     w = perturbed_world(setup, np.array([e["at_fault_perturbation"]]), "replay")

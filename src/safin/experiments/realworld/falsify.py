@@ -109,9 +109,13 @@ def _run(
 
 
 def _perturbation(cfg: RealworldFalsifyConfig, z: np.ndarray) -> list[list[float]]:
-    """The (2, segments) accelerations [m/s²] that the unit-box point ``z`` adds."""
+    """The (2, segments) accelerations [m/s²] that the unit-box point ``z`` adds.
+
+    Unrounded (JSON keeps a float exactly): a run on the edge of a collision can end
+    otherwise when its perturbation moves by 1e-4 m/s².
+    """
     d = (2.0 * z - 1.0) * cfg.perturbation
-    rows: list[list[float]] = d.reshape(2, cfg.segments).round(4).tolist()
+    rows: list[list[float]] = d.reshape(2, cfg.segments).tolist()
     return rows
 
 
@@ -259,6 +263,9 @@ def falsify_realworld(
                     _, w, tr = run(fault_z[None, :])
                     write_run(out, w, tr, 0, f"at-fault-{ev.name}")
                     entry["at_fault_file"] = f"at-fault-{ev.name}.xml"
+                    # run alone, not in the search's batch: a network's float32
+                    # products can round differently with the batch size
+                    entry["at_fault_replayed"] = bool(at_fault(w, tr)[0])
             entry["config"] = key
             if part is not None:
                 write_json(part, entry)
