@@ -320,8 +320,9 @@ def _step0(w):
 
 
 def test_floor_bound_from_original_lane_traffic():
-    """A vehicle B behind E in the original lane sets no floor while E overlaps it
-    laterally, and once E has moved out, the floor keeps E's body clear above it."""
+    """A vehicle behind E in the original lane sets no floor while E overlaps it
+    laterally, and once E has moved out, the floor keeps E's body clear above it;
+    as B it does so only once beside E."""
     from safin.experiments.realworld.sim import (
         SIDE_CLEARANCE,
         _ego_half_extent,
@@ -345,6 +346,18 @@ def test_floor_bound_from_original_lane_traffic():
     far = xs.copy()
     far[0, six] = ex[0] - 200.0
     assert np.isneginf(side_floor_bound(w, far, vs, 0, ex, ey, evx, zero))[0]
+    # as B (the original lane's follower) it sets no floor while wholly behind E
+    # (the evasion analysis keeps clear of it), and sets it once beside E
+    b = np.array([six])
+    le = w.ego_size[0]
+    gap = 0.5 * (le + s.traffic.length[six])
+    for dx, floored in ((gap + 0.5, False), (gap - 0.5, True), (0.0, True)):
+        at = xs.copy()
+        at[0, six] = ex[0] - dx
+        got = side_floor_bound(w, at, vs, 0, ex, ey, evx, zero, b)
+        assert np.isfinite(got[0]) == floored, dx
+    none = side_floor_bound(w, xs, vs, 0, ex, ey, evx, zero, np.array([-1]))
+    assert none[0] == side_floor_bound(w, xs, vs, 0, ex, ey, evx, zero)[0]
 
 
 def test_l_and_f_are_looked_up_every_step():
@@ -385,9 +398,9 @@ def test_ego_heading_near_standstill():
     )
 
 
-def test_own_follower_is_the_vehicle_behind_that_e_overlaps():
-    """B is the nearest vehicle behind E in its original lane while E overlaps it
-    laterally; once E's lower edge is above B's upper edge, B sets the floor instead."""
+def test_own_follower_is_the_vehicle_behind_in_the_original_lane():
+    """B is the nearest vehicle behind E in its original lane, wherever E is
+    laterally (the evasion back must keep clear of it); one ahead is P, not B."""
     from safin.experiments.realworld.sim import own_follower_rows
 
     road = road_with([(6, 40.0, 20.0, 0.0)])
@@ -395,14 +408,10 @@ def test_own_follower_is_the_vehicle_behind_that_e_overlaps():
     six = int(np.flatnonzero(s.traffic.ids == 6)[0])
     w = replay_world(s)
     xs, _ = _step0(w)
-    row, has = own_follower_rows(w, xs, 0, w.ego_x0, np.zeros(1))
+    row, has = own_follower_rows(w, xs, 0, w.ego_x0)
     assert has[0] and row[0] == six
-    row, has = own_follower_rows(w, xs, 0, w.ego_x0, np.full(1, 1.5))  # straddling
-    assert has[0] and row[0] == six
-    _, has = own_follower_rows(w, xs, 0, w.ego_x0, np.full(1, s.phys.w_l))
-    assert not has[0]
     # nobody behind E: a vehicle ahead in the lane is P, not B
-    _, has = own_follower_rows(w, xs, 0, np.array([xs[0, six] - 10.0]), np.zeros(1))
+    _, has = own_follower_rows(w, xs, 0, np.array([xs[0, six] - 10.0]))
     assert not has[0]
 
 

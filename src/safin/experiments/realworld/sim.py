@@ -368,23 +368,20 @@ def own_leader_rows(
 
 
 def own_follower_rows(
-    w: World, xs: FloatN, k: int, ego_x: FloatN, ego_y: FloatN
+    w: World, xs: FloatN, k: int, ego_x: FloatN
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(B,) row of B, the nearest original-lane vehicle behind E that E overlaps, and a mask.
+    """(B,) row of B, the nearest original-lane vehicle behind E, and a mask.
 
-    B is behind or level with E, in E's original lane, and E still overlaps it
-    laterally. Looked up at every step like P (:func:`own_leader_rows`); the supervisor keeps
-    the evasion clear of it (:mod:`safin.safety.own_follower`). A vehicle of that
-    lane whose upper body edge lies below E's lower edge (p_y − w_E/2) passes under
-    E and sets the lateral floor instead (:func:`side_floor_bound`).
+    B is behind or level with E (its centre), in E's original lane, wherever E is
+    laterally. Looked up at every step like P (:func:`own_leader_rows`); the
+    supervisor keeps the evasion clear of it (:mod:`safin.safety.own_follower`).
+    Once E's lower edge is above B's upper edge and B is no longer wholly behind E
+    (beside it), B also sets the lateral floor (:func:`side_floor_bound`).
     """
     tr = w.traffic
-    _, we = w.ego_size
-    _, upper = _lateral_edges(w, k)
     y = tr.y[:, k]
     lane0 = tr.present[:, k] & (_lane_of(np.nan_to_num(y, nan=1e9), w.phys.w_l) == 0)
-    over = np.nan_to_num(upper, nan=-np.inf)[None, :] > (ego_y - 0.5 * we)[:, None]
-    return _nearest(lane0[None, :] & over, xs, ego_x, ahead=False)
+    return _nearest(lane0, xs, ego_x, ahead=False)
 
 
 def target_lane_rows(
@@ -415,6 +412,7 @@ def side_floor_bound(
     ey: FloatN,
     evx: FloatN,
     evy: FloatN,
+    b_row: np.ndarray | None = None,
 ) -> FloatN:
     """(B,) the floor Y_min on E's p_y for the supervisor (docs/method.md §6.8).
 
@@ -430,7 +428,11 @@ def side_floor_bound(
 
     with the drift max(0, v_y)·:data:`SIDE_DRIFT_TIME` at its recorded lateral
     speed. −inf where no vehicle counts. A vehicle E still overlaps laterally (the
-    follower behind E in its lane, before E moves out) sets no floor. (RSS's safe
+    follower behind E in its lane, before E moves out) sets no floor, and neither
+    does the original lane's follower B (``b_row``, -1: none) while it is wholly
+    behind E (E's rear ahead of its front): the evasion analysis keeps the return
+    clear of it (:mod:`safin.safety.own_follower`), so it does not bar a return
+    that is safe. Beside E it sets the floor like any other vehicle. (RSS's safe
     longitudinal distance in place of the horizon was tried: it lets E return in
     front of a replayed follower that cannot brake, and gave more at-fault
     collisions on the US-101 events.)
@@ -443,6 +445,14 @@ def side_floor_bound(
         np.nan_to_num(upper, nan=np.inf)[None, :] <= (ey - 0.5 * we)[:, None]
     )
     near = below & _alongside(w, xs, vs, ex, evx)
+    if b_row is not None:
+        # B wholly behind E is in the evasion analysis (own_follower); beside E
+        # (bodies overlapping along the road) it sets the floor
+        le, _ = w.ego_size
+        i = np.arange(ex.shape[0])
+        r = np.maximum(b_row, 0)
+        behind = (b_row >= 0) & (ex - xs[i, r] > 0.5 * (le + tr.length[r]))
+        near[i[behind], r[behind]] = False
     if not near.any():
         return np.full(ex.shape[0], -np.inf)
     top = upper + np.maximum(np.nan_to_num(tr.vy[:, k]), 0.0) * SIDE_DRIFT_TIME
@@ -620,8 +630,9 @@ def simulate(
         p_row, has_p = own_leader_rows(w, xs, k, ex)
         xp, vxp, ap = _pick(xs, vs, acc, np.where(has_p, p_row, -1), ex + 1e3, zero)
         state = state.with_own_leader(xp, vxp, has_p)
-        b_row, has_b = own_follower_rows(w, xs, k, ex, ey)
-        xb, vxb, _ = _pick(xs, vs, acc, np.where(has_b, b_row, -1), none, none)
+        b_row, has_b = own_follower_rows(w, xs, k, ex)
+        b_row = np.where(has_b, b_row, -1)
+        xb, vxb, _ = _pick(xs, vs, acc, b_row, none, none)
         obs = Observation(
             state=state,
             t=k * dt,
@@ -630,7 +641,7 @@ def simulate(
             f_mode=w.f_mode,
             ap=ap,
             side_ymax=side_bound(w, xs, vs, k, ex, evx, evy),
-            side_ymin=side_floor_bound(w, xs, vs, k, ex, ey, evx, evy),
+            side_ymin=side_floor_bound(w, xs, vs, k, ex, ey, evx, evy, b_row),
             ids=np.stack([l_rows, f_rows, np.where(has_p, p_row, -1)], axis=1),
             own_follower=np.stack([xb, vxb], axis=1),
         )
