@@ -178,7 +178,7 @@ def test_figures_show_progress(
 
     reproduce_figures(tmp_path / "f", gif=False, progress=True)
     err = capsys.readouterr().err
-    assert "figures" in err and "4/4" in err
+    assert "figures" in err and "5/5" in err
     reproduce_figures(tmp_path / "g", gif=False, progress=False)
     assert capsys.readouterr().err == ""
 

@@ -97,7 +97,11 @@ def plot_fig4(runs: dict[str, RolloutResult], phys: Physics, path: Path) -> None
     """Ego lateral position and longitudinal speed under each planner (paper Fig. 4)."""
     plt = _mpl()
     fig, (ay, av) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
-    styles = {"only NN": ("tab:blue", "-"), "SafIn NN": ("tab:red", "-")}
+    styles = {
+        "only NN, paper's inputs": ("tab:green", "-."),
+        "only NN": ("tab:blue", "-"),
+        "SafIn NN": ("tab:red", "-"),
+    }
     for name, res in runs.items():
         assert res.traj is not None
         tr = res.traj
@@ -246,6 +250,7 @@ def reproduce_figures(
     out: Path,
     *,
     planners: Sequence[tuple[str, str, str]] = (
+        ("only NN, paper's inputs", "nn-paper", "learned"),
         ("only NN", "nn", "learned"),
         ("SafIn NN", "safin", "learned"),
     ),
