@@ -13,8 +13,8 @@
 #   DEST    where the weights are copied (default src/safin/data)
 #   PYTHON  the interpreter with safin installed (default python)
 #   JOBS    synthesis worker processes (default 0: one per core)
-# Full scale on 2 cores: planner data ~21 min (2 processes), each planner network 2-7 min,
-# assessor data and training a few minutes each.
+# Full scale on 2 cores: planner data 21-37 min (2 processes), each planner network
+# 13-57 min (to its early stop), the assessors' data a few minutes, their training 2-6 min.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SCALE=${SCALE:-full}
@@ -26,13 +26,16 @@ JOBS=${JOBS:-0}
 case "$SCALE" in
   full)
     PLANNER_DATA=(--n-sims 360000)
-    PLANNER_TRAIN=(--epochs 8 --batch-size 2048 --patience 2)
-    # nn-paper's NN_x was still improving at 8 epochs: trained until the validation
-    # loss stops improving (5 epochs without a gain of 1e-4; 3 stopped on noise)
-    PAPER_X_TRAIN=(--epochs 100 --batch-size 2048 --patience 5)
+    # every network trains until its validation loss stops improving: 5 epochs
+    # without a relative gain of 1e-4 (3 stopped on noise; an 8-epoch cap stopped
+    # NN_x of nn and of nn-paper while they were still improving)
+    PLANNER_TRAIN=(--epochs 100 --batch-size 2048 --patience 5)
+    PAPER_X_TRAIN=("${PLANNER_TRAIN[@]}")
     ASSESSOR_N=1000000
-    ASSESSOR_TRAIN=()
-    WIDE_TRAIN=(--epochs 80 --patience 10)
+    # the assessor stopped at its 20-epoch default while still improving
+    ASSESSOR_TRAIN=(--epochs 100 --patience 5)
+    # the wide-range assessor was still improving at its 80-epoch cap
+    WIDE_TRAIN=(--epochs 300 --patience 10)
     ;;
   small)
     PLANNER_DATA=(--n-sims 16 --shard-sims 8)

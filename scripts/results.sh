@@ -17,6 +17,9 @@
 #   WEIGHTS  folders of retrained weights searched before the shipped ones (default none)
 #   DATA     NGSIM / CommonRoad recordings for the real-world part
 #            (default ../shared/data/commonroad-ngsim-us101; skipped if absent)
+#   SAFIN_COMMONROAD_PYTHON  the CommonRoad venv's python for the real-world part's
+#            independent collision check (default .venv-commonroad/bin/python here;
+#            skipped, with a message, if absent)
 #   PYTHON   the interpreter with safin installed (default python)
 #   JOBS     worker processes (default 0: one per core)
 #   PARTS    the parts to run, comma-separated (default all): table1, table2, figures,
@@ -54,11 +57,11 @@ part() { case ",$PARTS," in *",$1,"*) return 0 ;; *) return 1 ;; esac; }
 case "$SCALE" in
   full)
     N=200000 BUDGET=200000 BUDGET_1M=1000000 RW_BUDGET=100000 POP=1024 RW_POP=256
-    SUMO_N=200 T2_N=200000 LATENCIES=0,0.1,0.2,0.3 ERRORS=0,0.25,0.5,1
+    SUMO_N=200 SUMO_N_PAPER=300 T2_N=200000 LATENCIES=0,0.1,0.2,0.3 ERRORS=0,0.25,0.5,1
     ;;
   small)
     N=200 BUDGET=256 BUDGET_1M=256 RW_BUDGET=64 POP=32 RW_POP=32
-    SUMO_N=2 T2_N=2000 LATENCIES=0,0.2 ERRORS=0,0.5
+    SUMO_N=2 SUMO_N_PAPER=2 T2_N=2000 LATENCIES=0,0.2 ERRORS=0,0.5
     ;;
   *)
     echo "SCALE: expected full or small, got '$SCALE'" >&2
@@ -110,9 +113,17 @@ if part realworld || part realworld-falsify; then
   [ -d "$DATA" ] || step "no recordings at $DATA: the real-world part is skipped"
 fi
 if part realworld && [ -d "$DATA" ]; then
+  # the independent collision check runs in the CommonRoad venv (scripts/test.sh makes it)
+  CR=${SAFIN_COMMONROAD_PYTHON:-$PWD/.venv-commonroad/bin/python}
+  CHECK=(--checker none)
+  if [ -x "$CR" ]; then
+    CHECK=(--checker "$CR")
+  else
+    step "no CommonRoad venv at $CR: the real-world collision check is skipped"
+  fi
   done_in "$OUT/realworld" realworld.md ||
     safin reproduce realworld --data "$DATA" --modes replay,reactive,challenging \
-      --out "$OUT/realworld" --quiet $(again "$OUT/realworld") "${W[@]}"
+      --out "$OUT/realworld" --quiet "${CHECK[@]}" $(again "$OUT/realworld") "${W[@]}"
 fi
 if part realworld-falsify && [ -d "$DATA" ]; then
   for others in replay reactive; do
@@ -168,12 +179,24 @@ if part sumo; then
   if "$PYTHON" -c "import traci; from safin.integrations.sumo import sumo_binary; sumo_binary()" \
     2>/dev/null; then
     d="$OUT/cosim-sumo-robust"
-    done_in "$d" summary.md ||
+    done_in "$d" summary.json ||
       safin cosim sumo --planner nn,safin,safin-nominal --n "$SUMO_N" --params "$WORLD" \
         --noise uniform --out "$d" $(again "$d") "${W[@]}"
     d="$OUT/cosim-sumo-baselines"
-    done_in "$d" summary.md ||
+    done_in "$d" summary.json ||
       safin cosim sumo --planner rss,mobil,cbf --n "$SUMO_N" --out "$d" $(again "$d") "${W[@]}"
+    d="$OUT/cosim-sumo"
+    done_in "$d" summary.json ||
+      safin cosim sumo --planner nn,nn-paper,safin,feedback --n "$SUMO_N_PAPER" --out "$d" \
+        $(again "$d") "${W[@]}"
+    # SUMO's own model mismatch as the robust supervisor's bound, and without it
+    d="$OUT/cosim-sumo-derived"
+    done_in "$d" summary.json ||
+      safin cosim sumo --planner safin --n "$SUMO_N_PAPER" --params '{"err_x": 0.0125}' \
+        --noise none --out "$d" $(again "$d") "${W[@]}"
+    d="$OUT/cosim-sumo-derived-without"
+    done_in "$d" summary.json ||
+      safin cosim sumo --planner safin --n "$SUMO_N_PAPER" --out "$d" $(again "$d") "${W[@]}"
   else
     step "no SUMO (pip install eclipse-sumo traci): the co-simulation is skipped"
   fi

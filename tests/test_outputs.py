@@ -597,7 +597,9 @@ def test_readme_example_scenario_is_the_papers_figure_3(tmp_path: Path) -> None:
     mine.pop("name"), ref.pop("name"), mine.pop("params", None)
     assert mine == ref
     out = tmp_path / "r.json"
-    assert main(["simulate", str(EXAMPLE), "--planner", "nn", "--out", str(out)]) == 0
+    # the paper's 'only NN' (its seven inputs) changes lanes and is hit by F
+    args = ["simulate", str(EXAMPLE), "--out", str(out), "--force", "--planner"]
+    assert main([*args, "nn-paper"]) == 0
     nn = json.loads(out.read_text())
     assert nn["collided"] and nn["collided_with"] == "follower"
     assert (
