@@ -11,6 +11,8 @@ import re
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from safin.experiments.table1 import METHODS
 from safin.planners.registry import PLANNER_CHOICES
 
@@ -25,13 +27,20 @@ def test_the_script_parses() -> None:
     assert r.returncode == 0, r.stderr
 
 
-def test_an_unknown_scale_is_refused() -> None:
-    env = {**os.environ, "SCALE": "huge", "OUT": "/nonexistent/never-made"}
+@pytest.mark.parametrize(
+    ("var", "value", "msg"),
+    [
+        ("SCALE", "huge", "SCALE: expected full or small, got 'huge'"),
+        ("PARTS", "table1,tabel2", "PARTS: unknown part 'tabel2'"),
+    ],
+)
+def test_a_bad_setting_is_refused(var: str, value: str, msg: str) -> None:
+    env = {**os.environ, var: value, "OUT": "/nonexistent/never-made"}
     r = subprocess.run(
         ["bash", str(SCRIPT)], check=False, env=env, capture_output=True, text=True
     )
     assert r.returncode == 2
-    assert "SCALE: expected full or small, got 'huge'" in r.stderr
+    assert msg in r.stderr
 
 
 def test_every_method_and_planner_it_names_exists() -> None:
@@ -43,15 +52,6 @@ def test_every_method_and_planner_it_names_exists() -> None:
     planners |= {pa.split(":")[0] for pa in re.findall(r"\b(\w+:learned)\b", text)}
     planners |= {"safin-nominal", "rss", "mobil", "cbf", "nn"}
     assert planners <= set(PLANNER_CHOICES), planners - set(PLANNER_CHOICES)
-
-
-def test_an_unknown_part_is_refused() -> None:
-    env = {**os.environ, "PARTS": "table1,tabel2", "OUT": "/nonexistent/never-made"}
-    r = subprocess.run(
-        ["bash", str(SCRIPT)], check=False, env=env, capture_output=True, text=True
-    )
-    assert r.returncode == 2
-    assert "PARTS: unknown part 'tabel2'" in r.stderr
 
 
 def test_every_part_it_lists_is_a_step_and_every_step_is_listed() -> None:
