@@ -24,7 +24,8 @@ import functools
 import json
 import math
 import time
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -119,13 +120,47 @@ def _perturbation(cfg: RealworldFalsifyConfig, z: np.ndarray) -> list[list[float
     return rows
 
 
-def _count_collisions(kinds: dict[str, int], w: World, tr: RunTrace) -> np.ndarray:
-    """Add the runs' collisions to ``kinds`` by type (nuPlan's names); (B,) at fault."""
-    types = collision_type(w, tr)
-    for c in types[tr.collided]:
-        name = COLLISION_TYPES[int(c)]
-        kinds[name] = kinds.get(name, 0) + 1
-    return at_fault(w, tr, types)
+@dataclass
+class _Tally:
+    """What one event's search has found so far (mutable, one per event).
+
+    ``best_*``: the run of the smallest margin; ``fault_*``: the at-fault run of the
+    smallest margin (``fault_z`` None while there is none). ``z`` are unit-box points.
+    """
+
+    roles: Sequence[str]
+    dim: int
+    collisions: int = 0
+    at_fault: int = 0
+    whom: dict[str, int] = field(default_factory=dict)
+    kinds: dict[str, int] = field(default_factory=dict)
+    best_v: float = math.inf
+    best_z: np.ndarray = field(init=False)
+    fault_v: float = math.inf
+    fault_z: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.best_z = np.full(self.dim, 0.5)
+
+    def add(self, zs: np.ndarray, m: np.ndarray, w: World, tr: RunTrace) -> None:
+        """Count the runs ``zs`` (their margins ``m``) by whom and type (nuPlan's)."""
+        self.collisions += int(tr.collided.sum())
+        types = collision_type(w, tr)
+        for c in types[tr.collided]:
+            name = COLLISION_TYPES[int(c)]
+            self.kinds[name] = self.kinds.get(name, 0) + 1
+        for r in tr.collided_row[tr.collided]:
+            role = self.roles[int(r)]
+            self.whom[role] = self.whom.get(role, 0) + 1
+        fault = at_fault(w, tr, types)
+        self.at_fault += int(fault.sum())
+        i = int(np.argmin(m))
+        if m[i] < self.best_v:
+            self.best_v, self.best_z = float(m[i]), zs[i].copy()
+        if fault.any():
+            j = int(np.argmin(np.where(fault, m, np.inf)))
+            if m[j] < self.fault_v:
+                self.fault_v, self.fault_z = float(m[j]), zs[j].copy()
 
 
 def falsify_realworld(
@@ -175,25 +210,15 @@ def falsify_realworld(
             planner = make_planner(cfg.planner, s.phys, assess=cfg.assess, dt=s.dt)
 
             run = functools.partial(_run, s, planner, cfg)
-            spent, n_coll, n_fault, gens = 0, 0, 0, 0
-            whom: dict[str, int] = {}
-            kinds: dict[str, int] = {}
-            best_v, best_z = math.inf, np.full(dim, 0.5)
-            fault_v: float = math.inf  # the deepest at-fault run
-            fault_z: np.ndarray | None = None
+            spent, gens = 0, 0
+            tally = _Tally(s.traffic.roles, dim)
             first: int | None = None
             pop = cfg.population
             # The unperturbed recording first (z = 0.5: no perturbation).
-            m0, w0, tr0 = run(np.full((1, dim), 0.5))
+            z0 = np.full((1, dim), 0.5)
+            m0, w0, tr0 = run(z0)
             spent += 1
-            n_coll += int(tr0.collided[0])
-            if _count_collisions(kinds, w0, tr0)[0]:
-                n_fault += 1
-                fault_v, fault_z = float(m0[0]), np.full(dim, 0.5)
-            if tr0.collided[0]:
-                role0 = s.traffic.roles[int(tr0.collided_row[0])]
-                whom[role0] = whom.get(role0, 0) + 1
-            best_v = float(m0[0])
+            tally.add(z0, m0, w0, tr0)
             while spent < budget:
                 opt = CMA(
                     mean=rng.uniform(0.3, 0.7, dim),
@@ -211,25 +236,13 @@ def falsify_realworld(
                         first = spent + int(np.argmax(tr.collided)) + 1
                     spent += n
                     gens += 1
-                    n_coll += int(tr.collided.sum())
-                    fault = _count_collisions(kinds, w_, tr)
-                    n_fault += int(fault.sum())
-                    if fault.any():
-                        j = int(np.argmin(np.where(fault, m, np.inf)))
-                        if m[j] < fault_v:
-                            fault_v, fault_z = float(m[j]), zs[j].copy()
-                    for r in tr.collided_row[tr.collided]:
-                        role = s.traffic.roles[int(r)]
-                        whom[role] = whom.get(role, 0) + 1
-                    i = int(np.argmin(m))
-                    if m[i] < best_v:
-                        best_v, best_z = float(m[i]), zs[i].copy()
+                    tally.add(zs[:n], m, w_, tr)
                     if bar is not None:
                         bar.update(n)
                         bar.set_postfix(
                             event=ev.name[-12:],
-                            closest=f"{best_v:.3f}",
-                            collisions=n_coll,
+                            closest=f"{tally.best_v:.3f}",
+                            collisions=tally.collisions,
                         )
                     if n < zs.shape[0]:
                         break
@@ -240,27 +253,31 @@ def falsify_realworld(
                 "event": ev.name,
                 "simulations": spent,
                 "generations": gens,
-                "collisions_found": n_coll,
-                "at_fault_collisions": n_fault,
-                "collided_with": whom,
-                "collision_types": kinds,
+                "collisions_found": tally.collisions,
+                "at_fault_collisions": tally.at_fault,
+                "collided_with": tally.whom,
+                "collision_types": tally.kinds,
                 "recorded_collides": bool(tr0.collided[0]),
                 "simulations_to_first_collision": first,
-                "closest_margin_m": best_v,
+                "closest_margin_m": tally.best_v,
                 "recorded_margin_m": float(m0[0]),
-                "worst_perturbation": _perturbation(cfg, best_z),
-                "at_fault_margin_m": fault_v if fault_z is not None else None,
+                "worst_perturbation": _perturbation(cfg, tally.best_z),
+                "at_fault_margin_m": tally.fault_v
+                if tally.fault_z is not None
+                else None,
                 "at_fault_perturbation": (
-                    _perturbation(cfg, fault_z) if fault_z is not None else None
+                    _perturbation(cfg, tally.fault_z)
+                    if tally.fault_z is not None
+                    else None
                 ),
             }
             if out is not None:
-                _, w, tr = run(best_z[None, :])
+                _, w, tr = run(tally.best_z[None, :])
                 write_run(out, w, tr, 0, f"worst-{ev.name}")
                 entry["worst_file"] = f"worst-{ev.name}.xml"
                 entry["worst_collided"] = bool(tr.collided[0])
-                if fault_z is not None:
-                    _, w, tr = run(fault_z[None, :])
+                if tally.fault_z is not None:
+                    _, w, tr = run(tally.fault_z[None, :])
                     write_run(out, w, tr, 0, f"at-fault-{ev.name}")
                     entry["at_fault_file"] = f"at-fault-{ev.name}.xml"
                     # run alone, not in the search's batch: a network's float32
