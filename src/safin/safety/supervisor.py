@@ -456,7 +456,7 @@ class Supervisor:
             if abort.size:
                 assert command is not None
                 kept = self._keep_lane(
-                    s, ax, ay, abort, y_min, floor, command, sticky, evasion_ok
+                    s, ax, ay, abort, y_min, floor, command, evasion_ok, sticky
                 )
                 info["side_kept"] = kept
             if sticky is not None:
@@ -635,8 +635,8 @@ class Supervisor:
         y_min: FloatB,
         floor: FloatB,
         command: EgoCommand,
+        evasion_ok: BoolB,
         sticky: BoolB | None = None,
-        evasion_ok: BoolB | None = None,
     ) -> BoolB:
         """Stay in the target lane where the abort's return would cut below Y_min (§6.8).
 
@@ -671,9 +671,7 @@ class Supervisor:
         if sticky is not None:
             # committed rows stay committed once clear of the original lane, and
             # below it while their return is not a safe evasion
-            stay = s.y[abort] >= own_lane_level(phys)
-            if evasion_ok is not None:
-                stay |= ~evasion_ok
+            stay = (s.y[abort] >= own_lane_level(phys)) | ~evasion_ok
             block |= sticky[abort] & stay
         rows = abort[block]
         if rows.size == 0:
