@@ -178,25 +178,21 @@ fi
 if part sumo; then
   if "$PYTHON" -c "import traci; from safin.integrations.sumo import sumo_binary; sumo_binary()" \
     2>/dev/null; then
-    d="$OUT/cosim-sumo-robust"
-    done_in "$d" summary.json ||
-      safin cosim sumo --planner nn,safin,safin-nominal --n "$SUMO_N" --params "$WORLD" \
-        --noise uniform --out "$d" $(again "$d") "${W[@]}"
-    d="$OUT/cosim-sumo-baselines"
-    done_in "$d" summary.json ||
-      safin cosim sumo --planner rss,mobil,cbf --n "$SUMO_N" --out "$d" $(again "$d") "${W[@]}"
-    d="$OUT/cosim-sumo"
-    done_in "$d" summary.json ||
-      safin cosim sumo --planner nn,nn-paper,safin,feedback --n "$SUMO_N_PAPER" --out "$d" \
-        $(again "$d") "${W[@]}"
+    # cosim NAME ARGS...: one co-simulation into $OUT/NAME, skipped once it is done
+    cosim() {
+      local d="$OUT/$1"
+      shift
+      done_in "$d" summary.json ||
+        safin cosim sumo "$@" --out "$d" $(again "$d") "${W[@]}"
+    }
+    cosim cosim-sumo-robust --planner nn,safin,safin-nominal --n "$SUMO_N" \
+      --params "$WORLD" --noise uniform
+    cosim cosim-sumo-baselines --planner rss,mobil,cbf --n "$SUMO_N"
+    cosim cosim-sumo --planner nn,nn-paper,safin,feedback --n "$SUMO_N_PAPER"
     # SUMO's own model mismatch as the robust supervisor's bound, and without it
-    d="$OUT/cosim-sumo-derived"
-    done_in "$d" summary.json ||
-      safin cosim sumo --planner safin --n "$SUMO_N_PAPER" --params '{"err_x": 0.0125}' \
-        --noise none --out "$d" $(again "$d") "${W[@]}"
-    d="$OUT/cosim-sumo-derived-without"
-    done_in "$d" summary.json ||
-      safin cosim sumo --planner safin --n "$SUMO_N_PAPER" --out "$d" $(again "$d") "${W[@]}"
+    cosim cosim-sumo-derived --planner safin --n "$SUMO_N_PAPER" \
+      --params '{"err_x": 0.0125}' --noise none
+    cosim cosim-sumo-derived-without --planner safin --n "$SUMO_N_PAPER"
   else
     step "no SUMO (pip install eclipse-sumo traci): the co-simulation is skipped"
   fi
