@@ -789,6 +789,7 @@ class RobustSupervisor(Supervisor):
             side_ymin=obs.side_ymin,
             ids=obs.ids,
             own_follower=self._own_follower_through(obs.own_follower),
+            ego_length=obs.ego_length,
         )
         step = super().filter(obs_p, ax_nn, ay_nn, info)
         if self.n_latency:

@@ -75,6 +75,7 @@ from safin.safety.own_leader import (
     p_safe_gap,
 )
 from safin.safety.side import side_cap, side_floor
+from safin.safety.tilt import tilt_reach
 from safin.sim.dynamics import integrate_clipped, integrate_command
 from safin.sim.state import Observation, TrafficState
 from safin.types import BoolB, EgoCommand, FloatB, PlanStep
@@ -413,11 +414,12 @@ class Supervisor:
                 ay_nn = np.where(raised, floor, ay_nn)
             info["side_raised"] = raised
         own_f = _own_follower(obs, b)
+        tilt = obs.ego_length
         assessed = aggressive_mask(self.assess(obs), b)
         worst_first = self.assessment_use == "to-avoid-abort"
         aggr = np.ones(b, dtype=bool) if worst_first else assessed.copy()
         ax, ay, decision, adjusted = self._candidates(
-            s, ax_nn, ay_nn, aggr, floor, own_f
+            s, ax_nn, ay_nn, aggr, floor, own_f, tilt
         )
         if worst_first:
             # Rely on a cautious assessment only where the worst case leaves nothing
@@ -432,6 +434,7 @@ class Supervisor:
                     assessed[redo],
                     None if floor is None else floor[redo],
                     None if own_f is None else own_f[redo],
+                    tilt,
                 )
                 ax[redo], ay[redo], decision[redo] = ax2, ay2, d2
                 adjusted[redo] = adj2
@@ -475,6 +478,7 @@ class Supervisor:
         aggr: BoolB,
         floor: FloatB | None = None,
         own_f: np.ndarray | None = None,
+        tilt: float | None = None,
     ) -> tuple[FloatB, FloatB, np.ndarray, BoolB]:
         """Steps 3 of docs/method.md §6 (with the a_x search) under the F modes ``aggr``.
 
@@ -482,7 +486,10 @@ class Supervisor:
         row (None: none); the hesitation is raised to it. ``own_f``: (B, 2) the
         original lane's follower B (x, v; NaN rows: none), or None; every
         candidate must also keep its evasion clear of B
-        (:func:`~safin.safety.own_follower.own_follower_ok`).
+        (:func:`~safin.safety.own_follower.own_follower_ok`). ``tilt``: E's body
+        length where the world tilts E's body along its velocity (``obs.ego_length``),
+        else None; every candidate must then also be safe for the tilt
+        (:meth:`_safe`).
 
         Returns:
             (a_x, a_y, decision, adjusted), each (B,): the first safe candidate of
@@ -495,10 +502,12 @@ class Supervisor:
         ay = ay_nn.copy()
         decision = np.zeros(b, dtype=np.int8)
         adjusted = np.zeros(b, dtype=bool)
-        ok = self._safe(s, ax_nn, ay_nn, aggr, own_f)
+        ok = self._safe(s, ax_nn, ay_nn, aggr, own_f, tilt)
         rest = np.flatnonzero(~ok)
         if rest.size and self.ax_search:
-            got, ax_alt = self._search_ax(s, rest, ax_nn, ay_nn[rest], aggr, own_f)
+            got, ax_alt = self._search_ax(
+                s, rest, ax_nn, ay_nn[rest], aggr, own_f, tilt
+            )
             ax[rest[got]] = ax_alt[got]
             adjusted[rest[got]] = True
             rest = rest[~got]
@@ -514,11 +523,12 @@ class Supervisor:
                 ay_h,
                 aggr[rest],
                 None if own_f is None else own_f[rest],
+                tilt,
             )
             if self.ax_search and not ok_h.all():
                 miss = np.flatnonzero(~ok_h)
                 got, ax_alt = self._search_ax(
-                    s, rest[miss], ax_nn, ay_h[miss], aggr, own_f
+                    s, rest[miss], ax_nn, ay_h[miss], aggr, own_f, tilt
                 )
                 ax[rest[miss[got]]] = ax_alt[got]
                 adjusted[rest[miss[got]]] = True
@@ -536,11 +546,45 @@ class Supervisor:
         ay: FloatB,
         aggr: BoolB,
         own_f: np.ndarray | None,
+        tilt: float | None = None,
     ) -> BoolB:
-        """:func:`candidate_safe`, and clear of the original lane's follower B."""
+        """:func:`candidate_safe`, clear of the original lane's follower B and tilted.
+
+        ``tilt``: E's body length l where the world draws E's body along its
+        velocity (None: it does not). A candidate must then also pass
+        :func:`candidate_safe` from the state lifted by δ, the larger of E's tilt
+        reach (:func:`~safin.safety.tilt.tilt_reach`, Eq. 'tilt reach') at the
+        start and at the end of the step: the tilted body reaches the target lane
+        as the point mass δ higher would (docs/method.md §6.10; a guard, not part
+        of the proof).
+        """
+        phys = self.phys
         ok = candidate_safe(
-            s, ax, ay, aggr, self.dt, self.phys, within_step=self.within_step
+            s, ax, ay, aggr, self.dt, phys, within_step=self.within_step
         )
+        if tilt is not None:
+            idx = np.flatnonzero(ok)
+            if idx.size:
+                sub = s.take(idx)
+                _, vx1 = integrate_clipped(sub.x, sub.vx, ax[idx], self.dt)
+                vy1 = sub.vy + ay[idx] * self.dt
+                lift = np.maximum(
+                    tilt_reach(sub.vx, sub.vy, tilt, phys.w_v),
+                    tilt_reach(vx1, vy1, tilt, phys.w_v),
+                )
+                up = np.flatnonzero(lift > 0.0)
+                if up.size:
+                    rows = idx[up]
+                    raised = s.take(rows).replace(y=s.y[rows] + lift[up])
+                    ok[rows] = candidate_safe(
+                        raised,
+                        ax[rows],
+                        ay[rows],
+                        aggr[rows],
+                        self.dt,
+                        phys,
+                        within_step=self.within_step,
+                    )
         if own_f is not None:
             idx = np.flatnonzero(ok & np.isfinite(own_f[:, 0]))
             if idx.size:
@@ -564,6 +608,7 @@ class Supervisor:
         ay: FloatB,
         aggr: BoolB,
         own_f: np.ndarray | None = None,
+        tilt: float | None = None,
     ) -> tuple[BoolB, FloatB]:
         """The safe a_x of :attr:`ax_search` closest to a_x^NN, for ``rows`` with ``ay``.
 
@@ -582,6 +627,7 @@ class Supervisor:
             np.tile(ay, k),
             np.tile(aggr[rows], k),
             None if own_f is None else np.tile(own_f[rows], (k, 1)),
+            tilt,
         ).reshape(k, n)
         dist = np.abs(cands[:, None] - ax_nn[rows][None, :])  # (K, n)
         dist = np.where(ok, dist, np.inf)

@@ -275,6 +275,11 @@ class Observation:
             evasion clear of it while E straddles the lane border
             (:mod:`safin.safety.own_follower`); the robust supervisor moves it to
             its worst corner at t + τ first.
+        ego_length: E's body length [m] where the world draws E's body along its
+            velocity (heading :func:`safin.safety.tilt.ego_heading`), or None where
+            the body stays aligned with the road (the paper's world). The
+            supervisor then vets its candidates also for the body's tilt
+            (:mod:`safin.safety.tilt`).
     """
 
     state: TrafficState
@@ -287,6 +292,7 @@ class Observation:
     side_ymin: FloatB | None = None
     ids: np.ndarray | None = None
     own_follower: np.ndarray | None = None
+    ego_length: float | None = None
 
     def features(self) -> np.ndarray:
         """The 7 independent NN inputs of docs/method.md §3.1 (see :meth:`TrafficState.features`)."""

@@ -125,6 +125,8 @@ def test_falsify_realworld_keeps_the_deepest_at_fault_run(tmp_path: Path) -> Non
     assert rc == 0
     (e,) = json.loads((out / "summary.json").read_text())["events"]
     assert e["at_fault_collisions"] > 0
+    assert sum(e["at_fault_types"].values()) == e["at_fault_collisions"]
+    assert set(e["at_fault_types"]) <= {"front", "stopped_track", "lateral"}
     assert (out / e["at_fault_file"]).is_file()
     assert e["at_fault_replayed"]
     (ev,) = [x for x in extract_events(data_dir) if x.name == e["event"]]
@@ -146,6 +148,7 @@ def test_falsify_realworld_with_reactive_others(data_dir: Path, tmp_path: Path) 
     assert s["others"] == "reactive" and s["run"]["config"]["others"] == "reactive"
     assert sum(s["collision_types"].values()) == s["collisions_found"]
     assert s["at_fault_collisions"] <= s["collisions_found"]
+    assert sum(s["at_fault_types"].values()) == s["at_fault_collisions"]
 
 
 def test_falsify_realworld_bad_dir(tmp_path: Path, capsys) -> None:

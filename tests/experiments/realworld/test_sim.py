@@ -382,22 +382,6 @@ def test_l_and_f_are_looked_up_every_step():
     assert (lr[0], fr[0]) == (-1, -1)
 
 
-def test_ego_heading_near_standstill():
-    """Below 1 m/s E's box heading is taken at 1 m/s: a stopped E with a little
-    lateral speed does not lie across the road."""
-    from safin.experiments.realworld.sim import HEADING_SPEED_FLOOR, _ego_heading
-
-    h = _ego_heading(np.array([0.0, 0.5, 10.0]), np.array([0.09, 0.09, 1.0]))
-    np.testing.assert_allclose(
-        h,
-        [
-            math.atan2(0.09, HEADING_SPEED_FLOOR),
-            math.atan2(0.09, 1.0),
-            math.atan2(1.0, 10.0),
-        ],
-    )
-
-
 def test_own_follower_is_the_vehicle_behind_in_the_original_lane():
     """B is the nearest vehicle behind E in its original lane, wherever E is
     laterally (the evasion back must keep clear of it); one ahead is P, not B."""

@@ -134,6 +134,7 @@ class _Tally:
     at_fault: int = 0
     whom: dict[str, int] = field(default_factory=dict)
     kinds: dict[str, int] = field(default_factory=dict)
+    fault_kinds: dict[str, int] = field(default_factory=dict)
     best_v: float = math.inf
     best_z: np.ndarray = field(init=False)
     fault_v: float = math.inf
@@ -154,6 +155,9 @@ class _Tally:
             self.whom[role] = self.whom.get(role, 0) + 1
         fault = at_fault(w, tr, types)
         self.at_fault += int(fault.sum())
+        for c in types[fault]:
+            name = COLLISION_TYPES[int(c)]
+            self.fault_kinds[name] = self.fault_kinds.get(name, 0) + 1
         i = int(np.argmin(m))
         if m[i] < self.best_v:
             self.best_v, self.best_z = float(m[i]), zs[i].copy()
@@ -257,6 +261,7 @@ def falsify_realworld(
                 "at_fault_collisions": tally.at_fault,
                 "collided_with": tally.whom,
                 "collision_types": tally.kinds,
+                "at_fault_types": tally.fault_kinds,
                 "recorded_collides": bool(tr0.collided[0]),
                 "simulations_to_first_collision": first,
                 "closest_margin_m": tally.best_v,
@@ -307,6 +312,11 @@ def falsify_realworld(
             k: sum(r.get("collision_types", {}).get(k, 0) for r in results)
             for k in COLLISION_TYPES
             if any(k in r.get("collision_types", {}) for r in results)
+        },
+        "at_fault_types": {
+            k: sum(r.get("at_fault_types", {}).get(k, 0) for r in results)
+            for k in COLLISION_TYPES
+            if any(k in r.get("at_fault_types", {}) for r in results)
         },
         "events_with_collisions": sum(r["collisions_found"] > 0 for r in results),
         "closest_margin_m": min(r["closest_margin_m"] for r in results),

@@ -25,7 +25,8 @@ Integration is exact under a zero-order hold with the speed clipped at 0
 (:func:`safin.sim.dynamics.integrate_clipped`), the same for E.
 
 **Collisions** are overlaps of oriented rectangles (each vehicle's recorded length
-and width, E's heading atan2(v_y, v_x), the others' recorded headings) at the
+and width, E's heading atan2(v_y, max(v_x, 1 m/s)) of
+:func:`safin.safety.tilt.ego_heading`, the others' recorded headings) at the
 sampled times t_k, decided by the separating-axis theorem: two convex polygons are
 disjoint iff their projections on some edge normal are disjoint (Gottschalk, Lin
 and Manocha 1996). :func:`obb_margin` returns the largest separation over the four
@@ -46,6 +47,7 @@ from safin.config import Physics
 from safin.experiments.realworld.agents import idm_accel_params
 from safin.experiments.realworld.recording import FloatN
 from safin.experiments.realworld.traffic import EventTraffic
+from safin.safety.tilt import ego_heading
 from safin.sim.dynamics import integrate, integrate_clipped, integrate_command
 from safin.sim.state import Observation, TrafficState
 from safin.types import PlanStep
@@ -82,15 +84,6 @@ SIDE_DRIFT_TIME = 1.0
 """Time [s] over which :func:`side_bound` extrapolates that vehicle's drift towards E."""
 SIDE_CLEARANCE = 0.2
 """Lateral clearance [m] :func:`side_bound` keeps between the bodies."""
-
-HEADING_SPEED_FLOOR = 1.0
-"""Longitudinal speed [m/s] below which E's heading is taken at this speed instead.
-
-E is the paper's point mass with independent a_x and a_y; its box is drawn along its
-velocity, ψ = atan2(v_y, v_x). Near standstill that is not a car's heading (a car
-cannot move sideways while stopped: with the former floor of 1e-3 m/s a stopped E
-with v_y = 0.09 m/s lay across the road at −1.56 rad and reached the next lane), so
-ψ = atan2(v_y, max(v_x, 1 m/s)): exactly the velocity's direction at 1 m/s and above."""
 
 REPLAY = 0
 """Kind: follows its recording."""
@@ -463,7 +456,7 @@ def side_floor_bound(
 def _ego_half_extent(w: World, evx: FloatN, evy: FloatN) -> FloatN:
     """(B,) E's lateral half extent (w_E/2) + (l_E/2)|sin ψ_E| [m]."""
     le, we = w.ego_size
-    return np.asarray(0.5 * we + 0.5 * le * np.abs(np.sin(_ego_heading(evx, evy))))
+    return np.asarray(0.5 * we + 0.5 * le * np.abs(np.sin(ego_heading(evx, evy))))
 
 
 def side_bound(
@@ -548,11 +541,6 @@ def _pick(
     return np.asarray(x), np.asarray(v), np.asarray(a)
 
 
-def _ego_heading(vx: FloatN, vy: FloatN) -> FloatN:
-    """(B,) E's heading ψ = atan2(v_y, max(v_x, :data:`HEADING_SPEED_FLOOR`)) [rad]."""
-    return np.asarray(np.arctan2(vy, np.maximum(vx, HEADING_SPEED_FLOOR)))
-
-
 def simulate(
     planner: Callable[[Observation], object], w: World, *, record_info: bool = True
 ) -> RunTrace:
@@ -585,7 +573,7 @@ def simulate(
         m = obb_margin(
             ex[:, None],
             ey[:, None],
-            _ego_heading(evx, evy)[:, None],
+            ego_heading(evx, evy)[:, None],
             le,
             we,
             xs,
@@ -606,7 +594,7 @@ def simulate(
     def store(k: int) -> None:
         rec_x[k], rec_vx[k] = xs, vs
         ego["x"][k], ego["y"][k], ego["vx"][k], ego["vy"][k] = ex, ey, evx, evy
-        ego["heading"][k] = _ego_heading(evx, evy)
+        ego["heading"][k] = ego_heading(evx, evy)
 
     store(0)
     alive = check(0, np.ones(b, dtype=bool))
@@ -644,6 +632,7 @@ def simulate(
             side_ymin=side_floor_bound(w, xs, vs, k, ex, ey, evx, evy, b_row),
             ids=np.stack([l_rows, f_rows, np.where(has_p, p_row, -1)], axis=1),
             own_follower=np.stack([xb, vxb], axis=1),
+            ego_length=w.ego_size[0],
         )
         nx, ny, nvx, nvy, info = _ego_step(ex, ey, evx, evy, planner(obs), dt)
         ex, ey = np.where(alive, nx, ex), np.where(alive, ny, ey)
