@@ -149,6 +149,11 @@ def test_falsify_realworld_with_reactive_others(data_dir: Path, tmp_path: Path) 
     assert sum(s["collision_types"].values()) == s["collisions_found"]
     assert s["at_fault_collisions"] <= s["collisions_found"]
     assert sum(s["at_fault_types"].values()) == s["at_fault_collisions"]
+    assert (
+        0
+        <= s["at_fault_ego_in_lane"]
+        <= s["at_fault_collisions"] - s["at_fault_types"].get("lateral", 0)
+    )
 
 
 def test_falsify_realworld_bad_dir(tmp_path: Path, capsys) -> None:

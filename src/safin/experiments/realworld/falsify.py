@@ -41,6 +41,7 @@ from safin.experiments.realworld.sim import (
     World,
     at_fault,
     collision_type,
+    ego_in_one_lane,
     simulate,
 )
 from safin.io import run_metadata, write_json
@@ -135,6 +136,7 @@ class _Tally:
     whom: dict[str, int] = field(default_factory=dict)
     kinds: dict[str, int] = field(default_factory=dict)
     fault_kinds: dict[str, int] = field(default_factory=dict)
+    fault_in_lane: int = 0
     best_v: float = math.inf
     best_z: np.ndarray = field(init=False)
     fault_v: float = math.inf
@@ -158,6 +160,7 @@ class _Tally:
         for c in types[fault]:
             name = COLLISION_TYPES[int(c)]
             self.fault_kinds[name] = self.fault_kinds.get(name, 0) + 1
+        self.fault_in_lane += int((fault & ego_in_one_lane(w, tr)).sum())
         i = int(np.argmin(m))
         if m[i] < self.best_v:
             self.best_v, self.best_z = float(m[i]), zs[i].copy()
@@ -262,6 +265,7 @@ def falsify_realworld(
                 "collided_with": tally.whom,
                 "collision_types": tally.kinds,
                 "at_fault_types": tally.fault_kinds,
+                "at_fault_ego_in_lane": tally.fault_in_lane,
                 "recorded_collides": bool(tr0.collided[0]),
                 "simulations_to_first_collision": first,
                 "closest_margin_m": tally.best_v,
@@ -318,6 +322,7 @@ def falsify_realworld(
             for k in COLLISION_TYPES
             if any(k in r.get("at_fault_types", {}) for r in results)
         },
+        "at_fault_ego_in_lane": sum(r.get("at_fault_ego_in_lane", 0) for r in results),
         "events_with_collisions": sum(r["collisions_found"] > 0 for r in results),
         "closest_margin_m": min(r["closest_margin_m"] for r in results),
         "wall_s": round(wall, 1),
