@@ -19,6 +19,7 @@ from safin.safety.tilt import (
     tilt_reach_scalar,
 )
 from safin.sim.state import Observation, TrafficState
+from tests.helpers import uniform_states
 
 DT = 0.1
 
@@ -129,16 +130,8 @@ def test_tilt_guard_only_makes_rows_more_cautious() -> None:
     rng = np.random.default_rng(3)
     n = 400
     phys = Physics()
-    s = TrafficState.from_arrays(
-        x=np.zeros(n),
-        y=rng.uniform(0.0, phys.w_l, n),
-        vx=rng.uniform(0.0, 30.0, n),
-        vy=rng.uniform(-1.0, 1.0, n),
-        xl=rng.uniform(5.0, 60.0, n),
-        vxl=rng.uniform(0.0, 30.0, n),
-        xf=rng.uniform(-60.0, -5.0, n),
-        vxf=rng.uniform(0.0, 30.0, n),
-    )
+    # low speeds included: there the tilt is large
+    s = uniform_states(rng, n, y=(0.0, phys.w_l), v=(0.0, 30.0), gap=(5.0, 60.0))
     ay = rng.uniform(-1.0, 1.0, n)
 
     def planner(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
