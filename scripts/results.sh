@@ -126,12 +126,17 @@ if part realworld && [ -d "$DATA" ]; then
       --out "$OUT/realworld" --quiet "${CHECK[@]}" $(again "$OUT/realworld") "${W[@]}"
 fi
 if part realworld-falsify && [ -d "$DATA" ]; then
+  # F at its recorded acceleration plus the perturbation (never reacting to E), and
+  # F at its fitted IDM plus the perturbation (-f-reactive)
   for others in replay reactive; do
-    d="$OUT/realworld-falsify-$others"
-    done_in "$d" summary.json ||
-      safin falsify --planner safin --assess aggressive --realworld "$DATA" \
-        --others "$others" --budget "$RW_BUDGET" --population "$RW_POP" --out "$d" \
-        --quiet $(again "$d") "${W[@]}"
+    for follower in recorded reactive; do
+      d="$OUT/realworld-falsify-$others"
+      [ "$follower" = recorded ] || d="$d-f-reactive"
+      done_in "$d" summary.json ||
+        safin falsify --planner safin --assess aggressive --realworld "$DATA" \
+          --others "$others" --follower "$follower" --budget "$RW_BUDGET" \
+          --population "$RW_POP" --out "$d" --quiet $(again "$d") "${W[@]}"
+    done
   done
 fi
 if part falsify; then

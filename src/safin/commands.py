@@ -767,6 +767,7 @@ def _falsify_realworld(a: argparse.Namespace, out: Path) -> int:
         population=a.population,
         seed=a.seed,
         others=a.others,
+        follower=a.follower,
     )
     s = falsify_realworld(data, cfg, out, progress=not a.quiet)
     print(
@@ -832,6 +833,14 @@ def _add_falsify(sub: Any) -> None:
         default="replay",
         help="--realworld: how the vehicles other than L and F drive: their "
         "recordings (default; non-reactive) or their fitted IDM (reactive agents)",
+    )
+    p.add_argument(
+        "--follower",
+        choices=("recorded", "reactive"),
+        default="recorded",
+        help="--realworld: how F drives: its recorded acceleration plus the "
+        "perturbation (default; never reacts to E) or its fitted IDM, E included "
+        "once E is ahead in its lane, plus the perturbation (reacts, imperfectly)",
     )
     p.add_argument(
         "--population",

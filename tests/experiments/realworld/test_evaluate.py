@@ -137,15 +137,19 @@ def test_falsify_realworld_keeps_the_deepest_at_fault_run(tmp_path: Path) -> Non
     assert e["at_fault_margin_m"] >= e["closest_margin_m"]
 
 
-def test_falsify_realworld_with_reactive_others(data_dir: Path, tmp_path: Path) -> None:
+def test_falsify_realworld_with_reactive_others_and_follower(
+    data_dir: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "fr"
     rc = main([
         "falsify", "--realworld", str(data_dir), "--planner", "nn", "--budget", "32",
-        "--population", "8", "--others", "reactive", "--out", str(out), "--quiet",
+        "--population", "8", "--others", "reactive", "--follower", "reactive",
+        "--out", str(out), "--quiet",
     ])  # fmt: skip
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["others"] == "reactive" and s["run"]["config"]["others"] == "reactive"
+    assert s["follower"] == "reactive" and s["run"]["config"]["follower"] == "reactive"
     assert sum(s["collision_types"].values()) == s["collisions_found"]
     assert s["at_fault_collisions"] <= s["collisions_found"]
     assert sum(s["at_fault_types"].values()) == s["at_fault_collisions"]

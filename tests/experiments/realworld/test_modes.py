@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -195,3 +197,38 @@ def test_perturbed_world_with_reactive_others():
     assert (perturbed_world(s, np.zeros((3, 2, 5))).kind[:, rest] == REPLAY).all()
     with pytest.raises(ValueError, match="others"):
         perturbed_world(s, np.zeros((1, 2, 5)), others="log")
+
+
+def test_perturbed_world_with_a_reactive_follower():
+    """``follower="reactive"``: F drives by its fitted IDM (E included once E is ahead
+    in its lane) plus the perturbation, clipped to F's limits; L keeps its schedule.
+    Pushed by +2 m/s² throughout, the recorded F runs into an E that has changed
+    lanes in front of it, the reactive one brakes for E."""
+    from safin.experiments.realworld.sim import IDM_PERTURBED
+    from safin.planners.registry import make_planner
+
+    s = event_setup(synthetic_event())
+    f, lead = s.follower, s.leader
+    d = np.zeros((1, 2, 5))
+    w = perturbed_world(s, d, follower="reactive")
+    assert (w.kind[:, f] == IDM_PERTURBED).all() and (w.kind[:, lead] == SCHEDULE).all()
+    # with no perturbation F is an IDM driver, step for step
+    idm = dataclasses.replace(w, kind=np.where(w.kind == IDM_PERTURBED, IDM, w.kind))
+    tr0, tr1 = simulate(keep_lane, w), simulate(keep_lane, idm)
+    np.testing.assert_array_equal(tr0.x[:, 0, f], tr1.x[:, 0, f])
+    # the perturbation adds to its IDM acceleration, the sum clipped to F's limits
+    up = perturbed_world(s, np.full((1, 2, 5), 1.5), follower="reactive")
+    a_up = simulate(keep_lane, up).accel[0, 0, f]
+    assert a_up == pytest.approx(min(tr0.accel[0, 0, f] + 1.5, s.phys.a_x_f_a))
+    flat_out = perturbed_world(s, np.full((1, 2, 5), 50.0), follower="reactive")
+    assert simulate(keep_lane, flat_out).accel[:, 0, f].max() <= s.phys.a_x_f_a
+    # E changes lanes in front of F; F pushed by +2 m/s² for the whole window
+    push = np.zeros((1, 2, 5))
+    push[:, 1, :] = 2.0
+    changer = make_planner("feedback", s.phys, dt=s.dt)
+    rec = simulate(changer, perturbed_world(s, push))
+    rea = simulate(changer, perturbed_world(s, push, follower="reactive"))
+    assert rec.collided[0] and int(rec.collided_row[0]) == f
+    assert not rea.collided[0]
+    with pytest.raises(ValueError, match="follower"):
+        perturbed_world(s, d, follower="idm")

@@ -34,7 +34,12 @@ import numpy as np
 from safin.experiments.falsify import penalized_objective
 from safin.experiments.realworld.events import extract_events
 from safin.experiments.realworld.export import write_run
-from safin.experiments.realworld.modes import EventSetup, event_setup, perturbed_world
+from safin.experiments.realworld.modes import (
+    FOLLOWER_CHOICES,
+    EventSetup,
+    event_setup,
+    perturbed_world,
+)
 from safin.experiments.realworld.sim import (
     COLLISION_TYPES,
     RunTrace,
@@ -66,6 +71,10 @@ class RealworldFalsifyConfig:
         others: How the vehicles other than L and F drive: ``replay`` (their
             recordings, non-reactive) or ``reactive`` (their fitted IDM, nuPlan's
             reactive agents).
+        follower: How F drives: ``recorded`` (its recorded acceleration plus the
+            perturbation, never reacting to E) or ``reactive`` (its fitted IDM,
+            E included once E is ahead in its lane, plus the perturbation:
+            :func:`~safin.experiments.realworld.modes.perturbed_world`).
     """
 
     planner: str = "safin"
@@ -77,8 +86,14 @@ class RealworldFalsifyConfig:
     sigma: float = 0.3
     seed: int = 0
     others: str = "replay"
+    follower: str = "recorded"
 
     def __post_init__(self) -> None:
+        if self.follower not in FOLLOWER_CHOICES:
+            raise ValueError(
+                f"--follower: expected one of {', '.join(FOLLOWER_CHOICES)}, "
+                f"got {self.follower!r}"
+            )
         if self.others not in ("replay", "reactive"):
             raise ValueError(
                 f"--others: expected replay or reactive, got {self.others!r}"
@@ -102,7 +117,9 @@ def _run(
 ) -> tuple[np.ndarray, World, RunTrace]:
     """Simulate the unit-box points ``zs`` (P, 2K); returns each run's margin [m]."""
     d = (2.0 * np.clip(zs, 0.0, 1.0) - 1.0) * cfg.perturbation
-    w = perturbed_world(s, d.reshape(zs.shape[0], 2, cfg.segments), cfg.others)
+    w = perturbed_world(
+        s, d.reshape(zs.shape[0], 2, cfg.segments), cfg.others, cfg.follower
+    )
     tr = simulate(planner, w, record_info=False)
     # Steps up to and including the collision (alive before the step).
     was_alive = np.vstack([np.ones((1, w.batch), dtype=bool), tr.alive[:-1]])
@@ -303,6 +320,7 @@ def falsify_realworld(
     summary: dict[str, Any] = {
         "planner": cfg.planner,
         "others": cfg.others,
+        "follower": cfg.follower,
         "assess": cfg.assess if cfg.planner.startswith("safin") else None,
         "budget": cfg.budget,
         "simulations": sum(r["simulations"] for r in results),

@@ -44,6 +44,7 @@ from safin.experiments.realworld.sim import (
     IDM,
     IDM_IGNORE_EGO,
     IDM_KEYS,
+    IDM_PERTURBED,
     REPLAY,
     SCHEDULE,
     World,
@@ -54,6 +55,7 @@ from safin.experiments.realworld.traffic import EventTraffic
 from safin.sim.scenario import parse_scenario
 
 __all__ = [
+    "FOLLOWER_CHOICES",
     "MODES",
     "EventSetup",
     "challenging_world",
@@ -65,6 +67,8 @@ __all__ = [
 
 MODES = ("replay", "reactive", "challenging")
 """The closed-loop modes of ``safin reproduce realworld --modes``."""
+FOLLOWER_CHOICES = ("recorded", "reactive")
+"""How the falsifier's F drives (``perturbed_world``, ``safin falsify --follower``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -261,7 +265,9 @@ def challenging_world(
     return World(**base), params
 
 
-def perturbed_world(s: EventSetup, dacc: FloatN, others: str = "replay") -> World:
+def perturbed_world(
+    s: EventSetup, dacc: FloatN, others: str = "replay", follower: str = "recorded"
+) -> World:
     """Falsifier runs: L and F at their recorded accelerations plus ``dacc``.
 
     Args:
@@ -272,9 +278,16 @@ def perturbed_world(s: EventSetup, dacc: FloatN, others: str = "replay") -> Worl
         others: How every other vehicle drives: ``replay`` (its recording) or
             ``reactive`` (its fitted IDM from the recorded start, as in the
             ``reactive`` mode).
+        follower: How F drives: ``recorded`` (its recorded acceleration plus the
+            perturbation, as L) or ``reactive`` (its fitted IDM from the recorded
+            start, behind whatever is ahead in its lane, E included once E is
+            ahead of it in its lane, plus the perturbation; the sum clipped to
+            [−a_{x,f,d}, a_{x,f,a}]: a driver who reacts to E, imperfectly).
     """
     if others not in ("replay", "reactive"):
         raise ValueError(f"others: expected replay or reactive, got {others!r}")
+    if follower not in FOLLOWER_CHOICES:
+        raise ValueError(f"follower: expected recorded or reactive, got {follower!r}")
     p, _, k = dacc.shape
     kind = REPLAY if others == "replay" else IDM
     base = _base(s, p, kind, tuple(f"z{i}" for i in range(p)), -1)
@@ -283,6 +296,10 @@ def perturbed_world(s: EventSetup, dacc: FloatN, others: str = "replay") -> Worl
     slope = _slope(s.traffic.vx, s.dt)[:, :n]
     phys = s.phys
     for j, row in enumerate((s.leader, s.follower)):
+        if j == 1 and follower == "reactive":
+            base["kind"][:, row] = IDM_PERTURBED
+            base["plan"][:, row, :] = dacc[:, j, seg]
+            continue
         base["kind"][:, row] = SCHEDULE
         base["plan"][:, row, :] = np.clip(
             slope[row][None, :] + dacc[:, j, seg], -phys.a_x_d, phys.a_x_a

@@ -17,7 +17,9 @@ its model drives its longitudinal motion from wherever it is:
 - :data:`IDM_IGNORE_EGO`: the same but never behind E (the paper's aggressive F,
   which follows L and ignores E);
 - :data:`SCHEDULE`: a given acceleration per step (L's braking manoeuvre, the
-  falsifier's perturbed accelerations).
+  falsifier's perturbed accelerations);
+- :data:`IDM_PERTURBED`: as :data:`IDM` plus a given acceleration per step, the sum
+  clipped to F's limits [−a_{x,f,d}, a_{x,f,a}] (the falsifier's reacting F).
 
 A vehicle's lane is the nearest lane centre j·w_l to its lateral position. Lateral
 motion, and when a vehicle enters or leaves the recording, always follow the log.
@@ -59,6 +61,7 @@ __all__ = [
     "COLLISION_TYPES",
     "IDM",
     "IDM_IGNORE_EGO",
+    "IDM_PERTURBED",
     "REPLAY",
     "SCHEDULE",
     "STOPPED_EGO",
@@ -93,6 +96,8 @@ IDM_IGNORE_EGO = 2
 """Kind: IDM behind the vehicles ahead in its lane, never E (aggressive)."""
 SCHEDULE = 3
 """Kind: a given acceleration per step."""
+IDM_PERTURBED = 4
+"""Kind: :data:`IDM` plus a given acceleration per step, clipped to F's limits."""
 
 IDM_KEYS = ("s0", "t_gap", "a", "b", "v0")
 
@@ -115,7 +120,8 @@ class World:
         kind: (B, V) kind of each vehicle (module docstring).
         switch: (B, V) first step at which the vehicle's model drives it.
         idm: IDM parameters, each (B, V): s0, t_gap, a, b, v0.
-        plan: (B, V, T) accelerations of :data:`SCHEDULE` vehicles [m/s²].
+        plan: (B, V, T) accelerations of :data:`SCHEDULE` vehicles, and what
+            :data:`IDM_PERTURBED` vehicles add to their IDM [m/s²].
         f_mode: (B,) F's mode as the oracle assessment would read it
             (1 aggressive, 0 cautious, -1 not an IDM driver).
         leader: Row of L in the traffic.
@@ -282,7 +288,8 @@ def _idm_accels(
     # E as the vehicle ahead when its body overlaps the lane and it is ahead.
     ego_in = np.abs(ego_y[:, None] - lane[None, :] * w_l) < 0.5 * (w_l + we)  # (B, V)
     ego_gap = ego_x[:, None] - xs - 0.5 * (le + length[None, :])
-    ego_ahead = ego_in & (ego_x[:, None] > xs) & (w.kind == IDM)
+    reacts = (w.kind == IDM) | (w.kind == IDM_PERTURBED)
+    ego_ahead = ego_in & (ego_x[:, None] > xs) & reacts
     use_e = ego_ahead & (ego_gap < g)
     g = np.where(use_e, ego_gap, g)
     v_lead = np.where(use_e, ego_vx[:, None], v_lead)
@@ -604,10 +611,17 @@ def simulate(
         pres = tr.present[:, k]
         model = k >= w.switch  # (B, V)
         acc = np.broadcast_to(slope[:, k], (b, v)).copy()
-        idm_rows = model & ((w.kind == IDM) | (w.kind == IDM_IGNORE_EGO))
+        idm_rows = model & (
+            (w.kind == IDM) | (w.kind == IDM_IGNORE_EGO) | (w.kind == IDM_PERTURBED)
+        )
         if idm_rows.any():
             a_idm = _idm_accels(w, xs, vs, tr.y[:, k], pres, ex, evx, ey)
             acc = np.where(idm_rows, a_idm, acc)
+            pert = model & (w.kind == IDM_PERTURBED)
+            if pert.any():
+                ph = w.phys
+                a_p = np.clip(a_idm + w.plan[:, :, k], -ph.a_x_f_d, ph.a_x_f_a)
+                acc = np.where(pert, a_p, acc)
         sched = model & (w.kind == SCHEDULE)
         if sched.any():
             acc = np.where(sched, w.plan[:, :, k], acc)
