@@ -88,9 +88,12 @@ def _ray_init(ray: Any, kwargs: dict[str, Any], address: str, timeout: float) ->
         t.start()
         t.join(timeout)
     finally:
-        if t.is_alive():
-            # Ray keeps retrying in its own threads until the process exits: leave
-            # their stderr on /dev/null and give Python's stderr the real one.
+        if t.is_alive() or failure:
+            # Ray keeps retrying (or unwinding a failed connection) in its own
+            # threads until the process exits: leave their stderr on /dev/null and
+            # give Python's stderr the real one. (A failed init restored fd 2 once,
+            # and a Ray thread's warning then reached the terminal after safin's
+            # one-line error.)
             sys.stderr.flush()
             sys.stderr = open(saved, "w", buffering=1, encoding="utf-8")  # noqa: SIM115
         else:
