@@ -7,6 +7,7 @@ dependency (as if it were not installed), so nothing already imported hides it.
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -15,6 +16,9 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import REPO
+
+RAY_CORE_LOG = re.compile(r"^\[\d{4}-\d\d-\d\d [\d:,]+ [DIWEF] \d+ \d+\] \S+:\d+: ")
+"""A line of Ray's C++ logger: ``[2026-12-24 06:37:18,324 W 20086 20091] file.h:153: ...``."""
 
 EXAMPLE = str(REPO / "examples" / "paper-figure-3.json")
 
@@ -214,7 +218,11 @@ def test_sigterm_stops_a_hanging_ray_connection(tmp_path: Path) -> None:
     p.terminate()
     _, err = p.communicate(timeout=30)
     # Where the address is unreachable at once the command has already given up
-    # (exit 2); otherwise SIGTERM stops the wait (143). Either way: one line, fast.
+    # (exit 2); otherwise SIGTERM stops the wait (143). Either way: one line of
+    # safin's own, fast. Ray's C++ core can still log a connection warning of its own
+    # ("[date time W pid tid] rpc_client.h:...") from a thread safin cannot silence
+    # (it does not write through file descriptor 2): 1 run in 6 locally.
     assert p.returncode in (2, 143), err
-    assert len(err.strip().splitlines()) == 1, err
+    ours = [ln for ln in err.strip().splitlines() if not RAY_CORE_LOG.match(ln)]
+    assert len(ours) == 1 and ours[0].startswith("safin: "), err
     assert time.monotonic() - t0 < 30

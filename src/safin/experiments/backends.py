@@ -91,9 +91,9 @@ def _ray_init(ray: Any, kwargs: dict[str, Any], address: str, timeout: float) ->
         if t.is_alive() or failure:
             # Ray keeps retrying (or unwinding a failed connection) in its own
             # threads until the process exits: leave their stderr on /dev/null and
-            # give Python's stderr the real one. (A failed init restored fd 2 once,
-            # and a Ray thread's warning then reached the terminal after safin's
-            # one-line error.)
+            # give Python's stderr the real one. (Ray's C++ core can still print a
+            # connection warning through a descriptor of its own, which this does
+            # not reach: tests/test_missing_dependencies.py.)
             sys.stderr.flush()
             sys.stderr = open(saved, "w", buffering=1, encoding="utf-8")  # noqa: SIM115
         else:
