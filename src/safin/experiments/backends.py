@@ -88,12 +88,9 @@ def _ray_init(ray: Any, kwargs: dict[str, Any], address: str, timeout: float) ->
         t.start()
         t.join(timeout)
     finally:
-        if t.is_alive() or failure:
-            # Ray keeps retrying (or unwinding a failed connection) in its own
-            # threads until the process exits: leave their stderr on /dev/null and
-            # give Python's stderr the real one. (Ray's C++ core can still print a
-            # connection warning through a descriptor of its own, which this does
-            # not reach: tests/test_missing_dependencies.py.)
+        if t.is_alive():
+            # Ray keeps retrying in its own threads until the process exits: leave
+            # their stderr on /dev/null and give Python's stderr the real one.
             sys.stderr.flush()
             sys.stderr = open(saved, "w", buffering=1, encoding="utf-8")  # noqa: SIM115
         else:
